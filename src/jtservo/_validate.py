@@ -1,0 +1,43 @@
+"""Input checks shared by every subpackage; each raises InvalidInputError naming the field."""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from jtservo.exceptions import InvalidInputError, NonFiniteError, ShapeError
+
+
+def finite_array(field: str, value: ArrayLike, shape: tuple[int, ...]) -> NDArray[np.float64]:
+    """Returns ``value`` as a float array of ``shape``, or raises naming ``field``."""
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ShapeError(field, f"not numeric ({exc})", f"real array of shape {shape}") from None
+    if arr.shape != shape:
+        raise ShapeError(field, f"shape {arr.shape}", f"shape {shape}")
+    if not np.isfinite(arr).all():
+        raise NonFiniteError(field, "contains NaN or Inf", "finite values")
+    return arr
+
+
+def symmetric_psd(
+    field: str,
+    value: ArrayLike,
+    n: int,
+    rtol: float = 1e-9,
+    error: type[InvalidInputError] = InvalidInputError,
+) -> NDArray[np.float64]:
+    """Returns ``value`` as an (n, n) symmetric positive semi-definite matrix, or raises."""
+    K = finite_array(field, value, (n, n))
+    scale = max(1.0, float(np.abs(K).max()))
+    if not np.allclose(K, K.T, rtol=0.0, atol=rtol * scale):
+        raise error(field, "not symmetric", "symmetric positive semi-definite matrix")
+    eig_min = float(np.linalg.eigvalsh(K).min())
+    if eig_min < -rtol * scale:
+        raise error(
+            field,
+            f"indefinite (smallest eigenvalue {eig_min:.3g})",
+            "symmetric positive semi-definite matrix, all eigenvalues >= 0",
+        )
+    return K

@@ -1,0 +1,125 @@
+"""The simulated "real" arm: a MuJoCo model generated from an :class:`ArmSpec`.
+
+Built with :class:`mujoco.MjSpec`, so scenes (tables, boards) can add to the same spec
+before it is compiled. The plant gets:
+
+* a torque actuator per joint, clamped at the data file's torque limits;
+* hard stops at the joint limits;
+* armature (rotor inertia), viscous damping and dry friction (frictionloss, set to the
+  stiction level; :class:`~jtservo.sim.plant.Plant` lowers it to Coulomb when moving);
+* a gripper body on the tool plate, with a ``tool`` site at the tool point.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from jtservo.robot.model import gripper_inertia
+from jtservo.robot.spec import NJ, ArmSpec
+from jtservo.spatial import quat_from_matrix
+
+#: Stiffer-than-default limit constraint (time constant 5 ms, critically damped), so the
+#: hard stops behave like stops rather than springs.
+LIMIT_SOLREF = (0.005, 1.0)
+ARM_RGBA = (0.75, 0.75, 0.78, 1.0)
+
+
+def arm_spec(arm: ArmSpec, timestep: float = 0.0005) -> mujoco.MjSpec:
+    """An MjSpec of the arm on a fixed base at the world origin.
+
+    Args:
+        arm: the arm data (nominal or perturbed).
+        timestep: physics step, s.
+    """
+    spec = mujoco.MjSpec()
+    spec.modelname = arm.name
+    spec.compiler.degree = False
+    spec.option.timestep = timestep
+    spec.option.gravity = np.array([0.0, 0.0, -arm.gravity])
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    world = spec.worldbody
+    world.add_light(pos=[0.0, -1.5, 3.0], dir=[0.0, 0.5, -1.0], diffuse=[0.8, 0.8, 0.8])
+    world.add_geom(
+        name="pedestal",
+        type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+        size=[0.12, 0.35, 0.0],
+        pos=[0.0, 0.0, -0.42],
+        rgba=[0.3, 0.3, 0.35, 1.0],
+        contype=0,
+        conaffinity=0,
+    )
+    parent = world
+    lim, drv = arm.limits, arm.drive
+    for i in range(NJ):
+        R, p = arm.joint_placement(i)
+        body = parent.add_body(name=f"link{i + 1}", pos=p, quat=quat_from_matrix(R))
+        link = arm.links[i]
+        body.explicitinertial = True
+        body.mass = max(link.mass, 1e-6)
+        body.ipos = link.com
+        I = link.inertia
+        body.fullinertia = [I[0, 0], I[1, 1], I[2, 2], I[0, 1], I[0, 2], I[1, 2]]
+        body.add_joint(
+            name=f"joint{i + 1}",
+            type=mujoco.mjtJoint.mjJNT_HINGE,
+            axis=[0.0, 0.0, 1.0],
+            range=[lim.lower[i], lim.upper[i]],
+            limited=mujoco.mjtLimited.mjLIMITED_TRUE,
+            solref_limit=list(LIMIT_SOLREF),
+            armature=drv.armature[i],
+            damping=drv.damping[i],
+            frictionloss=drv.stiction[i],
+        )
+        # A visual capsule from this joint to the next joint's origin.
+        if i + 1 < NJ:
+            _, p_next = arm.joint_placement(i + 1)
+        else:
+            p_next = np.array([0.0, 0.0, arm.tool_plate])
+        if np.linalg.norm(p_next) > 1e-6:
+            body.add_geom(
+                type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+                fromto=np.concatenate((np.zeros(3), p_next)),
+                size=[0.06 if i < 4 else 0.045, 0.0, 0.0],
+                rgba=list(ARM_RGBA),
+                contype=0,
+                conaffinity=0,
+                group=1,
+            )
+        parent = body
+    _add_gripper(arm, parent)
+    for i in range(NJ):
+        act = spec.add_actuator(name=f"motor{i + 1}", target=f"joint{i + 1}")
+        act.trntype = mujoco.mjtTrn.mjTRN_JOINT
+        act.set_to_motor()
+        act.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
+        act.ctrlrange = [-lim.torque[i], lim.torque[i]]
+    return spec
+
+
+def _add_gripper(arm: ArmSpec, link7: mujoco.MjsBody) -> None:
+    g = arm.gripper
+    body = link7.add_body(name="gripper", pos=[0.0, 0.0, 0.0])
+    inertia = gripper_inertia(arm)
+    body.explicitinertial = True
+    body.mass = max(inertia.mass, 1e-6)
+    body.ipos = inertia.com
+    body.inertia = np.diag(inertia.inertia)
+    half = 0.5 * g.length
+    # Collision geometry: the gripper is what touches the world.
+    body.add_geom(
+        name="gripper",
+        type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+        size=[g.radius, half, 0.0],
+        pos=[0.0, 0.0, arm.tool_plate + half],
+        rgba=[0.2, 0.2, 0.25, 1.0],
+        mass=0.0,
+    )
+    body.add_site(name="tool", pos=[0.0, 0.0, arm.tool_length], size=[0.01, 0.0, 0.0])
+
+
+def arm_xml(arm: ArmSpec, timestep: float = 0.0005) -> str:
+    """The arm's MJCF as text (for inspection or for the MuJoCo viewer)."""
+    spec = arm_spec(arm, timestep)
+    spec.compile()
+    return spec.to_xml()

@@ -1,0 +1,107 @@
+"""The simulated K-1607 as a plant: torques in, joint positions and velocities out."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import mujoco
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from jtservo._validate import finite_array
+from jtservo.robot.spec import NJ, ArmSpec
+from jtservo.sim.exceptions import SimulationError
+from jtservo.sim.mjcf import arm_spec
+
+Array = NDArray[np.float64]
+
+#: A scene adds bodies (a table, a board) to the arm's MjSpec before it is compiled.
+Scene = Callable[[mujoco.MjSpec], None]
+
+
+class Plant:
+    """The MuJoCo arm, stepped at its physics rate.
+
+    Friction: MuJoCo's frictionloss holds each joint up to the stiction level at rest.
+    Once the joint slides, :meth:`step` adds a torque along the motion of
+    (stiction − coulomb)·(1 − exp(−|q̇|/v_s)), so the sliding friction falls to the
+    Coulomb level (a Stribeck curve) and the seed's stick–jump behaviour can appear.
+
+    Args:
+        arm: the "real" arm's data (use ``ArmSpec.perturbed`` for an inaccurate one).
+        timestep: physics step, s.
+        scene: optional function that adds scene elements to the MjSpec.
+    """
+
+    def __init__(self, arm: ArmSpec, timestep: float = 0.0005, scene: Scene | None = None) -> None:
+        if not (1e-5 <= timestep <= 0.005):
+            raise SimulationError(f"timestep: {timestep} s (allowed: 1e-5 to 5e-3 s)")
+        self.arm = arm
+        spec = arm_spec(arm, timestep)
+        if scene is not None:
+            scene(spec)
+        self.spec = spec
+        self.model = spec.compile()
+        self.data = mujoco.MjData(self.model)
+        self.timestep = timestep
+        self.tool_site = self.model.site("tool").id
+        self._friction_drop = arm.drive.stiction - arm.drive.coulomb
+        self._stribeck_v = arm.drive.stribeck_velocity
+        self._tau_limit = arm.limits.torque
+        self.reset(arm.ready_q)
+
+    @property
+    def time(self) -> float:
+        """Simulated time, s."""
+        return float(self.data.time)
+
+    @property
+    def q(self) -> Array:
+        """Joint angles (7,), rad (a copy)."""
+        return self.data.qpos[:NJ].copy()
+
+    @property
+    def qd(self) -> Array:
+        """Joint velocities (7,), rad/s (a copy)."""
+        return self.data.qvel[:NJ].copy()
+
+    @property
+    def tool_position(self) -> Array:
+        """The true tool point in the world frame (3,), m (for evaluation, not control)."""
+        return self.data.site_xpos[self.tool_site].copy()
+
+    @property
+    def applied_torque(self) -> Array:
+        """The actuator torque actually applied (7,), N·m, after the torque limits."""
+        return self.data.actuator_force[:NJ].copy()
+
+    def reset(self, q: ArrayLike, qd: ArrayLike | None = None) -> None:
+        """Puts the arm at rest (or at ``qd``) at ``q``, time zero, no torque."""
+        mujoco.mj_resetData(self.model, self.data)
+        self.data.qpos[:NJ] = finite_array("q", q, (NJ,))
+        if qd is not None:
+            self.data.qvel[:NJ] = finite_array("qd", qd, (NJ,))
+        mujoco.mj_forward(self.model, self.data)
+
+    def set_torque(self, tau: ArrayLike) -> None:
+        """Holds the joint torque command (7,), N·m, until the next call (zero-order hold).
+
+        The actuators clamp it at the torque limits, as the amplifiers would.
+        """
+        self.data.ctrl[:NJ] = finite_array("tau", tau, (NJ,))
+
+    def step(self, n: int = 1) -> None:
+        """Advances the physics by ``n`` steps.
+
+        Raises:
+            SimulationError: the state became non-finite.
+        """
+        qvel = self.data.qvel[:NJ]
+        for _ in range(n):
+            v = qvel
+            self.data.qfrc_applied[:NJ] = (
+                self._friction_drop * np.sign(v) * (1.0 - np.exp(-np.abs(v) / self._stribeck_v))
+            )
+            mujoco.mj_step(self.model, self.data)
+        if not np.isfinite(self.data.qpos).all():
+            raise SimulationError(f"simulation diverged at t = {self.data.time:.4f} s")
