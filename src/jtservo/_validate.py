@@ -29,7 +29,12 @@ def symmetric_psd(
     error: type[InvalidInputError] = InvalidInputError,
 ) -> NDArray[np.float64]:
     """Returns ``value`` as an (n, n) symmetric positive semi-definite matrix, or raises."""
-    K = finite_array(field, value, (n, n))
+    try:
+        K = finite_array(field, value, (n, n))
+    except InvalidInputError as exc:
+        if error is InvalidInputError:
+            raise
+        raise error(field, exc.problem, exc.allowed) from None
     scale = max(1.0, float(np.abs(K).max()))
     if not np.allclose(K, K.T, rtol=0.0, atol=rtol * scale):
         raise error(field, "not symmetric", "symmetric positive semi-definite matrix")

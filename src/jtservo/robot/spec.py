@@ -59,7 +59,7 @@ class RigidBodyInertia:
         mass = sum(p.mass for p in parts)
         if mass <= 0.0:
             return RigidBodyInertia(0.0, np.zeros(3), np.zeros((3, 3)))
-        com = sum(p.mass * p.com for p in parts) / mass
+        com = np.sum([p.mass * p.com for p in parts], axis=0) / mass
         inertia = np.zeros((3, 3))
         for p in parts:
             r = p.com - com
@@ -205,7 +205,9 @@ def _module_inertia(m: dict[str, Any]) -> RigidBodyInertia:
     return RigidBodyInertia(mass, cg, np.diag(principal * LBINS2_KGM2))
 
 
-def _link_inertia(link: dict[str, Any], modules: dict[str, RigidBodyInertia], i: int) -> RigidBodyInertia:
+def _link_inertia(
+    link: dict[str, Any], modules: dict[str, RigidBodyInertia], i: int
+) -> RigidBodyInertia:
     pieces = []
     for part in link["parts"]:
         name = part["module"]

@@ -114,15 +114,17 @@ class ServoCommand:
         try:
             mode = Mode(frame)
         except ValueError:
-            raise InvalidCommandError("frame", f"'{frame}'", "'world', 'tool' or 'object'") from None
+            raise InvalidCommandError(
+                "frame", f"'{frame}'", "'world', 'tool' or 'object'"
+            ) from None
         if mode not in (Mode.WORLD, Mode.TOOL, Mode.OBJECT):
             raise InvalidCommandError("frame", f"'{frame}'", "'world', 'tool' or 'object'")
-        extra: dict[str, Array] = {}
+        p_world_object, R_world_object = np.zeros(3), np.eye(3)
         if mode is Mode.OBJECT:
             if object_pose is None:
                 raise InvalidCommandError("object_pose", "missing", "(position, quaternion)")
-            extra["p_world_object"] = finite_array("object_pose.position", object_pose[0], (3,))
-            extra["R_world_object"] = quat_to_matrix(
+            p_world_object = finite_array("object_pose.position", object_pose[0], (3,))
+            R_world_object = quat_to_matrix(
                 unit_quaternion("object_pose.quaternion", object_pose[1])
             )
         return cls(
@@ -131,7 +133,8 @@ class ServoCommand:
             p_desired=finite_array("position", position, (3,)),
             R_desired=quat_to_matrix(unit_quaternion("quaternion", quaternion)),
             v_desired=np.zeros(6) if velocity is None else finite_array("velocity", velocity, (6,)),
-            **extra,
+            R_world_object=R_world_object,
+            p_world_object=p_world_object,
         )
 
     @classmethod
@@ -165,7 +168,9 @@ class ServoCommand:
             mode=Mode.JOINT,
             gains=gains,
             q_desired=finite_array("q_desired", q_desired, (7,)),
-            qd_desired=np.zeros(7) if qd_desired is None else finite_array("qd_desired", qd_desired, (7,)),
+            qd_desired=np.zeros(7)
+            if qd_desired is None
+            else finite_array("qd_desired", qd_desired, (7,)),
         )
 
     @classmethod

@@ -47,7 +47,9 @@ class Gains:
     @classmethod
     def diagonal(cls, kp: ArrayLike, kv: ArrayLike) -> Gains:
         """Gains from their diagonals (6 or 7 values each)."""
-        return cls(np.diag(np.asarray(kp, dtype=np.float64)), np.diag(np.asarray(kv, dtype=np.float64)))
+        return cls(
+            np.diag(np.asarray(kp, dtype=np.float64)), np.diag(np.asarray(kv, dtype=np.float64))
+        )
 
 
 #: The largest gains the seed used with eq. (7) in free space (§4.1).

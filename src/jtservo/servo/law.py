@@ -158,7 +158,7 @@ class JacobianTransposeServo:
                 if gains.n == 6:  # K1 = JᵀKpJ, K2 = JᵀKvJ (seed §2)
                     J = wm.J_world
                     K1, K2 = J.T @ gains.Kp @ J, J.T @ gains.Kv @ J
-                    ns = nullspace_torque(wm.P, prm.centering(q))
+                    ns = nullspace_torque(wm.P, prm.centering(q, qd))
                 else:
                     K1, K2 = gains.Kp, gains.Kv
                 err = command.q_desired - q
@@ -169,7 +169,7 @@ class JacobianTransposeServo:
                 f = gains.Kp @ err + gains.Kv @ (v_d - xdot)  # seed eq. (3)
                 tau_task = J.T @ f
                 if mode is not Mode.ELBOW and prm.centering.k > 0.0:
-                    ns = nullspace_torque(wm.P, prm.centering(q))  # seed eqs. (6), (7)
+                    ns = nullspace_torque(wm.P, prm.centering(q, qd))  # seed eqs. (6), (7)
         raw = tau_task + g + fric + jl + ns
         lim = prm.torque_limit
         tau = np.clip(raw, -lim, lim)

@@ -73,7 +73,11 @@ class ServoParams:
                 joint_limits=JointLimitSprings(
                     arm.limits.upper - margin, arm.limits.lower + margin, jl["k_Nm_per_rad"]
                 ),
-                centering=JointCentering(float(ns["k_Nm_per_rad"]), float(ns["centre_rad"])),
+                centering=JointCentering(
+                    float(ns["k_Nm_per_rad"]),
+                    float(ns["centre_rad"]),
+                    float(ns.get("damping_Nms_per_rad", 0.0)),
+                ),
                 torque_limit=arm.limits.torque.copy(),
                 leadlag=(float(ll["tau_zero_s"]), float(ll["tau_pole_s"]))
                 if ll.get("enabled", False)
@@ -84,7 +88,9 @@ class ServoParams:
         except tomllib.TOMLDecodeError as exc:
             raise InvalidCommandError("servo file", f"not TOML ({exc})", "valid TOML") from None
         except KeyError as exc:
-            raise InvalidCommandError("servo file", f"missing {exc}", "see servo/data/servo.toml") from None
+            raise InvalidCommandError(
+                "servo file", f"missing {exc}", "see servo/data/servo.toml"
+            ) from None
         except (TypeError, ValueError) as exc:
             if isinstance(exc, InvalidCommandError):
                 raise

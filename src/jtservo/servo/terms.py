@@ -36,7 +36,9 @@ class FrictionDeadband:
 
     def __post_init__(self) -> None:
         for name in ("c1", "c2", "v1", "v2"):
-            object.__setattr__(self, name, finite_array(f"friction.{name}", getattr(self, name), (7,)))
+            object.__setattr__(
+                self, name, finite_array(f"friction.{name}", getattr(self, name), (7,))
+            )
         if (self.v2 > self.v1).any():
             raise InvalidCommandError("friction.v2", "above v1", "v2 <= v1 at every joint")
 
@@ -61,7 +63,9 @@ class JointLimitSprings:
 
     def __post_init__(self) -> None:
         for name in ("l1", "l2", "k"):
-            object.__setattr__(self, name, finite_array(f"joint_limits.{name}", getattr(self, name), (7,)))
+            object.__setattr__(
+                self, name, finite_array(f"joint_limits.{name}", getattr(self, name), (7,))
+            )
         if (self.l2 > self.l1).any():
             raise InvalidCommandError("joint_limits.l2", "above l1", "l2 <= l1 at every joint")
         if (self.k < 0).any():
@@ -76,25 +80,34 @@ class JointLimitSprings:
 class JointCentering:
     """The seed's self-motion vector (§2): τ[0] = −k (q[0] − centre), zero elsewhere.
 
+    An optional joint damping −d q̇ (all joints) is added; once projected by eq. (6) it
+    damps only the self-motion. The seed has d = 0; with joint-1 stiction, a self-motion
+    that sticks and then jumps shakes the tool, and d > 0 keeps the jump slow.
+
     Attributes:
         k: stiffness, N·m/rad, >= 0.
         centre: centre of joint 1's travel, rad.
+        damping: d, N·m·s/rad, >= 0.
         joint: which joint to centre (0-based); the seed's is joint 1 (index 0).
     """
 
     k: float
     centre: float = 0.0
+    damping: float = 0.0
     joint: int = 0
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.k) and self.k >= 0):
             raise InvalidCommandError("nullspace.k", f"{self.k}", "finite k >= 0 N·m/rad")
+        if not (np.isfinite(self.damping) and self.damping >= 0):
+            raise InvalidCommandError("nullspace.damping", f"{self.damping}", "finite >= 0")
         if not (0 <= self.joint < 7):
             raise InvalidCommandError("nullspace.joint", f"{self.joint}", "0..6")
 
-    def __call__(self, q: Array) -> Array:
-        tau = np.zeros(7)
-        tau[self.joint] = -self.k * (q[self.joint] - self.centre)
+    def __call__(self, q: Array, qd: Array) -> Array:
+        """The self-motion vector τ (7,) before projection."""
+        tau = -self.damping * qd
+        tau[self.joint] -= self.k * (q[self.joint] - self.centre)
         return tau
 
 

@@ -43,7 +43,9 @@ class ClosedLoop:
         period: servo period, s; must be an integer multiple of the physics step.
     """
 
-    def __init__(self, plant: Plant, servo: JacobianTransposeServo, period: float | None = None) -> None:
+    def __init__(
+        self, plant: Plant, servo: JacobianTransposeServo, period: float | None = None
+    ) -> None:
         self.plant = plant
         self.servo = servo
         period = servo.params.period if period is None else period

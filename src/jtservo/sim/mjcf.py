@@ -58,8 +58,8 @@ def arm_spec(arm: ArmSpec, timestep: float = 0.0005) -> mujoco.MjSpec:
         body.explicitinertial = True
         body.mass = max(link.mass, 1e-6)
         body.ipos = link.com
-        I = link.inertia
-        body.fullinertia = [I[0, 0], I[1, 1], I[2, 2], I[0, 1], I[0, 2], I[1, 2]]
+        In = link.inertia
+        body.fullinertia = [In[0, 0], In[1, 1], In[2, 2], In[0, 1], In[0, 2], In[1, 2]]
         body.add_joint(
             name=f"joint{i + 1}",
             type=mujoco.mjtJoint.mjJNT_HINGE,
