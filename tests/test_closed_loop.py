@@ -154,3 +154,35 @@ def test_nullspace_term_centres_joint_1_while_the_tool_stays(q1):
         worst = max(worst, float(np.linalg.norm(plant.tool_position - p0)))
     assert abs(plant.q[0]) < 0.6 * abs(q1)  # joint 1 moved well toward the centre
     assert worst < 0.001  # the tool moved less than 1 mm throughout
+
+
+@pytest.mark.slow
+def test_augmented_law_moves_the_elbow_and_holds_the_tool():
+    """eq. (8): a 15° elbow-angle step is tracked while the tool pose goal stays."""
+    from jtservo.servo import Gains
+
+    plant, loop = make_loop()
+    q0 = SPEC.ready_q.copy()
+    q0[2] = 0.3  # elbow out of the vertical plane
+    plant.reset(q0)
+    p, quat = loop.model.fk(q0)
+    psi_goal = loop.model.elbow_angle(q0) - np.deg2rad(15.0)
+    G = Gains.diagonal([4000] * 3 + [700] * 3 + [400], [200] * 3 + [30] * 3 + [60])
+    loop.set_command(ServoCommand.elbow(p, quat, psi_goal, G))
+    p0 = plant.tool_position
+    loop.run(4.0)
+    assert abs(np.rad2deg(loop.model.elbow_angle(plant.q) - psi_goal)) < 1.0
+    assert np.linalg.norm(plant.tool_position - p0) < 0.002
+    assert np.linalg.norm(loop.trace.arrays()["tool"] - p0, axis=1).max() < 0.015
+
+
+@pytest.mark.slow
+def test_lag_compensation_on_the_velocity_feedback_keeps_the_step_stable():
+    params = dataclasses.replace(ServoParams.load(SPEC), leadlag=(0.0, 0.004))
+    plant, loop = make_loop(params=params)
+    p, quat = loop.model.fk(plant.q)
+    goal = p + np.array([0.05, 0.05, -0.05])
+    loop.set_command(ServoCommand.cartesian(goal, quat, FREE_SPACE))
+    loop.run(4.0)
+    assert np.linalg.norm(plant.tool_position - goal) < 0.002
+    assert np.abs(plant.qd).max() < 0.01
