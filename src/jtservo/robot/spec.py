@@ -198,7 +198,11 @@ def _complete_triangle(body: RigidBodyInertia) -> RigidBodyInertia:
 
 def _module_inertia(m: dict[str, Any]) -> RigidBodyInertia:
     where = f"modules[{m.get('name', '?')}]"
-    mass = float(m.get("mass_lb", 0.0)) * LB_KG + float(m.get("mass_extra_kg", 0.0))
+    if "mass_lb" not in m:
+        raise ArmDataError(f"{where}: missing 'mass_lb'")
+    mass = float(m["mass_lb"]) * LB_KG + float(m.get("mass_extra_kg", 0.0))
+    if not (np.isfinite(mass) and mass >= 0.0):
+        raise ArmDataError(f"{where}.mass_lb: {mass} kg (allowed: finite, >= 0)")
     cg = _floats(m, "cg_in", 3, where) * INCH_M
     principal = _floats(m, "inertia_lbins2", 3, where).copy()
     principal[1] += float(m.get("added_iyy_lbins2", 0.0))
