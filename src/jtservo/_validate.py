@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -19,6 +21,18 @@ def finite_array(field: str, value: ArrayLike, shape: tuple[int, ...]) -> NDArra
     if not np.isfinite(arr).all():
         raise NonFiniteError(field, "contains NaN or Inf", "finite values")
     return arr
+
+
+def finite_vector(field: str, value: ArrayLike, n: int) -> NDArray[np.float64]:
+    """:func:`finite_array` for an (n,) vector, with a fast path for the servo's hot loop."""
+    if (
+        type(value) is np.ndarray
+        and value.shape == (n,)
+        and value.dtype == np.float64
+        and math.isfinite(value.sum())  # NaN and Inf propagate into the sum
+    ):
+        return value
+    return finite_array(field, value, (n,))
 
 
 def symmetric_psd(

@@ -13,6 +13,7 @@ A model holds Pinocchio work data, so it is not safe to share between threads.
 
 from __future__ import annotations
 
+import eigenpy
 import numpy as np
 import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
@@ -145,7 +146,11 @@ class ArmModel:
 
     def gravity(self, q: ArrayLike) -> Array:
         """τ_gravity(q) (7,), N·m: the joint torque that holds the arm still, seed eq. (1)."""
-        return pin.computeGeneralizedGravity(self.model, self.data, self._q(q)).copy()
+        return self.gravity_unchecked(self._q(q))
+
+    def gravity_unchecked(self, q: Array) -> Array:
+        """:meth:`gravity` for a q already known to be a finite (7,) float array."""
+        return pin.computeGeneralizedGravity(self.model, self.data, q).copy()
 
     def mass_matrix(self, q: ArrayLike) -> Array:
         """Joint-space inertia M(q) (7, 7), kg·m², rigid bodies only (no rotor inertia)."""
@@ -213,10 +218,17 @@ class ArmModel:
 
 
 def nullspace_projector_of(J: Array) -> Array:
-    """I − J⁺J for a (6, n) Jacobian, finite at singularities (see ArmModel)."""
-    w, V = np.linalg.eigh(J.T @ J)
-    keep = V[:, w > (SINGULAR_VALUE_RTOL**2) * w[-1]]
-    return np.eye(J.shape[1]) - keep @ keep.T
+    """I − J⁺J for a (6, n) Jacobian, finite at singularities (see ArmModel).
+
+    The projector is the sum of v vᵀ over the eigenvectors v of JᵀJ whose eigenvalue is
+    below the cut (the null space plus any lost directions). Eigen's self-adjoint solver,
+    through eigenpy, is used instead of ``np.linalg.eigh`` because it costs half as much
+    per call, which matters in the 5 ms servo cycle.
+    """
+    es = eigenpy.SelfAdjointEigenSolver(J.T @ J)
+    w = es.eigenvalues()  # ascending
+    lost = es.eigenvectors()[:, w <= (SINGULAR_VALUE_RTOL**2) * w[-1]]
+    return lost @ lost.T
 
 
 def _elbow_angle_and_row(p: Array, dvec: Array, J_e: Array, J_w: Array) -> tuple[float, Array]:

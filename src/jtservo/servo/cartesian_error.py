@@ -23,18 +23,13 @@ def orientation_error_world(R_world_desired: Array, R_world_tool: Array) -> Arra
 
 def world_error(p_desired: Array, R_desired: Array, p: Array, R: Array) -> Array:
     """World-frame error (6,): [P_d − P; log(R_d Rᵀ)], all in world axes."""
-    e = np.empty(6)
-    e[:3] = p_desired - p
-    e[3:] = pin.log3(R_desired @ R.T)
-    return e
+    return np.concatenate((p_desired - p, pin.log3(R_desired @ R.T)))
 
 
 def tool_error(p_desired: Array, R_desired: Array, p: Array, R: Array) -> Array:
     """End-effector-frame error (6,): [inv(R)(P_d − P); log(inv(R) R_d)], tool axes."""
-    e = np.empty(6)
-    e[:3] = R.T @ (p_desired - p)
-    e[3:] = pin.log3(R.T @ R_desired)
-    return e
+    Rt = R.T
+    return np.concatenate((Rt @ (p_desired - p), pin.log3(Rt @ R_desired)))
 
 
 def differential_change(R_object_world: Array) -> Array:

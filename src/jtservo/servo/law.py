@@ -9,12 +9,13 @@ does both, fresh, for a single-rate loop.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from jtservo._validate import finite_array
+from jtservo._validate import finite_vector
 from jtservo.robot.model import ArmModel, nullspace_projector_of
 from jtservo.servo.cartesian_error import (
     differential_change,
@@ -31,7 +32,9 @@ from jtservo.servo.terms import nullspace_torque
 Array = NDArray[np.float64]
 
 
-@dataclass(frozen=True)
+# WorldModel and ServoOutput are made every cycle; plain slotted dataclasses cost a
+# quarter of frozen ones to build. Treat them as read-only values all the same.
+@dataclass(slots=True)
 class WorldModel:
     """What the world-modelling processes give Execution for one configuration q.
 
@@ -59,14 +62,14 @@ class WorldModel:
 def world_model(model: ArmModel, q: Array, elbow: bool = False) -> WorldModel:
     """Computes fk, J, τ_gravity, the projector and (optionally) the elbow angle at q."""
     p, R, J = model.cartesian(q)
-    g = model.gravity(q)
+    g = model.gravity_unchecked(q)
     if elbow:
         psi, row = model.elbow(q)
         return WorldModel(q, p, R, J, g, nullspace_projector_of(J), psi, row)
     return WorldModel(q, p, R, J, g, nullspace_projector_of(J))
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class ServoOutput:
     """One cycle's result. Torques are (7,) N·m.
 
@@ -107,6 +110,10 @@ class JacobianTransposeServo:
         if params.leadlag is not None:
             self._filter = LeadLag(params.period, *params.leadlag)
         self._last_mode: Mode | None = None
+        self._zero = np.zeros(7)
+        self._lim = params.torque_limit.copy()
+        self._neg_lim = -self._lim
+        self._self_motion = params.centering.k > 0.0 or params.centering.damping > 0.0
 
     def reset(self) -> None:
         """Clears the compensator state (call at a mode switch)."""
@@ -128,8 +135,8 @@ class JacobianTransposeServo:
             InvalidInputError: q or q̇ is misshapen or non-finite.
             NonFiniteTorqueError: the result would not be finite (never sent).
         """
-        qa = finite_array("q", q, (7,))
-        qda = finite_array("qd", qd, (7,))
+        qa = finite_vector("q", q, 7)
+        qda = finite_vector("qd", qd, 7)
         wm = world_model(self.model, qa, elbow=command.mode is Mode.ELBOW)
         return self.execute(qa, qda, wm, command)
 
@@ -144,7 +151,7 @@ class JacobianTransposeServo:
             self.reset()
             self._last_mode = mode
         prm = self.params
-        zero = np.zeros(7)
+        zero = self._zero
         g = wm.gravity
         if mode is Mode.FLOAT:
             tau_task, fric, jl, ns, err = zero, zero, zero, zero, np.zeros(0)
@@ -168,14 +175,13 @@ class JacobianTransposeServo:
                 xdot = self._velocity_feedback(J @ qd)  # seed eq. (2)
                 f = gains.Kp @ err + gains.Kv @ (v_d - xdot)  # seed eq. (3)
                 tau_task = J.T @ f
-                if mode is not Mode.ELBOW and prm.centering.k > 0.0:
+                if mode is not Mode.ELBOW and self._self_motion:
                     ns = nullspace_torque(wm.P, prm.centering(q, qd))  # seed eqs. (6), (7)
         raw = tau_task + g + fric + jl + ns
-        lim = prm.torque_limit
-        tau = np.clip(raw, -lim, lim)
-        if not np.isfinite(tau).all():
+        tau = np.minimum(np.maximum(raw, self._neg_lim), self._lim)
+        if not math.isfinite(tau.sum()):  # NaN and Inf propagate into the sum
             raise NonFiniteTorqueError(f"non-finite torque {tau} in mode '{mode}'; not sent")
-        return ServoOutput(tau, tau_task, g, fric, jl, ns, err, np.abs(raw) > lim)
+        return ServoOutput(tau, tau_task, g, fric, jl, ns, err, tau != raw)
 
     def _task(self, wm: WorldModel, cmd: ServoCommand) -> tuple[Array, Array, Array]:
         """Task Jacobian, error and reference velocity for the Cartesian modes."""

@@ -73,7 +73,8 @@ class JointLimitSprings:
 
     def __call__(self, q: Array) -> Array:
         """τ_jl (7,) for joint angles q (7,)."""
-        return self.k * (np.minimum(q, self.l1) - q + np.maximum(q, self.l2) - q)
+        # clip(q, l2, l1) − q is l1 − q above l1, l2 − q below l2, zero between.
+        return self.k * (np.minimum(np.maximum(q, self.l2), self.l1) - q)
 
 
 @dataclass(frozen=True)
@@ -106,8 +107,8 @@ class JointCentering:
 
     def __call__(self, q: Array, qd: Array) -> Array:
         """The self-motion vector τ (7,) before projection."""
-        tau = -self.damping * qd
-        tau[self.joint] -= self.k * (q[self.joint] - self.centre)
+        tau = qd * -self.damping
+        tau[self.joint] -= self.k * (float(q[self.joint]) - self.centre)
         return tau
 
 
