@@ -49,34 +49,34 @@ def _e(i: int) -> np.ndarray:
 # -- Jacobians against finite differences of fk --------------------------------------------
 
 
-@pytest.mark.parametrize("q", RANDOM_Q)
-def test_world_jacobian_matches_finite_differences(model: ArmModel, q: np.ndarray) -> None:
-    J = model.jacobian(q)
-    assert J.shape == (6, 7)
+def _fd_jacobian(model: ArmModel, q: np.ndarray, frame: str) -> np.ndarray:
+    """Central differences of fk: world axes (dR Rᵀ = [ω]×) or tool axes (Rᵀ dR = [ω]×)."""
     _, R = model.pose(q)
     J_fd = np.empty((6, 7))
     for i in range(7):
         p_plus, R_plus = model.pose(q + H * _e(i))
         p_minus, R_minus = model.pose(q - H * _e(i))
-        J_fd[:3, i] = (p_plus - p_minus) / (2 * H)
-        # ω in world axes: dR Rᵀ = [ω]×.
-        J_fd[3:, i] = (pin.log3(R_plus @ R.T) - pin.log3(R_minus @ R.T)) / (2 * H)
-    np.testing.assert_allclose(J, J_fd, rtol=0.0, atol=1e-6)
+        if frame == "world":
+            J_fd[:3, i] = (p_plus - p_minus) / (2 * H)
+            J_fd[3:, i] = (pin.log3(R_plus @ R.T) - pin.log3(R_minus @ R.T)) / (2 * H)
+        else:
+            J_fd[:3, i] = R.T @ (p_plus - p_minus) / (2 * H)
+            J_fd[3:, i] = (pin.log3(R.T @ R_plus) - pin.log3(R.T @ R_minus)) / (2 * H)
+    return J_fd
+
+
+@pytest.mark.parametrize("q", RANDOM_Q)
+def test_world_jacobian_matches_finite_differences(model: ArmModel, q: np.ndarray) -> None:
+    J = model.jacobian(q)
+    assert J.shape == (6, 7)
+    np.testing.assert_allclose(J, _fd_jacobian(model, q, "world"), rtol=0.0, atol=1e-6)
 
 
 @pytest.mark.parametrize("q", RANDOM_Q)
 def test_tool_jacobian_matches_finite_differences(model: ArmModel, q: np.ndarray) -> None:
     J = model.jacobian_tool(q)
     assert J.shape == (6, 7)
-    _, R = model.pose(q)
-    J_fd = np.empty((6, 7))
-    for i in range(7):
-        p_plus, R_plus = model.pose(q + H * _e(i))
-        p_minus, R_minus = model.pose(q - H * _e(i))
-        J_fd[:3, i] = R.T @ (p_plus - p_minus) / (2 * H)
-        # ω in tool axes: Rᵀ dR = [ω]×.
-        J_fd[3:, i] = (pin.log3(R.T @ R_plus) - pin.log3(R.T @ R_minus)) / (2 * H)
-    np.testing.assert_allclose(J, J_fd, rtol=0.0, atol=1e-6)
+    np.testing.assert_allclose(J, _fd_jacobian(model, q, "tool"), rtol=0.0, atol=1e-6)
 
 
 @pytest.mark.parametrize("q", RANDOM_Q[:5])

@@ -12,7 +12,7 @@ import json
 import math
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -22,7 +22,9 @@ from jtservo.exceptions import JtservoError
 EXIT_BAD_INPUT = 2
 
 
-def _finite(name: str):  # type: ignore[no-untyped-def]
+def _finite(name: str) -> Callable[[str], float]:
+    """An argparse type that accepts only finite numbers and names the option otherwise."""
+
     def parse(text: str) -> float:
         try:
             value = float(text)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -96,7 +96,5 @@ class ServoParams:
                 raise
             raise InvalidCommandError("servo file", f"bad value ({exc})", "numbers") from None
         if overrides:
-            from dataclasses import replace
-
             params = replace(params, **overrides)
         return params
