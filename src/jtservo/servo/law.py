@@ -111,6 +111,7 @@ class JacobianTransposeServo:
             self._filter = LeadLag(params.period, *params.leadlag)
         self._last_mode: Mode | None = None
         self._zero = np.zeros(7)
+        self._zero.flags.writeable = False  # shared by every output that has a zero term
         self._lim = params.torque_limit.copy()
         self._neg_lim = -self._lim
         self._self_motion = params.centering.k > 0.0 or params.centering.damping > 0.0
