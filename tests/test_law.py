@@ -224,3 +224,30 @@ def test_bad_input_sends_no_torque():
     with pytest.raises(NonFiniteError):
         loop.step()
     np.testing.assert_array_equal(plant.data.ctrl, before)
+
+
+@pytest.mark.filterwarnings("ignore:overflow:RuntimeWarning", "ignore:invalid:RuntimeWarning")
+def test_an_overflowing_torque_is_refused_not_saturated(servo):
+    """Finite but absurd gains overflow to Inf: that must raise, not be clipped to a limit."""
+    from jtservo.servo import NonFiniteTorqueError
+
+    p, quat = servo.model.fk(SPEC.ready_q)
+    absurd = Gains.diagonal([1e308] * 6, [1e308] * 6)
+    cmd = ServoCommand.cartesian(p + [5.0, 5.0, 5.0], quat, absurd)
+    tau_task = servo.model.jacobian(SPEC.ready_q).T @ (absurd.Kp @ np.r_[5.0, 5.0, 5.0, 0, 0, 0])
+    assert not np.isfinite(tau_task).all()  # the case really overflows
+    with pytest.raises(NonFiniteTorqueError):
+        servo.cycle(SPEC.ready_q, np.zeros(7), cmd)
+
+
+def test_torque_limit_override_is_checked_and_stored_as_an_array():
+    from jtservo.servo import InvalidCommandError
+
+    params = ServoParams.load(SPEC, torque_limit=[100.0] * 7)
+    assert isinstance(params.torque_limit, np.ndarray)
+    law = JacobianTransposeServo(k1607.nominal(), params)
+    p, quat = law.model.fk(SPEC.ready_q)
+    out = law.cycle(SPEC.ready_q, np.zeros(7), ServoCommand.cartesian(p + 0.3, quat, FREE_SPACE))
+    assert np.abs(out.tau).max() <= 100.0
+    with pytest.raises(InvalidCommandError, match="torque_limit"):
+        ServoParams.load(SPEC, torque_limit=[100.0] * 6)

@@ -109,7 +109,7 @@ class JacobianTransposeServo:
         self._filter: LeadLag | None = None
         if params.leadlag is not None:
             self._filter = LeadLag(params.period, *params.leadlag)
-        self._last_mode: Mode | None = None
+        self._last_key: tuple[Mode, bytes | None] | None = None
         self._zero = np.zeros(7)
         self._zero.flags.writeable = False  # shared by every output that has a zero term
         self._lim = params.torque_limit.copy()
@@ -148,9 +148,11 @@ class JacobianTransposeServo:
         the Jacobian and gravity processes run slower than Execution.
         """
         mode = command.mode
-        if mode is not self._last_mode:
+        # The compensator's state is in the task's axes: a new mode or object frame resets it.
+        key = (mode, command.R_world_object.tobytes() if mode is Mode.OBJECT else None)
+        if key != self._last_key:
             self.reset()
-            self._last_mode = mode
+            self._last_key = key
         prm = self.params
         zero = self._zero
         g = wm.gravity
@@ -179,9 +181,10 @@ class JacobianTransposeServo:
                 if mode is not Mode.ELBOW and self._self_motion:
                     ns = nullspace_torque(wm.P, prm.centering(q, qd))  # seed eqs. (6), (7)
         raw = tau_task + g + fric + jl + ns
+        # Checked before saturation, which would turn an Inf into a limit torque.
+        if not math.isfinite(raw.sum()):  # NaN and Inf propagate into the sum
+            raise NonFiniteTorqueError(f"non-finite torque {raw} in mode '{mode}'; not sent")
         tau = np.minimum(np.maximum(raw, self._neg_lim), self._lim)
-        if not math.isfinite(tau.sum()):  # NaN and Inf propagate into the sum
-            raise NonFiniteTorqueError(f"non-finite torque {tau} in mode '{mode}'; not sent")
         return ServoOutput(tau, tau_task, g, fric, jl, ns, err, tau != raw)
 
     def _task(self, wm: WorldModel, cmd: ServoCommand) -> tuple[Array, Array, Array]:

@@ -44,6 +44,9 @@ class ServoParams:
         tl = np.asarray(self.torque_limit, dtype=np.float64)
         if tl.shape != (7,) or not np.isfinite(tl).all() or (tl <= 0).any():
             raise InvalidCommandError("torque_limit", f"{self.torque_limit}", "7 values > 0 N·m")
+        tl = tl.copy()
+        tl.flags.writeable = False
+        object.__setattr__(self, "torque_limit", tl)
 
     @classmethod
     def load(cls, arm: ArmSpec, path: str | Path | None = None, **overrides: Any) -> ServoParams:
