@@ -251,3 +251,14 @@ def test_torque_limit_override_is_checked_and_stored_as_an_array():
     assert np.abs(out.tau).max() <= 100.0
     with pytest.raises(InvalidCommandError, match="torque_limit"):
         ServoParams.load(SPEC, torque_limit=[100.0] * 6)
+
+
+def test_elbow_mode_refuses_a_world_model_without_the_elbow(servo):
+    from jtservo.servo import ServoError, world_model
+
+    q = SPEC.ready_q
+    p, quat = servo.model.fk(q)
+    G = Gains.diagonal([4000] * 3 + [700] * 3 + [50], [200] * 3 + [30] * 3 + [10])
+    cmd = ServoCommand.elbow(p, quat, 0.0, G)
+    with pytest.raises(ServoError, match="elbow"):
+        servo.execute(q, np.zeros(7), world_model(servo.model, q), cmd)

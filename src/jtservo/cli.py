@@ -40,10 +40,15 @@ def _finite(name: str) -> Callable[[str], float]:
 def run_demo(args: argparse.Namespace) -> dict[str, Any]:
     """Moves the simulated K-1607 to a Cartesian goal with eq. (7); returns the summary."""
     from jtservo.robot import k1607
-    from jtservo.robot.model import ArmModel
     from jtservo.servo import FREE_SPACE, JacobianTransposeServo, ServoCommand, ServoParams
     from jtservo.sim import ClosedLoop, Plant
-    from jtservo.spatial import quat_conj, quat_from_rotvec, quat_mul, quat_to_rotvec
+    from jtservo.spatial import (
+        quat_conj,
+        quat_from_matrix,
+        quat_from_rotvec,
+        quat_mul,
+        quat_to_rotvec,
+    )
 
     spec = k1607.spec()
     real = spec.perturbed(args.seed, args.mass_error, args.com_error) if args.perturb else spec
@@ -77,8 +82,7 @@ def run_demo(args: argparse.Namespace) -> dict[str, Any]:
     wall = time.perf_counter() - wall0
 
     p_final = plant.tool_position
-    truth = ArmModel(real, None)  # the plant's own kinematics, to measure the true pose
-    _, quat_true = truth.fk(plant.q)
+    quat_true = quat_from_matrix(plant.tool_rotation)  # the plant's truth, not the model's
     ang = float(np.linalg.norm(quat_to_rotvec(quat_mul(quat_goal, quat_conj(quat_true)))))
     return {
         "plant": "perturbed" if args.perturb else "nominal",

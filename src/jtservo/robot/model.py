@@ -196,8 +196,11 @@ class ArmModel:
         Returns:
             psi in rad, (−π, π]; and dψ/dq (7,), zero where ψ is undefined.
         """
-        qa = self._q(q)
-        pin.computeJointJacobians(self.model, self.data, qa)
+        self._kinematics(self._q(q))
+        return self.elbow_after_cartesian()
+
+    def elbow_after_cartesian(self) -> tuple[float, Array]:
+        """:meth:`elbow` at the q of the last :meth:`cartesian` call, without a new pass."""
         o = self.data.oMi
         s = o[SHOULDER_JOINT].translation
         p = o[ELBOW_JOINT].translation - s
@@ -212,9 +215,9 @@ class ArmModel:
 
     def augmented_jacobian(self, q: ArrayLike) -> Array:
         """The 7×7 augmented Jacobian J_a of seed eq. (8): J_world with the elbow row."""
-        qa = self._q(q)
-        _, row = self.elbow(qa)
-        return np.vstack((self.jacobian(qa), row))
+        _, _, J = self.cartesian(self._q(q))
+        _, row = self.elbow_after_cartesian()
+        return np.vstack((J, row))
 
 
 def nullspace_projector_of(J: Array) -> Array:

@@ -58,8 +58,12 @@ FREE_SPACE = Gains.diagonal([4000, 4000, 4000, 700, 700, 700], [200, 200, 200, 3
 TABLE = Gains.diagonal([2500, 2500, 300, 500, 500, 500], [55, 55, 20, 30, 30, 30])
 
 
+def to_joint_space(J: Array, K: Array) -> Array:
+    """JᵀKJ (7, 7): a Cartesian gain seen in joint space (seed §2), unchecked."""
+    return J.T @ K @ J
+
+
 def joint_gains_from_cartesian(J: Array, gains: Gains) -> Gains:
     """Joint-space gains K1 = JᵀKpJ, K2 = JᵀKvJ of the seed's joint-space variant (§2)."""
-    K1 = J.T @ gains.Kp @ J
-    K2 = J.T @ gains.Kv @ J
+    K1, K2 = to_joint_space(J, gains.Kp), to_joint_space(J, gains.Kv)
     return Gains(0.5 * (K1 + K1.T), 0.5 * (K2 + K2.T))

@@ -24,7 +24,8 @@ from jtservo.servo.cartesian_error import (
     world_error,
 )
 from jtservo.servo.command import Mode, ServoCommand
-from jtservo.servo.exceptions import NonFiniteTorqueError
+from jtservo.servo.exceptions import NonFiniteTorqueError, ServoError
+from jtservo.servo.gains import to_joint_space
 from jtservo.servo.leadlag import LeadLag
 from jtservo.servo.params import ServoParams
 from jtservo.servo.terms import nullspace_torque
@@ -62,11 +63,9 @@ class WorldModel:
 def world_model(model: ArmModel, q: Array, elbow: bool = False) -> WorldModel:
     """Computes fk, J, τ_gravity, the projector and (optionally) the elbow angle at q."""
     p, R, J = model.cartesian(q)
+    psi, row = model.elbow_after_cartesian() if elbow else (0.0, None)
     g = model.gravity_unchecked(q)
-    if elbow:
-        psi, row = model.elbow(q)
-        return WorldModel(q, p, R, J, g, nullspace_projector_of(J), psi, row)
-    return WorldModel(q, p, R, J, g, nullspace_projector_of(J))
+    return WorldModel(q, p, R, J, g, nullspace_projector_of(J), psi, row)
 
 
 @dataclass(slots=True)
@@ -112,7 +111,7 @@ class JacobianTransposeServo:
         self._last_key: tuple[Mode, bytes | None] | None = None
         self._zero = np.zeros(7)
         self._zero.flags.writeable = False  # shared by every output that has a zero term
-        self._lim = params.torque_limit.copy()
+        self._lim = params.torque_limit
         self._neg_lim = -self._lim
         self._self_motion = params.centering.k > 0.0 or params.centering.damping > 0.0
 
@@ -167,7 +166,7 @@ class JacobianTransposeServo:
             if mode is Mode.JOINT:
                 if gains.n == 6:  # K1 = JᵀKpJ, K2 = JᵀKvJ (seed §2)
                     J = wm.J_world
-                    K1, K2 = J.T @ gains.Kp @ J, J.T @ gains.Kv @ J
+                    K1, K2 = to_joint_space(J, gains.Kp), to_joint_space(J, gains.Kv)
                     ns = nullspace_torque(wm.P, prm.centering(q, qd))
                 else:
                     K1, K2 = gains.Kp, gains.Kv
@@ -201,7 +200,9 @@ class JacobianTransposeServo:
             D = differential_change(cmd.R_world_object.T)
             return D @ J, world_error(cmd.p_desired, cmd.R_desired, p_o, R_o), cmd.v_desired
         # Mode.ELBOW, seed eq. (8): z = [x; ψ], J_a = [J; dψ/dq].
-        row = wm.J_elbow if wm.J_elbow is not None else np.zeros(7)
+        row = wm.J_elbow
+        if row is None:
+            raise ServoError("elbow mode needs a world model computed with elbow=True")
         err = np.empty(7)
         err[:6] = world_error(cmd.p_desired, cmd.R_desired, p, R)
         err[6] = _wrap(cmd.elbow_desired - wm.elbow)

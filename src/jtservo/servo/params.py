@@ -86,6 +86,8 @@ class ServoParams:
                 if ll.get("enabled", False)
                 else None,
             )
+        except InvalidCommandError:
+            raise
         except OSError as exc:
             raise InvalidCommandError("servo file", f"cannot read ({exc})", "a TOML file") from None
         except tomllib.TOMLDecodeError as exc:
@@ -95,8 +97,6 @@ class ServoParams:
                 "servo file", f"missing {exc}", "see servo/data/servo.toml"
             ) from None
         except (TypeError, ValueError) as exc:
-            if isinstance(exc, InvalidCommandError):
-                raise
             raise InvalidCommandError("servo file", f"bad value ({exc})", "numbers") from None
         if overrides:
             params = replace(params, **overrides)

@@ -71,6 +71,11 @@ class Plant:
         return self.data.site_xpos[self.tool_site].copy()
 
     @property
+    def tool_rotation(self) -> Array:
+        """The true tool orientation R_world_tool (3, 3) (for evaluation, not control)."""
+        return self.data.site_xmat[self.tool_site].reshape(3, 3).copy()
+
+    @property
     def applied_torque(self) -> Array:
         """The actuator torque actually applied (7,), N·m, after the torque limits."""
         return self.data.actuator_force[:NJ].copy()
