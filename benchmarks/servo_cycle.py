@@ -49,7 +49,7 @@ import spatialmath.base as smb
 from numpy.typing import NDArray
 from spatialmath import SE3
 
-from jtservo._validate import finite_vector
+from jtservo._validate import finite_pair
 from jtservo.robot import k1607
 from jtservo.robot.model import ArmModel, gripper_inertia, nullspace_projector_of
 from jtservo.robot.spec import ArmSpec, RigidBodyInertia
@@ -348,8 +348,7 @@ def term_benchmarks(s: Setup, iters: int, warmup: int) -> dict[str, tuple[str, T
     p_d, quat_d = s.goal
 
     def intake(q: Array, qd: Array) -> None:
-        finite_vector("q", q, 7)
-        finite_vector("qd", qd, 7)
+        finite_pair(("q", "qd"), q, qd, 7)
 
     cases: list[tuple[str, str, Callable[..., object], list[tuple[Any, ...]]]] = [
         (
@@ -408,8 +407,7 @@ def cycle_breakdown(s: Setup, iters: int, warmup: int) -> dict[str, float]:
     t7 = np.ones(7)
 
     def intake(q: Array, qd: Array) -> None:
-        finite_vector("q", q, 7)
-        finite_vector("qd", qd, 7)
+        finite_pair(("q", "qd"), q, qd, 7)
 
     def law(wm: WorldModel, q: Array, qd: Array) -> Array:
         return wm.J_world.T @ (Kp @ e0 + Kv @ (v_d - wm.J_world @ qd))
@@ -432,7 +430,7 @@ def cycle_breakdown(s: Setup, iters: int, warmup: int) -> dict[str, float]:
         pin.getFrameJacobian(pm, pd, fid, lwa)
 
     pieces: list[tuple[str, Callable[..., object], list[tuple[Any, ...]]]] = [
-        ("cycle: intake checks (2× finite_vector)", intake, both),
+        ("cycle: intake checks (finite_pair)", intake, both),
         ("cycle: model.cartesian(q)", model.cartesian, qpool),
         ("cycle: model.gravity(q)", model.gravity, qpool),
         ("cycle: nullspace_projector_of(J)", nullspace_projector_of, [(w.J_world,) for w in s.wms]),

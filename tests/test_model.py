@@ -359,3 +359,16 @@ def test_every_entry_point_checks_q(model: ArmModel, method: str) -> None:
         getattr(model, method)([0.0, 0.0, np.inf, 0.0, 0.0, 0.0, 0.0])
     with pytest.raises(ShapeError, match=r"^q:"):
         getattr(model, method)(np.zeros((7, 1)))
+
+
+def test_hot_path_outputs_are_not_overwritten_by_the_next_call(model: ArmModel) -> None:
+    """A world model computed earlier must stay valid while newer ones are computed."""
+    q = k1607.spec().ready_q
+    p, R, J = model.cartesian(q)
+    g = model.gravity_unchecked(q)
+    kept = [a.copy() for a in (p, R, J, g)]
+    model.cartesian(q + 0.3)
+    model.gravity_unchecked(q + 0.3)
+    model.pose(q - 0.2)
+    for now, before in zip((p, R, J, g), kept, strict=True):
+        np.testing.assert_array_equal(now, before)

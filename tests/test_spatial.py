@@ -243,3 +243,31 @@ def test_unit_quaternion_normalises_near_unit_input() -> None:
     q = unit_quaternion("q", (0.5, -0.5, 0.5, -0.5))
     np.testing.assert_allclose(q, [0.5, -0.5, 0.5, -0.5], atol=1e-15)
     assert q.dtype == np.float64
+
+
+@SETTINGS
+@given(
+    axis=st.lists(st.floats(-1, 1), min_size=3, max_size=3),
+    angle=st.floats(0.0, np.pi),
+    base=st.lists(st.floats(-3, 3), min_size=3, max_size=3),
+    dp=st.lists(st.floats(-1, 1), min_size=3, max_size=3),
+)
+def test_compiled_world_error_matches_the_reference(axis, angle, base, dp):
+    """The servo's compiled error equals world_error, at small angles and right up to π."""
+    from jtservo._kernels import world_error as compiled_world_error
+
+    a = np.asarray(axis)
+    assume(np.linalg.norm(a) > 1e-3)
+    R = pin.exp3(np.asarray(base))
+    R_d = pin.exp3(angle * a / np.linalg.norm(a)) @ R
+    p = np.array([0.3, -0.2, 0.9])
+    p_d = p + np.asarray(dp)
+    got = np.empty(6)
+    compiled_world_error(p_d, R_d, p, R, got)
+    ref = world_error(p_d, R_d, p, R)
+    np.testing.assert_allclose(got[:3], ref[:3], atol=1e-12)
+    if angle < np.pi - 1e-6:  # at π exactly, +axis·π and −axis·π are the same rotation
+        np.testing.assert_allclose(got[3:], ref[3:], atol=1e-9)
+    else:
+        np.testing.assert_allclose(np.abs(got[3:]), np.abs(ref[3:]), atol=1e-6)
+    np.testing.assert_allclose(np.linalg.norm(got[3:]), angle, atol=1e-9)

@@ -23,16 +23,22 @@ def finite_array(field: str, value: ArrayLike, shape: tuple[int, ...]) -> NDArra
     return arr
 
 
-def finite_vector(field: str, value: ArrayLike, n: int) -> NDArray[np.float64]:
-    """:func:`finite_array` for an (n,) vector, with a fast path for the servo's hot loop."""
+def finite_pair(
+    names: tuple[str, str], a: ArrayLike, b: ArrayLike, n: int
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """:func:`finite_array` for two (n,) vectors (the servo's q and q̇), with a fast path
+    for the hot loop: float arrays of the right shape whose sum is finite pass at once."""
     if (
-        type(value) is np.ndarray
-        and value.shape == (n,)
-        and value.dtype == np.float64
-        and math.isfinite(value.sum())  # NaN and Inf propagate into the sum
+        type(a) is np.ndarray
+        and type(b) is np.ndarray
+        and a.shape == (n,)
+        and b.shape == (n,)
+        and a.dtype == np.float64
+        and b.dtype == np.float64
+        and math.isfinite(a.sum() + b.sum())  # NaN and Inf propagate into the sum
     ):
-        return value
-    return finite_array(field, value, (n,))
+        return a, b
+    return finite_array(names[0], a, (n,)), finite_array(names[1], b, (n,))
 
 
 def symmetric_psd(

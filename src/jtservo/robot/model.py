@@ -8,7 +8,10 @@ Frames: ``world`` is the base frame (+Z up); ``tool`` sits at the tool point, th
 gripper tip, with the axes of frame 7. Jacobians map q̇ (7,) to a twist [v; ω] (6,):
 the linear velocity of the tool point, then the angular velocity.
 
-A model holds Pinocchio work data, so it is not safe to share between threads.
+A model holds Pinocchio work data, so it is not safe to share between threads. Poses read
+from that data (``data.oMf[i]``, ``data.oMi[i]``) are views that the next call overwrites,
+so they are copied; what the algorithms return (the SE3 of ``updateFramePlacement``,
+Jacobians, torques) is already a fresh array.
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
 
+from jtservo._kernels import rank6_projector
 from jtservo._validate import finite_array
 from jtservo.robot.spec import NJ, ArmSpec, RigidBodyInertia
 from jtservo.spatial import quat_from_matrix
@@ -109,10 +113,10 @@ class ArmModel:
         Returns:
             p_world_tool (3,) m, R_world_tool (3, 3), J_world (6, 7).
         """
-        self._kinematics(q)
-        oMf = self.data.oMf[self._tool_frame]
+        pin.computeJointJacobians(self.model, self.data, q)  # forward kinematics too
+        oMf = pin.updateFramePlacement(self.model, self.data, self._tool_frame)
         J = pin.getFrameJacobian(self.model, self.data, self._tool_frame, _LWA)
-        return oMf.translation.copy(), oMf.rotation.copy(), J
+        return oMf.translation, oMf.rotation, J
 
     # -- public API ----------------------------------------------------------------------
 
@@ -150,7 +154,7 @@ class ArmModel:
 
     def gravity_unchecked(self, q: Array) -> Array:
         """:meth:`gravity` for a q already known to be a finite (7,) float array."""
-        return pin.computeGeneralizedGravity(self.model, self.data, q).copy()
+        return pin.computeGeneralizedGravity(self.model, self.data, q)
 
     def mass_matrix(self, q: ArrayLike) -> Array:
         """Joint-space inertia M(q) (7, 7), kg·m², rigid bodies only (no rotor inertia)."""
@@ -224,10 +228,15 @@ def nullspace_projector_of(J: Array) -> Array:
     """I − J⁺J for a (6, n) Jacobian, finite at singularities (see ArmModel).
 
     The projector is the sum of v vᵀ over the eigenvectors v of JᵀJ whose eigenvalue is
-    below the cut (the null space plus any lost directions). Eigen's self-adjoint solver,
-    through eigenpy, is used instead of ``np.linalg.eigh`` because it costs half as much
-    per call, which matters in the 5 ms servo cycle.
+    below the cut (the null space plus any lost directions). Away from singularities a
+    (6, 7) J has one null vector, and the compiled :func:`jtservo._kernels.rank6_projector`
+    gives the same P in a fraction of the time; elsewhere Eigen's self-adjoint solver,
+    through eigenpy (half the cost of ``np.linalg.eigh``), does the general case.
     """
+    if J.shape == (6, 7):
+        P, ok = rank6_projector(J, SINGULAR_VALUE_RTOL**2)
+        if ok:
+            return P
     es = eigenpy.SelfAdjointEigenSolver(J.T @ J)
     w = es.eigenvalues()  # ascending
     lost = es.eigenvectors()[:, w <= (SINGULAR_VALUE_RTOL**2) * w[-1]]

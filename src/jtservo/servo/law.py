@@ -9,13 +9,13 @@ does both, fresh, for a single-rate loop.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from jtservo._validate import finite_vector
+from jtservo import _kernels
+from jtservo._validate import finite_pair
 from jtservo.robot.model import ArmModel, nullspace_projector_of
 from jtservo.servo.cartesian_error import (
     differential_change,
@@ -28,7 +28,6 @@ from jtservo.servo.exceptions import NonFiniteTorqueError, ServoError
 from jtservo.servo.gains import to_joint_space
 from jtservo.servo.leadlag import LeadLag
 from jtservo.servo.params import ServoParams
-from jtservo.servo.terms import nullspace_torque
 
 Array = NDArray[np.float64]
 
@@ -111,17 +110,19 @@ class JacobianTransposeServo:
         self._last_key: tuple[Mode, bytes | None] | None = None
         self._zero = np.zeros(7)
         self._zero.flags.writeable = False  # shared by every output that has a zero term
-        self._lim = params.torque_limit
-        self._neg_lim = -self._lim
+        self._eye = np.eye(7)  # the task Jacobian of joint mode
         self._self_motion = params.centering.k > 0.0 or params.centering.damping > 0.0
+        # The terms' parameters as the compiled kernel's tables (derived once, read-only).
+        fr, jl, ns = params.friction, params.joint_limits, params.centering
+        self._table = np.array(
+            [fr.c1, fr.c2, fr.v1, fr.v2, jl.l1, jl.l2, jl.k, params.torque_limit]
+        )
+        self._ns_table = np.array([ns.k, ns.centre, ns.damping, float(ns.joint)])
 
     def reset(self) -> None:
         """Clears the compensator state (call at a mode switch)."""
         if self._filter is not None:
             self._filter.reset()
-
-    def _velocity_feedback(self, xdot: Array) -> Array:
-        return xdot if self._filter is None else self._filter(xdot)
 
     def cycle(self, q: ArrayLike, qd: ArrayLike, command: ServoCommand) -> ServoOutput:
         """One full cycle: world model at q, then Execution. Checks q and q̇.
@@ -135,8 +136,7 @@ class JacobianTransposeServo:
             InvalidInputError: q or q̇ is misshapen or non-finite.
             NonFiniteTorqueError: the result would not be finite (never sent).
         """
-        qa = finite_vector("q", q, 7)
-        qda = finite_vector("qd", qd, 7)
+        qa, qda = finite_pair(("q", "qd"), q, qd, 7)
         wm = world_model(self.model, qa, elbow=command.mode is Mode.ELBOW)
         return self.execute(qa, qda, wm, command)
 
@@ -152,46 +152,52 @@ class JacobianTransposeServo:
         if key != self._last_key:
             self.reset()
             self._last_key = key
-        prm = self.params
-        zero = self._zero
         g = wm.gravity
         if mode is Mode.FLOAT:
-            tau_task, fric, jl, ns, err = zero, zero, zero, zero, np.zeros(0)
+            zero = self._zero
+            return ServoOutput(g, zero, g, zero, zero, zero, np.zeros(0), np.zeros(7, bool))
+        gains = command.gains
+        assert gains is not None  # checked when the command was built
+        Kp, Kv = gains.Kp, gains.Kv
+        if mode is Mode.JOINT:
+            # Joint PD is the same law with J = I: τ = K1 (θ_d − θ) + K2 (θ̇_d − θ̇).
+            use_ns = gains.n == 6
+            if use_ns:  # K1 = JᵀKpJ, K2 = JᵀKvJ (seed §2); self-motion is left to eq. (6)
+                Kp, Kv = to_joint_space(wm.J_world, Kp), to_joint_space(wm.J_world, Kv)
+            J, err, v_d = self._eye, command.q_desired - q, command.qd_desired
         else:
-            fric = prm.friction(qd)  # seed eq. (4)
-            jl = prm.joint_limits(q)  # seed eq. (5)
-            ns = zero
-            gains = command.gains
-            assert gains is not None  # checked when the command was built
-            if mode is Mode.JOINT:
-                if gains.n == 6:  # K1 = JᵀKpJ, K2 = JᵀKvJ (seed §2)
-                    J = wm.J_world
-                    K1, K2 = to_joint_space(J, gains.Kp), to_joint_space(J, gains.Kv)
-                    ns = nullspace_torque(wm.P, prm.centering(q, qd))
-                else:
-                    K1, K2 = gains.Kp, gains.Kv
-                err = command.q_desired - q
-                tau_task = K1 @ err + K2 @ (command.qd_desired - self._velocity_feedback(qd))
-            else:
-                J, err, v_d = self._task(wm, command)
-                xdot = self._velocity_feedback(J @ qd)  # seed eq. (2)
-                f = gains.Kp @ err + gains.Kv @ (v_d - xdot)  # seed eq. (3)
-                tau_task = J.T @ f
-                if mode is not Mode.ELBOW and self._self_motion:
-                    ns = nullspace_torque(wm.P, prm.centering(q, qd))  # seed eqs. (6), (7)
-        raw = tau_task + g + fric + jl + ns
-        # Checked before saturation, which would turn an Inf into a limit torque.
-        if not math.isfinite(raw.sum()):  # NaN and Inf propagate into the sum
-            raise NonFiniteTorqueError(f"non-finite torque {raw} in mode '{mode}'; not sent")
-        tau = np.minimum(np.maximum(raw, self._neg_lim), self._lim)
-        return ServoOutput(tau, tau_task, g, fric, jl, ns, err, tau != raw)
+            J, err, v_d = self._task(wm, command)
+            use_ns = mode is not Mode.ELBOW and self._self_motion  # seed eqs. (6), (7)
+        filtered = self._filter is not None
+        xdot = self._filter(J @ qd) if self._filter is not None else v_d  # seed eq. (2)
+        out = np.empty((6, 7))
+        # seed eqs. (3)–(7): Jᵀ{Kp e + Kv(ẋ_d − ẋ)} + τ_gravity + τ_fric + τ_jl + τ_ns
+        finite = _kernels.execute(
+            J, err, v_d, xdot, filtered, Kp, Kv, q, qd, g, wm.P,
+            self._table, self._ns_table, use_ns, out,
+        )  # fmt: skip
+        if not finite:  # checked before saturation, which would turn an Inf into a limit
+            raise NonFiniteTorqueError(f"non-finite torque {out[5]} in mode '{mode}'; not sent")
+        tau = out[_kernels.TAU]
+        return ServoOutput(
+            tau,
+            out[_kernels.TASK],
+            g,
+            out[_kernels.FRIC],
+            out[_kernels.JL],
+            out[_kernels.NS],
+            err,
+            tau != out[_kernels.RAW],
+        )
 
     def _task(self, wm: WorldModel, cmd: ServoCommand) -> tuple[Array, Array, Array]:
         """Task Jacobian, error and reference velocity for the Cartesian modes."""
         p, R, J = wm.p_world_tool, wm.R_world_tool, wm.J_world
         mode = cmd.mode
-        if mode is Mode.WORLD:
-            return J, world_error(cmd.p_desired, cmd.R_desired, p, R), cmd.v_desired
+        if mode is Mode.WORLD:  # the hot path: the compiled form of world_error
+            err = np.empty(6)
+            _kernels.world_error(cmd.p_desired, cmd.R_desired, p, R, err)
+            return J, err, cmd.v_desired
         if mode is Mode.TOOL:
             D = differential_change(R.T)  # world axes → tool axes
             return D @ J, tool_error(cmd.p_desired, cmd.R_desired, p, R), D @ cmd.v_desired
