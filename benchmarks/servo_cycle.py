@@ -405,6 +405,7 @@ def cycle_breakdown(s: Setup, iters: int, warmup: int) -> dict[str, float]:
     wq = [(wm, q, qd) for wm, q, qd in zip(s.wms, s.qs, s.qds, strict=True)]
     e0 = world_error(cmd.p_desired, cmd.R_desired, s.wms[0].p_world_tool, s.wms[0].R_world_tool)
     t7 = np.ones(7)
+    table = np.ones((6, 7))
 
     def intake(q: Array, qd: Array) -> None:
         finite_pair(("q", "qd"), q, qd, 7)
@@ -422,7 +423,7 @@ def cycle_breakdown(s: Setup, iters: int, warmup: int) -> dict[str, float]:
         np.abs(raw) > lim  # noqa: B015 - timed for its cost
 
     def output(wm: WorldModel, q: Array, qd: Array) -> ServoOutput:
-        return ServoOutput(t7, t7, t7, t7, t7, t7, e0, t7 > 0)
+        return ServoOutput(table, t7, e0)
 
     def kin_raw(q: Array) -> None:
         pin.computeJointJacobians(pm, pd, q)

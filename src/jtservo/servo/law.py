@@ -69,24 +69,47 @@ def world_model(model: ArmModel, q: Array, elbow: bool = False) -> WorldModel:
 
 @dataclass(slots=True)
 class ServoOutput:
-    """One cycle's result. Torques are (7,) N·m.
+    """One cycle's result. Torques are (7,) N·m, read through the properties.
 
     Attributes:
-        tau: the command sent, saturated at the torque limits.
-        tau_task: Jᵀ{Kp e + Kv(ẋ_d − ẋ)} (or the joint PD term).
-        tau_gravity, tau_fric, tau_jl, tau_ns: the other terms of eq. (7).
+        terms: (6, 7) the kernel's table, rows τ, τ_task, τ_fric, τ_jl, τ_ns, τ_raw.
+        tau_gravity: (7,) τ_gravity.
         error: the task error, (6,) or (7,) or joint (7,).
-        saturated: True where a joint hit its torque limit.
     """
 
-    tau: Array
-    tau_task: Array
+    terms: Array
     tau_gravity: Array
-    tau_fric: Array
-    tau_jl: Array
-    tau_ns: Array
     error: Array
-    saturated: NDArray[np.bool_]
+
+    @property
+    def tau(self) -> Array:
+        """The command sent, saturated at the torque limits."""
+        return self.terms[_kernels.TAU]
+
+    @property
+    def tau_task(self) -> Array:
+        """Jᵀ{Kp e + Kv(ẋ_d − ẋ)}, or the joint PD term."""
+        return self.terms[_kernels.TASK]
+
+    @property
+    def tau_fric(self) -> Array:
+        """Friction compensation, eq. (4)."""
+        return self.terms[_kernels.FRIC]
+
+    @property
+    def tau_jl(self) -> Array:
+        """Joint-limit springs, eq. (5)."""
+        return self.terms[_kernels.JL]
+
+    @property
+    def tau_ns(self) -> Array:
+        """Null-space torque, eq. (6)."""
+        return self.terms[_kernels.NS]
+
+    @property
+    def saturated(self) -> NDArray[np.bool_]:
+        """True where a joint hit its torque limit."""
+        return self.terms[_kernels.TAU] != self.terms[_kernels.RAW]
 
 
 def _wrap(angle: float) -> float:
@@ -108,8 +131,6 @@ class JacobianTransposeServo:
         if params.leadlag is not None:
             self._filter = LeadLag(params.period, *params.leadlag)
         self._last_key: tuple[Mode, bytes | None] | None = None
-        self._zero = np.zeros(7)
-        self._zero.flags.writeable = False  # shared by every output that has a zero term
         self._eye = np.eye(7)  # the task Jacobian of joint mode
         self._self_motion = params.centering.k > 0.0 or params.centering.damping > 0.0
         # The terms' parameters as the compiled kernel's tables (derived once, read-only).
@@ -153,9 +174,10 @@ class JacobianTransposeServo:
             self.reset()
             self._last_key = key
         g = wm.gravity
-        if mode is Mode.FLOAT:
-            zero = self._zero
-            return ServoOutput(g, zero, g, zero, zero, zero, np.zeros(0), np.zeros(7, bool))
+        if mode is Mode.FLOAT:  # τ = τ_gravity only; every other row is zero
+            terms = np.zeros((6, 7))
+            terms[_kernels.TAU] = terms[_kernels.RAW] = g
+            return ServoOutput(terms, g, np.zeros(0))
         gains = command.gains
         assert gains is not None  # checked when the command was built
         Kp, Kv = gains.Kp, gains.Kv
@@ -178,17 +200,7 @@ class JacobianTransposeServo:
         )  # fmt: skip
         if not finite:  # checked before saturation, which would turn an Inf into a limit
             raise NonFiniteTorqueError(f"non-finite torque {out[5]} in mode '{mode}'; not sent")
-        tau = out[_kernels.TAU]
-        return ServoOutput(
-            tau,
-            out[_kernels.TASK],
-            g,
-            out[_kernels.FRIC],
-            out[_kernels.JL],
-            out[_kernels.NS],
-            err,
-            tau != out[_kernels.RAW],
-        )
+        return ServoOutput(out, g, err)
 
     def _task(self, wm: WorldModel, cmd: ServoCommand) -> tuple[Array, Array, Array]:
         """Task Jacobian, error and reference velocity for the Cartesian modes."""
