@@ -262,3 +262,13 @@ def test_elbow_mode_refuses_a_world_model_without_the_elbow(servo):
     cmd = ServoCommand.elbow(p, quat, 0.0, G)
     with pytest.raises(ServoError, match="elbow"):
         servo.execute(q, np.zeros(7), world_model(servo.model, q), cmd)
+
+
+def test_float_mode_saturates_too():
+    params = ServoParams.load(SPEC, torque_limit=[50.0] * 7)
+    law = JacobianTransposeServo(k1607.nominal(with_gripper=True), params)
+    out = law.cycle(SPEC.ready_q, np.zeros(7), ServoCommand.float_mode())
+    g = law.model.gravity(SPEC.ready_q)
+    assert np.abs(g).max() > 50.0  # the case really saturates
+    np.testing.assert_allclose(out.tau, np.clip(g, -50.0, 50.0))
+    np.testing.assert_array_equal(out.saturated, np.abs(g) > 50.0)

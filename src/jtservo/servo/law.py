@@ -9,6 +9,7 @@ does both, fresh, for a single-rate loop.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -174,9 +175,13 @@ class JacobianTransposeServo:
             self.reset()
             self._last_key = key
         g = wm.gravity
-        if mode is Mode.FLOAT:  # τ = τ_gravity only; every other row is zero
+        if mode is Mode.FLOAT:  # τ = τ_gravity only, saturated; every other row is zero
+            if not math.isfinite(g.sum()):
+                raise NonFiniteTorqueError(f"non-finite gravity torque {g}; not sent")
             terms = np.zeros((6, 7))
-            terms[_kernels.TAU] = terms[_kernels.RAW] = g
+            lim = self._table[_kernels.LIMIT]
+            terms[_kernels.RAW] = g
+            terms[_kernels.TAU] = np.minimum(np.maximum(g, -lim), lim)
             return ServoOutput(terms, g, np.zeros(0))
         gains = command.gains
         assert gains is not None  # checked when the command was built
