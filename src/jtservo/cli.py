@@ -123,6 +123,82 @@ def _print_demo(s: dict[str, Any]) -> None:
     print(f"  wall time           {s['wall_time_s']:.2f} s")
 
 
+def _progress(args: argparse.Namespace, label: str) -> Callable[[float, float], None] | None:
+    if args.json:
+        return None
+
+    def show(done: float, total: float) -> None:
+        print(f"  {label}: {done:5.2f} / {total:.2f} s", file=sys.stderr, flush=True)
+
+    return show
+
+
+def run_timing(args: argparse.Namespace) -> dict[str, Any]:
+    """Lockstep run of the Servo processes: Table 1, around-the-loop time, Figure 3."""
+    from pathlib import Path
+
+    from jtservo.servo.scenarios import lockstep_timing
+    from jtservo.servo.system import SystemConfig
+
+    config = SystemConfig.load(args.config)
+    out_dir = None if args.no_figures else Path(args.out)
+    return lockstep_timing(config, args.duration, out_dir, progress=_progress(args, "simulated"))
+
+
+def _print_timing(s: dict[str, Any]) -> None:
+    cfg = s["config"]
+    print()
+    print(f"jtservo timing: {cfg['name']} ({cfg['description']}), lockstep")
+    print(f"  servo period        {cfg['servo_period_ms']:.1f} ms")
+    print("  process                  processor   modelled (ms)   this host (ms)")
+    host = s.get("host_processes", {})
+    for name, ms in s["processes"].items():
+        board = next((b for b, ps in cfg["processors"].items() if name in ps), "?")
+        h = host.get(name)
+        hs = f"{h:10.3f}" if h is not None else "         -"
+        print(f"  {name:24s} {board:10s} {ms:10.2f}      {hs}")
+    atl = s["around_the_loop_ms"]
+    print(f"  around the loop     {atl:.2f} ms (median; max {s['around_the_loop_max_ms']:.2f} ms)")
+    print(f"  hold error          {s['hold_error_max_mm']:.3f} mm max after settling")
+    for f in s.get("figures", []):
+        print(f"  figure              {f}")
+
+
+def run_hold(args: argparse.Namespace) -> dict[str, Any]:
+    """Holds the ready pose through the Servo processes, in lockstep or in real time."""
+    from jtservo.servo.scenarios import lockstep_timing, realtime_hold
+    from jtservo.servo.system import SystemConfig
+
+    if args.realtime:
+        config = SystemConfig.load(args.config or "realtime")
+        return realtime_hold(
+            config, args.duration, args.start_method, progress=_progress(args, "real time")
+        )
+    config = SystemConfig.load(args.config or "seed")
+    return lockstep_timing(config, args.duration, None, progress=_progress(args, "simulated"))
+
+
+def _print_hold(s: dict[str, Any]) -> None:
+    print()
+    print(f"jtservo run: hold the ready pose, {s['executor']}, {s['duration_s']:.1f} s")
+    print(
+        f"  hold error          {s['hold_error_max_mm']:.3f} mm max, "
+        f"{s['hold_error_final_mm']:.3f} mm at the end"
+    )
+    p50, p99 = s.get("around_the_loop_p50_ms"), s.get("around_the_loop_p99_ms")
+    if p50 is not None:
+        print(f"  around the loop     p50 {p50:.2f} ms, p99 {p99:.2f} ms")
+    over = {k: v for k, v in s.get("overruns", {}).items() if v}
+    print(f"  overruns            {over if over else 'none'}")
+    for name, j in s.get("jitter", {}).items():
+        print(f"  jitter {name:22s} p50 {j['p50_ms']:.3f} ms, p99 {j['p99_ms']:.3f} ms")
+    if "controller" in s:
+        c = s["controller"]
+        print(f"  controller          {c['state']} ({c['hold_reason']})")
+    if s.get("execution_fault", "none") != "none":
+        print(f"  execution fault     {s['execution_fault']}")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``jtservo`` command."""
     parser = argparse.ArgumentParser(
@@ -167,6 +243,42 @@ def build_parser() -> argparse.ArgumentParser:
         "--com-error", type=_finite("--com-error"), default=0.002, help="plant CG error per axis, m"
     )
     demo.add_argument("--json", action="store_true", help="print JSON only")
+
+    timing = sub.add_parser(
+        "timing",
+        help="the Servo processes' execution times and around-the-loop time (Table 1, Fig. 3)",
+        description="Runs the Servo Level's processes in lockstep, holding the ready pose, and "
+        "reports each process's execution time and the around-the-loop time measured from "
+        "the trace (feedback sample to the torque computed from it reaching the plant). "
+        "Draws the Figure 3 timing diagram.",
+        epilog="examples: jtservo timing --json; jtservo timing --config fast; "
+        "jtservo timing --config my_allocation.toml --out runs/timing",
+    )
+    timing.add_argument(
+        "--config", default="seed", help="preset (seed, measured, fast, realtime) or a TOML file"
+    )
+    timing.add_argument("--duration", type=_finite("--duration"), default=1.0, help="seconds")
+    timing.add_argument("--out", default="runs/timing", help="folder for the figures")
+    timing.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    timing.add_argument("--json", action="store_true", help="print JSON only")
+
+    run = sub.add_parser(
+        "run",
+        help="hold the ready pose through the Servo processes (lockstep or real time)",
+        description="Holds the ready pose in world mode with the seed's free-space gains on a "
+        "simulated arm whose masses differ from the controller's model. With --realtime, "
+        "each processor and the plant are OS processes on shared memory, on the wall clock.",
+        epilog="example: jtservo run --realtime --duration 10 --json",
+    )
+    run.add_argument("--realtime", action="store_true", help="OS processes on the wall clock")
+    run.add_argument(
+        "--config",
+        default=None,
+        help="preset or TOML file (default: realtime, or seed in lockstep)",
+    )
+    run.add_argument("--duration", type=_finite("--duration"), default=10.0, help="seconds")
+    run.add_argument("--start-method", choices=["spawn", "fork", "forkserver"], default="spawn")
+    run.add_argument("--json", action="store_true", help="print JSON only")
     return parser
 
 
@@ -183,6 +295,15 @@ def main(argv: Sequence[str] | None = None) -> int:
                 print(json.dumps(summary, indent=2))
             else:
                 _print_demo(summary)
+            return 0
+        if args.command in ("timing", "run"):
+            if not (0.1 <= args.duration <= 600.0):
+                raise JtservoError("--duration: must be between 0.1 and 600 s")
+            summary = run_timing(args) if args.command == "timing" else run_hold(args)
+            if args.json:
+                print(json.dumps(summary, indent=2))
+            else:
+                (_print_timing if args.command == "timing" else _print_hold)(summary)
             return 0
     except JtservoError as exc:
         print(f"jtservo: error: {exc}", file=sys.stderr)

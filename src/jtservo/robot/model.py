@@ -246,7 +246,9 @@ def nullspace_projector_of(J: Array) -> Array:
 def _elbow_angle_and_row(p: Array, dvec: Array, J_e: Array, J_w: Array) -> tuple[float, Array]:
     L = float(np.linalg.norm(dvec))
     u = dvec / L
-    zp = np.cross(_Z, p)
+    # z × p and u × z for z = (0, 0, 1), written out: np.cross costs ~20 µs a call.
+    zp = np.array([-p[1], p[0], 0.0])
+    uz = np.array([u[1], -u[0], 0.0])
     zu, up = float(u[2]), float(u @ p)
     Y = float(u @ zp)
     X = float(p[2]) - zu * up
@@ -254,7 +256,7 @@ def _elbow_angle_and_row(p: Array, dvec: Array, J_e: Array, J_w: Array) -> tuple
     if r2 < ELBOW_DEGENERATE_M2:
         return 0.0, np.zeros(J_e.shape[1])
     # d u = (I − u uᵀ) d(wrist) / L; d p = d(elbow); the shoulder is fixed.
-    Du = (np.eye(3) - np.outer(u, u)) @ J_w / L
-    gY = zp @ Du + np.cross(u, _Z) @ J_e
+    Du = (J_w - np.outer(u, u @ J_w)) / L
+    gY = zp @ Du + uz @ J_e
     gX = J_e[2] - up * Du[2] - zu * (p @ Du) - zu * (u @ J_e)
     return float(np.arctan2(Y, X)), (X * gY - Y * gX) / r2

@@ -48,6 +48,8 @@ class WorldModel:
         P: (7, 7) null-space projector I − J⁺J (eq. 6).
         elbow: elbow angle ψ, rad.
         J_elbow: (7,) dψ/dq.
+        J_tool: (6, 7) the end-effector Jacobian, when a process computed it (tool mode
+            then uses it in place of D·J_world).
     """
 
     q: Array
@@ -58,6 +60,7 @@ class WorldModel:
     P: Array
     elbow: float = 0.0
     J_elbow: Array | None = None
+    J_tool: Array | None = None
 
 
 def world_model(model: ArmModel, q: Array, elbow: bool = False) -> WorldModel:
@@ -217,7 +220,8 @@ class JacobianTransposeServo:
             return J, err, cmd.v_desired
         if mode is Mode.TOOL:
             D = differential_change(R.T)  # world axes → tool axes
-            return D @ J, tool_error(cmd.p_desired, cmd.R_desired, p, R), D @ cmd.v_desired
+            J_tool = D @ J if wm.J_tool is None else wm.J_tool
+            return J_tool, tool_error(cmd.p_desired, cmd.R_desired, p, R), D @ cmd.v_desired
         if mode is Mode.OBJECT:
             p_o, R_o = to_object_frame(cmd.R_world_object, cmd.p_world_object, p, R)
             D = differential_change(cmd.R_world_object.T)

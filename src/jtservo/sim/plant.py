@@ -48,6 +48,7 @@ class Plant:
         self._friction_drop = arm.drive.stiction - arm.drive.coulomb
         self._stribeck_v = arm.drive.stribeck_velocity
         self._tau_limit = arm.limits.torque
+        self._brake: tuple[Array, Array, Array] | None = None
         self.reset(arm.ready_q)
 
     @property
@@ -80,9 +81,15 @@ class Plant:
         """The actuator torque actually applied (7,), N·m, after the torque limits."""
         return self.data.actuator_force[:NJ].copy()
 
+    @property
+    def commanded_torque(self) -> Array:
+        """The torque the actuators apply from now to the next step (7,), N·m, clamped."""
+        return np.clip(self.data.ctrl[:NJ], -self._tau_limit, self._tau_limit)
+
     def reset(self, q: ArrayLike, qd: ArrayLike | None = None) -> None:
         """Puts the arm at rest (or at ``qd``) at ``q``, time zero, no torque."""
         mujoco.mj_resetData(self.model, self.data)
+        self._brake = None
         self.data.qpos[:NJ] = finite_array("q", q, (NJ,))
         if qd is not None:
             self.data.qvel[:NJ] = finite_array("qd", qd, (NJ,))
@@ -95,6 +102,28 @@ class Plant:
         """
         self.data.ctrl[:NJ] = finite_array("tau", tau, (NJ,))
 
+    @property
+    def braked(self) -> bool:
+        """True while the brakes hold the joints."""
+        return self._brake is not None
+
+    def engage_brake(self, stiffness: ArrayLike, damping: ArrayLike) -> None:
+        """Locks every joint where it is now: a stiff spring-damper (7,) N·m/rad, N·m·s/rad.
+
+        The motors are switched off (zero command) while the brakes hold.
+        """
+        k = finite_array("brake stiffness", stiffness, (NJ,))
+        d = finite_array("brake damping", damping, (NJ,))
+        if self._brake is None:
+            self._brake = (self.q, k, d)
+        else:
+            self._brake = (self._brake[0], k, d)
+        self.data.ctrl[:NJ] = 0.0
+
+    def release_brake(self) -> None:
+        """Frees the joints."""
+        self._brake = None
+
     def step(self, n: int = 1) -> None:
         """Advances the physics by ``n`` steps.
 
@@ -102,11 +131,16 @@ class Plant:
             SimulationError: the state became non-finite.
         """
         qvel = self.data.qvel[:NJ]
+        qpos = self.data.qpos[:NJ]
+        brake = self._brake
         for _ in range(n):
             v = qvel
-            self.data.qfrc_applied[:NJ] = (
-                self._friction_drop * np.sign(v) * (1.0 - np.exp(-np.abs(v) / self._stribeck_v))
-            )
+            f = self._friction_drop * np.sign(v) * (1.0 - np.exp(-np.abs(v) / self._stribeck_v))
+            if brake is not None:
+                q_lock, k, d = brake
+                f = f + k * (q_lock - qpos) - d * v
+                self.data.ctrl[:NJ] = 0.0
+            self.data.qfrc_applied[:NJ] = f
             mujoco.mj_step(self.model, self.data)
         if not np.isfinite(self.data.qpos).all():
             raise SimulationError(f"simulation diverged at t = {self.data.time:.4f} s")

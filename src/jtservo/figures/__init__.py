@@ -1,0 +1,1 @@
+"""Figures drawn from run data (matplotlib, Agg backend, PNG)."""

@@ -1,0 +1,133 @@
+"""One processor's scheduling: triggers, round-robin order, releases, overruns, jitter.
+
+Both executors use it, so the lockstep simulation and the real-time run schedule the same
+way; only the clock and the cost of a cycle differ.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+
+from jtservo.rcs.config import ProcessorSpec, RcsConfig, to_ns
+from jtservo.rcs.process import Free, OnNew, Period
+from jtservo.rcs.store import Store
+
+
+@dataclass
+class ProcessStats:
+    """Per-process counts: runs, overruns (finished after the next release) and the
+    release jitter of periodic processes (start − release, ns)."""
+
+    runs: int = 0
+    overruns: int = 0
+    skipped: int = 0
+    jitter_ns: list[int] = field(default_factory=list)
+
+
+class ProcessorSchedule:
+    """Picks the next process to run on one processor.
+
+    Args:
+        spec: the processor.
+        config: the whole allocation (for each process's trigger).
+        store: common memory, for "new data" triggers.
+        active: tells whether a process is active now.
+    """
+
+    def __init__(
+        self,
+        spec: ProcessorSpec,
+        config: RcsConfig,
+        store: Store,
+        active: Callable[[str], bool],
+    ) -> None:
+        self.name = spec.name
+        self.members = spec.processes
+        self.store = store
+        self.active = active
+        self.killed: set[str] = set()
+        self._trig = {n: config.processes[n].trigger for n in self.members}
+        self._period = {
+            n: (to_ns(t.period_s), to_ns(t.phase_s))
+            for n, t in self._trig.items()
+            if isinstance(t, Period)
+        }
+        self._release = {n: ph for n, (_, ph) in self._period.items()}
+        self._seen = dict.fromkeys(self.members, 0)
+        self._rr = 0
+        self._pending_release: dict[str, int] = {}
+        self.stats: Mapping[str, ProcessStats] = {n: ProcessStats() for n in self.members}
+
+    def _ready(self, name: str, now: int) -> bool:
+        trig = self._trig[name]
+        if isinstance(trig, Period):
+            return now >= self._release[name]
+        if isinstance(trig, OnNew):
+            return self.store.seq(trig.buffer) != self._seen[name]
+        return isinstance(trig, Free)
+
+    def _skip_inactive(self, name: str, now: int) -> None:
+        # An inactive periodic process keeps its phase but does not pile up missed releases.
+        if name in self._period:
+            period, _ = self._period[name]
+            rel = self._release[name]
+            if now >= rel:
+                self._release[name] = rel + period * ((now - rel) // period + 1)
+        trig = self._trig[name]
+        if isinstance(trig, OnNew):
+            self._seen[name] = self.store.seq(trig.buffer)
+
+    def pick(self, now: int) -> str | None:
+        """The next process to start at ``now`` (ns), in round-robin order, or None."""
+        n = len(self.members)
+        for k in range(n):
+            i = (self._rr + k) % n
+            name = self.members[i]
+            if name in self.killed:
+                continue
+            if not self.active(name):
+                self._skip_inactive(name, now)
+                continue
+            if self._ready(name, now):
+                self._rr = (i + 1) % n
+                self._started(name, now)
+                return name
+        return None
+
+    def _started(self, name: str, now: int) -> None:
+        st = self.stats[name]
+        st.runs += 1
+        trig = self._trig[name]
+        if isinstance(trig, OnNew):
+            self._seen[name] = self.store.seq(trig.buffer)
+        elif name in self._period:
+            period, _ = self._period[name]
+            rel = self._release[name]
+            st.jitter_ns.append(now - rel)
+            missed = (now - rel) // period  # releases that passed while it waited
+            st.skipped += missed
+            self._release[name] = rel + period * (missed + 1)
+            self._pending_release[name] = self._release[name]
+
+    def finished(self, name: str, now: int) -> None:
+        """Books the end of a run: a periodic run that ends after its next release overran."""
+        deadline = self._pending_release.pop(name, None)
+        if deadline is not None and now > deadline:
+            self.stats[name].overruns += 1
+
+    def polls(self) -> bool:
+        """True if an active process waits on new data (so the processor must poll)."""
+        return any(
+            not isinstance(self._trig[n], Period) and n not in self.killed and self.active(n)
+            for n in self.members
+        )
+
+    def next_release(self, now: int) -> int | None:
+        """The earliest future release of an active periodic process, ns, or None."""
+        times = [
+            self._release[n]
+            for n in self._period
+            if n not in self.killed and self.active(n) and self._release[n] > now
+        ]
+        return min(times) if times else None

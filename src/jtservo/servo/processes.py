@@ -1,0 +1,435 @@
+"""The Servo Level's processes (seed §3, Figure 2), written once for every executor.
+
+Each process reads common memory, computes one piece of eq. (7), and writes its output
+buffer; the executor decides when it runs and when its output appears. The Nullspace
+process publishes the projector P of eq. (6): applying it to the self-motion vector
+needs the fresh q̇ (for its damping), so Execution does that last product.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Generator, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from jtservo import _kernels
+from jtservo.exceptions import InvalidInputError
+from jtservo.rcs.process import Await, CyclicProcess, Io
+from jtservo.robot import k1607
+from jtservo.robot.interface import Interface, interface
+from jtservo.robot.model import ArmModel, nullspace_projector_of
+from jtservo.servo import buffers as bufs
+from jtservo.servo.command import Mode, ServoCommand
+from jtservo.servo.exceptions import NonFiniteTorqueError
+from jtservo.servo.gains import FREE_SPACE
+from jtservo.servo.law import JacobianTransposeServo, WorldModel
+from jtservo.servo.params import ServoParams
+from jtservo.sim.link import SerialLink
+
+Array = NDArray[np.float64]
+
+#: The output buffer of each world-modelling process (what "fresh output" refers to).
+OUTPUT = {
+    "forward_kinematics": "cartesian_feedback",
+    "jacobian": "jacobian",
+    "jacobian_tool": "jacobian_tool",
+    "gravity": "gravity",
+    "nullspace": "nullspace",
+}
+
+
+_STALE = {
+    "forward_kinematics": "stale cartesian feedback",
+    "jacobian": "stale jacobian",
+    "jacobian_tool": "stale jacobian",
+    "gravity": "stale gravity",
+    "nullspace": "stale nullspace",
+}
+
+
+@dataclass(frozen=True)
+class ServoSettings:
+    """What the processes need to build themselves (picklable, for spawned children).
+
+    Attributes:
+        servo_file: servo parameter file (None: the packaged one).
+        period_s: the servo period (the RRC cycle), s; sets the compensator's sampling.
+        max_feedback_age_s: Execution holds the arm if the joint feedback it would use
+            was sampled longer ago than this.
+        max_kinematics_age_s: the same for the Cartesian feedback.
+        max_model_age_s: the most a Jacobian, gravity or projector value may age, s.
+        switch_blend_s: a mode switch fades the torque difference out over this time.
+        reply_timeout_s: how long RRC Communications waits for the controller's reply;
+            then it sends again (a lost packet) and counts a timeout.
+        interface_overrides: timing changes to the K-1607 interface data.
+        servo_overrides: ServoParams fields to override.
+    """
+
+    servo_file: str | None = None
+    period_s: float = 0.005
+    max_feedback_age_s: float = 0.02
+    max_kinematics_age_s: float = 0.03
+    max_model_age_s: float = 0.1
+    switch_blend_s: float = 0.1
+    reply_timeout_s: float = 0.02
+    interface_overrides: tuple[tuple[str, float], ...] = ()
+    servo_overrides: tuple[tuple[str, Any], ...] = ()
+
+    def interface(self) -> Interface:
+        """The K-1607 interface data with this config's overrides."""
+        base = interface()
+        return base.replace(**dict(self.interface_overrides)) if self.interface_overrides else base
+
+    def model(self) -> ArmModel:
+        """The controller's world model: nominal K-1607 data with the gripper."""
+        return k1607.nominal(with_gripper=True)
+
+    def servo_params(self) -> ServoParams:
+        """The servo law's parameters at this period."""
+        over = {"period": self.period_s, **dict(self.servo_overrides)}
+        return ServoParams.load(k1607.spec(), self.servo_file, **over)
+
+
+class RrcCommunications(CyclicProcess):
+    """Sends the newest torque to the K-1607, then writes its raw feedback (seed §3).
+
+    The wait for the reply is part of the cycle: the board is dedicated to the link, and
+    run back to back the cycles follow the controller's ticks. With no reply in time the
+    cycle ends without feedback, so everything downstream ages and Execution holds.
+    """
+
+    name = "rrc_communications"
+    reads = ("torque",)
+    writes = ("rrc_feedback",)
+
+    def __init__(self, settings: ServoSettings) -> None:
+        self.settings = settings
+        self.timeouts = 0
+
+    def run(self, io: Io) -> Generator[Await, Any, None]:
+        link: SerialLink = io.device("serial_link")
+        tq = io.read("torque")
+        packet = link.send_command(io.now, tq.seq, tq["tau"], bool(tq["hold"]), tq.t_sample)
+        reply = yield Await(lambda now: link.reply(packet, now), self.settings.reply_timeout_s)
+        if reply is None:
+            self.timeouts += 1
+            return
+        io.write(
+            "rrc_feedback",
+            t_sample=reply.t_sample,
+            counts=reply["counts"],
+            volts=reply["volts"],
+            state=reply["state"],
+        )
+
+
+class JointFeedback(CyclicProcess):
+    """Converts the raw feedback to joint angles and rates in SI units."""
+
+    name = "joint_feedback"
+    reads = ("rrc_feedback",)
+    writes = ("joint_feedback",)
+
+    def __init__(self, settings: ServoSettings) -> None:
+        self.settings = settings
+
+    def setup(self) -> None:
+        self.raw = self.settings.interface().raw
+
+    def run(self, io: Io) -> None:
+        fb = io.read("rrc_feedback")
+        q, qd = self.raw.to_si(fb["counts"], fb["volts"])
+        io.write("joint_feedback", t_sample=fb.t_sample, q=q, qd=qd, state=fb["state"])
+
+
+class _Modelling(CyclicProcess):
+    """A world-modelling process: the controller's own kinematic and dynamic model."""
+
+    reads = ("joint_feedback",)
+
+    def __init__(self, settings: ServoSettings) -> None:
+        self.settings = settings
+
+    def setup(self) -> None:
+        self.model = self.settings.model()
+        self.model.cartesian(k1607.spec().ready_q)  # first calls are slow: not in a cycle
+
+
+class ForwardKinematics(_Modelling):
+    """Cartesian feedback, seed eq. (2), and the elbow angle of eq. (8)."""
+
+    name = "forward_kinematics"
+    writes = ("cartesian_feedback",)
+
+    def run(self, io: Io) -> None:
+        jf = io.read("joint_feedback")
+        q = jf["q"]
+        p, R, _ = self.model.cartesian(q)
+        p, R = p.copy(), R.copy()
+        psi, _ = self.model.elbow_after_cartesian()
+        io.write("cartesian_feedback", t_sample=jf.t_sample, p=p, R=R, elbow=psi, q=q)
+
+
+class Jacobian(_Modelling):
+    """The world Jacobian and the elbow-angle row."""
+
+    name = "jacobian"
+    writes = ("jacobian",)
+
+    def run(self, io: Io) -> None:
+        jf = io.read("joint_feedback")
+        q = jf["q"]
+        _, _, J = self.model.cartesian(q)
+        _, row = self.model.elbow_after_cartesian()
+        io.write("jacobian", t_sample=jf.t_sample, J=J, J_elbow=row, q=q)
+
+
+class JacobianTool(_Modelling):
+    """The end-effector Jacobian, active in place of the world one in tool mode (§3)."""
+
+    name = "jacobian_tool"
+    writes = ("jacobian_tool",)
+
+    def run(self, io: Io) -> None:
+        jf = io.read("joint_feedback")
+        q = jf["q"]
+        io.write("jacobian_tool", t_sample=jf.t_sample, J=self.model.jacobian_tool(q), q=q)
+
+
+class Gravity(_Modelling):
+    """τ_gravity from the controller's lumped-mass model."""
+
+    name = "gravity"
+    writes = ("gravity",)
+
+    def run(self, io: Io) -> None:
+        jf = io.read("joint_feedback")
+        q = jf["q"]
+        io.write("gravity", t_sample=jf.t_sample, tau=self.model.gravity_unchecked(q), q=q)
+
+
+class Nullspace(CyclicProcess):
+    """The projector I − J⁺J of eq. (6), from the newest active Jacobian."""
+
+    name = "nullspace"
+    reads = ("jacobian", "jacobian_tool")
+    writes = ("nullspace",)
+
+    def __init__(self, settings: ServoSettings) -> None:
+        self.settings = settings
+
+    def run(self, io: Io) -> None:
+        recs = [r for r in (io.read("jacobian"), io.read("jacobian_tool")) if not r.empty]
+        if not recs:
+            return
+        rec = max(recs, key=lambda r: r.stamp)  # J_tool = D J_world: the same null space
+        P = nullspace_projector_of(rec["J"])
+        io.write("nullspace", t_sample=rec.t_sample, P=P, source_stamp=rec.stamp)
+
+
+class JobAssigner(CyclicProcess):
+    """Takes Servo commands, switches modes, and issues the Excmd every cycle (§3).
+
+    A new mode activates the processes it needs (keeping the old ones on meanwhile) and
+    starts only once each of them has written output after that activation; until then
+    the old mode's last command is issued. Invalid commands are counted and ignored.
+    """
+
+    name = "job_assigner"
+    reads = ("servo_command", "activation", *OUTPUT.values())
+    writes = ("excmd", "activation", "ja_status")
+
+    def __init__(self, settings: ServoSettings) -> None:
+        self.settings = settings
+        self._cmd_seq = 0
+        self._target: ServoCommand | None = None
+        self._issued: ServoCommand | None = None
+        self._mode: Mode | None = None
+        self._need: frozenset[str] = frozenset()
+        self._pending: tuple[Mode, frozenset[str]] | None = None
+        self._switches = 0
+        self._rejected = 0
+
+    def _fresh(self, io: Io, need: frozenset[str]) -> bool:
+        act = io.read("activation")
+        if act.empty:
+            return False
+        for p in need:
+            rec = io.read(OUTPUT[p])
+            if rec.stamp <= act.stamp or rec.empty:
+                return False
+            if p == "nullspace" and rec["source_stamp"] <= act.stamp:
+                return False
+        return True
+
+    def run(self, io: Io) -> None:
+        rec = io.read("servo_command")
+        if rec.seq != self._cmd_seq:
+            self._cmd_seq = rec.seq
+            try:
+                self._target = bufs.decode(rec)
+            except InvalidInputError:
+                self._rejected += 1
+        tgt = self._target
+        if tgt is not None:
+            need = bufs.needed(tgt)
+            if tgt.mode is self._mode and need == self._need:
+                self._issued, self._pending = tgt, None  # same mode: follow the goal
+            elif self._pending != (tgt.mode, need):
+                self._pending = (tgt.mode, need)
+                io.write(
+                    "activation",
+                    active=bufs.activation_mask(bufs.ALWAYS_ACTIVE | self._need | need),
+                )
+            elif self._fresh(io, need):
+                self._mode, self._need, self._pending = tgt.mode, need, None
+                self._issued = tgt
+                self._switches += 1
+                io.write("activation", active=bufs.activation_mask(bufs.ALWAYS_ACTIVE | need))
+        if self._issued is not None:
+            io.write("excmd", **bufs.encode(self._issued), switch=self._switches)
+        io.write(
+            "ja_status",
+            mode=-1 if self._mode is None else bufs.MODES.index(self._mode),
+            pending=-1 if self._pending is None else bufs.MODES.index(self._pending[0]),
+            rejected=self._rejected,
+        )
+
+
+class Execution(CyclicProcess):
+    """Seed eq. (7) and its variants, with τ_fric and τ_jl computed inside (§3).
+
+    It checks the age of everything it uses; stale inputs, an invalid Excmd or a
+    non-finite result latch a fault and a hold request instead of a torque. A switch
+    completed by the Job Assigner fades the step between the old and the new law's
+    torque over ``switch_blend_s`` (bumpless transfer), so the torque does not jump.
+    """
+
+    name = "execution"
+    reads = ("joint_feedback", "excmd", *OUTPUT.values())
+    writes = ("torque",)
+
+    def __init__(self, settings: ServoSettings) -> None:
+        self.settings = settings
+        self.fault = 0
+        self._ex_key = b""
+        self._gains = bufs.GainsCache()
+        self._cmd: ServoCommand | None = None
+        self._switch: int | None = None
+        self._last_tau: Array | None = None
+        self._offset: Array | None = None
+        self._t_switch = 0.0
+
+    def setup(self) -> None:
+        self.servo = JacobianTransposeServo(self.settings.model(), self.settings.servo_params())
+        self._limit = self.servo.params.torque_limit
+        self._eye = np.eye(7)
+        # Load the compiled kernels now, not in the first cycle (that takes ~0.1 s).
+        q = k1607.spec().ready_q
+        p, R = self.servo.model.pose(q)
+        warm = ServoCommand(Mode.WORLD, FREE_SPACE, p, R)
+        self.servo.cycle(q, np.zeros(7), warm)
+        self.servo.reset()
+
+    def _hold(self, io: Io, code: int, t_sample: float) -> None:
+        self.fault = self.fault or code
+        io.write("torque", t_sample=t_sample, tau=np.zeros(7), hold=1, fault=self.fault, mode=-1)
+
+    def run(self, io: Io) -> None:
+        jf, ex = io.read("joint_feedback"), io.read("excmd")
+        if ex.empty or jf.empty:
+            return  # nothing commanded yet: no torque, so the brakes stay on
+        now, s = io.now, self.settings
+        if self.fault:
+            return self._hold(io, self.fault, jf.t_sample)
+        key = ex.content()
+        if key != self._ex_key:  # the Job Assigner reissues the same Excmd every cycle
+            self._ex_key = key
+            try:
+                self._cmd = bufs.decode(ex, self._gains)
+            except InvalidInputError:
+                return self._hold(io, bufs.FAULTS.index("invalid excmd"), jf.t_sample)
+        cmd = self._cmd
+        assert cmd is not None
+        if jf.sample_age(now) > s.max_feedback_age_s:
+            return self._hold(io, bufs.FAULTS.index("stale joint feedback"), jf.t_sample)
+        need = bufs.needed(cmd)
+        recs: dict[str, Any] = {}
+        for p in need:
+            rec = io.read(OUTPUT[p])
+            limit = s.max_kinematics_age_s if p == "forward_kinematics" else s.max_model_age_s
+            age = rec.sample_age(now) if p == "forward_kinematics" else rec.age(now)
+            if not age <= limit:
+                return self._hold(io, bufs.FAULTS.index(_STALE[p]), jf.t_sample)
+            recs[p] = rec
+        q, qd = jf["q"], jf["qd"]
+        t_sample = jf.t_sample
+        p_tool, R_tool, psi = np.zeros(3), self._eye[:3, :3], 0.0
+        if "forward_kinematics" in recs:
+            fk = recs["forward_kinematics"]
+            p_tool, R_tool, psi = fk["p"], fk["R"], float(fk["elbow"])
+            t_sample = fk.t_sample  # the Cartesian error is as old as this feedback
+        J, row, J_tool = np.zeros((6, 7)), None, None
+        if "jacobian" in recs:
+            J, row = recs["jacobian"]["J"], recs["jacobian"]["J_elbow"]
+        if "jacobian_tool" in recs:
+            J_tool = recs["jacobian_tool"]["J"]
+        P = recs["nullspace"]["P"] if "nullspace" in recs else self._eye
+        g = recs["gravity"]["tau"]
+        wm = WorldModel(q, p_tool, R_tool, J, g, P, psi, row, J_tool)
+        try:
+            out = self.servo.execute(q, qd, wm, cmd)
+        except NonFiniteTorqueError:
+            return self._hold(io, bufs.FAULTS.index("non-finite torque"), t_sample)
+        terms = out.terms
+        raw = terms[_kernels.RAW]
+        # Any switch the Job Assigner completed (a new mode, or new processes within one,
+        # such as joint gains that now need J) fades from the last torque sent.
+        switch = int(ex["switch"])
+        if self._switch is not None and switch != self._switch and self._last_tau is not None:
+            self._offset, self._t_switch = self._last_tau - raw, now  # bumpless transfer
+        self._switch = switch
+        if self._offset is not None:
+            w = 1.0 - (now - self._t_switch) / s.switch_blend_s if s.switch_blend_s > 0 else 0.0
+            if w <= 0.0:
+                self._offset = None
+            else:
+                raw = raw + w * self._offset
+                terms[_kernels.TAU] = np.minimum(np.maximum(raw, -self._limit), self._limit)
+        tau = terms[_kernels.TAU].copy()
+        self._last_tau = tau
+        io.write(
+            "torque",
+            t_sample=t_sample,
+            tau=tau,
+            terms=terms,
+            gravity=g,
+            mode=bufs.MODES.index(cmd.mode),
+            hold=0,
+            fault=0,
+        )
+
+
+FACTORIES: Mapping[str, type[CyclicProcess]] = {
+    c.name: c
+    for c in (
+        RrcCommunications,
+        JointFeedback,
+        Execution,
+        JobAssigner,
+        ForwardKinematics,
+        Gravity,
+        Nullspace,
+        Jacobian,
+        JacobianTool,
+    )
+}
+assert tuple(sorted(FACTORIES)) == tuple(sorted(bufs.PROCESSES))
+
+
+def build(names: tuple[str, ...] | list[str], settings: ServoSettings) -> dict[str, CyclicProcess]:
+    """The process objects for the configured names (not yet set up)."""
+    return {n: FACTORIES[n](settings) for n in names}  # type: ignore[call-arg]

@@ -1,0 +1,134 @@
+"""Standard runs of the Servo Level, shared by the command line, tests and benchmarks.
+
+Each holds the K-1607's ready pose in world mode with the seed's free-space gains, on a
+"real" arm whose masses differ from the controller's model, and reports what the trace
+and the plant measured.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from jtservo.robot import k1607
+from jtservo.robot.spec import ArmSpec
+from jtservo.servo.command import ServoCommand
+from jtservo.servo.gains import FREE_SPACE
+from jtservo.servo.system import ServoSystem, SystemConfig
+from jtservo.sim.plant import Plant
+from jtservo.spatial import quat_from_matrix
+
+Array = NDArray[np.float64]
+Progress = Callable[[float, float], None]  # (done s, total s)
+
+
+def real_arm(seed: int = 0, mass_error: float = 0.02, com_error: float = 0.002) -> ArmSpec:
+    """The simulated "real" arm: the nominal data with seeded mass and CG errors."""
+    return k1607.spec().perturbed(seed, mass_error, com_error)
+
+
+def ready_hold() -> tuple[Array, ServoCommand]:
+    """The ready pose's tool position (3,) m and a world-mode command to hold it."""
+    model = k1607.nominal(with_gripper=True)
+    p, R = model.pose(k1607.spec().ready_q)
+    return p, ServoCommand.cartesian(p, quat_from_matrix(R), FREE_SPACE)
+
+
+def hold_errors(t: Array, tool: Array, goal: Array, settle_s: float) -> dict[str, float]:
+    """Tool position error after ``settle_s``: max and final, mm."""
+    sel = t >= settle_s
+    err = np.linalg.norm(tool[sel] - goal, axis=1) * 1e3
+    return {"hold_error_max_mm": float(err.max()), "hold_error_final_mm": float(err[-1])}
+
+
+def lockstep_timing(
+    config: SystemConfig,
+    duration_s: float = 1.0,
+    out_dir: Path | None = None,
+    window_s: float = 0.03,
+    progress: Progress | None = None,
+) -> dict[str, Any]:
+    """Runs the hold in lockstep and reports the seed's Table 1 and around-the-loop time.
+
+    The figures come from the trace: execution times are finish − start of each run,
+    and the around-the-loop time is from the feedback sample to the application at the
+    plant of the torque computed from it. With ``out_dir``, draws Figure 3 there.
+    """
+    system = ServoSystem(config, Plant(real_arm(), config.rcs.step_s))
+    goal, cmd = ready_hold()
+    system.command(cmd)
+    step = 0.25
+    done = 0.0
+    while done < duration_s - 1e-9:
+        dt = min(step, duration_s - done)
+        system.run(dt)
+        done += dt
+        if progress is not None:
+            progress(done, duration_s)
+    settle = min(0.2, duration_s / 2)
+    out = system.summary(since_s=settle)
+    log = system.log.arrays() if system.log is not None else {}
+    out.update(hold_errors(log["t"], log["tool"], goal, settle))
+    out["duration_s"] = duration_s
+    out["executor"] = "lockstep"
+    if out_dir is not None:
+        from jtservo.figures.timing import around_the_loop_histogram, timing_diagram
+
+        out_dir.mkdir(parents=True, exist_ok=True)
+        t0 = settle
+        fig = timing_diagram(
+            system.trace,
+            out_dir / f"fig3_timing_{config.name}.png",
+            t0,
+            window_s,
+            title=f"Servo timing ({config.name}): {config.description}",
+        )
+        hist = around_the_loop_histogram(
+            system.trace, out_dir / f"around_the_loop_{config.name}.png", since_s=settle
+        )
+        out["figures"] = [str(fig), str(hist)]
+    return out
+
+
+def realtime_hold(
+    config: SystemConfig,
+    duration_s: float = 10.0,
+    start_method: str = "spawn",
+    settle_s: float = 2.0,
+    progress: Progress | None = None,
+) -> dict[str, Any]:
+    """Runs the hold with every processor and the plant as OS processes, in real time.
+
+    Reports the hold error after ``settle_s`` (the arm starts on its brakes, which let it
+    sag about 2 mm), overruns per process, release and cycle jitter, and the
+    around-the-loop latency measured from the trace.
+    """
+    from jtservo.servo.realtime import RealtimeServoSystem
+
+    goal, cmd = ready_hold()
+    system = RealtimeServoSystem(config, real_arm(), start_method=start_method)
+    system.start()
+    try:
+        system.command(cmd)
+        done = 0.0
+        while done < duration_s - 1e-9:
+            dt = min(0.5, duration_s - done)
+            system.run(dt)
+            done += dt
+            if progress is not None:
+                progress(done, duration_s)
+    finally:
+        system.stop()
+    out = system.report(since_s=settle_s)
+    log = system.plant_log()
+    out.update(hold_errors(log["t"], log["tool"], goal, min(settle_s, duration_s / 2)))
+    out["duration_s"] = duration_s
+    out["settle_s"] = settle_s
+    out["executor"] = f"realtime ({start_method})"
+    out["braked_at_end"] = bool(log["braked"][-1])
+    out["config"] = config.describe()
+    return out

@@ -1,0 +1,115 @@
+"""The serial link between the RRC Communications board and the K-1607 controller.
+
+Each direction is a latest-value packet record in a :class:`~jtservo.rcs.store.Store`
+(local in lockstep, shared memory in real time). A packet is delivered when the
+receiver's clock passes its send stamp plus the link's transfer time, so the link's
+bandwidth shows up as delay on either executor, without sleeping.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+from jtservo.rcs.config import to_ns
+from jtservo.rcs.schema import Field, RecordSchema
+from jtservo.rcs.store import Record, Store
+
+COMMAND = RecordSchema(
+    "link_command",
+    (
+        Field("cmd_seq", (), "i8", "seq of the torque record sent (0: none yet)"),
+        Field("tau", (7,), "f8", "joint torques, N·m"),
+        Field("hold", (), "u1", "1: Execution asks the controller to hold the arm"),
+    ),
+    "RRC → controller packet",
+)
+FEEDBACK = RecordSchema(
+    "link_feedback",
+    (
+        Field("reply_to", (), "i8", "seq of the command packet this answers"),
+        Field("counts", (7,), "i8", "encoder counts"),
+        Field("volts", (7,), "f8", "tachometer volts"),
+        Field("state", (), "u1", "controller state code"),
+    ),
+    "controller → RRC packet; t_sample is when the feedback was latched",
+)
+SCHEMAS = (COMMAND, FEEDBACK)
+
+
+def _arrived(rec: Record, transfer_s: float, now: float) -> bool:
+    # In integer ns, so a packet due exactly at a tick is there at that tick.
+    return to_ns(now) >= to_ns(rec.stamp) + to_ns(transfer_s)
+
+
+class SerialLink:
+    """Both ends of the link over one store.
+
+    Args:
+        store: holds the two packet records.
+        command_transfer_s: one-way time of a command packet, s.
+        feedback_transfer_s: one-way time of a feedback packet, s.
+    """
+
+    def __init__(self, store: Store, command_transfer_s: float, feedback_transfer_s: float):
+        self.store = store
+        self.command_transfer_s = command_transfer_s
+        self.feedback_transfer_s = feedback_transfer_s
+
+    # -- the RRC side ------------------------------------------------------------------
+    def send_command(
+        self, now: float, cmd_seq: int, tau: NDArray[np.float64], hold: bool, t_sample: float
+    ) -> int:
+        """Sends a command packet; returns its packet seq (to match the reply)."""
+        return self.store.write(
+            COMMAND.name, {"cmd_seq": cmd_seq, "tau": tau, "hold": int(hold)}, now, t_sample
+        )
+
+    def reply(self, packet: int, now: float) -> Record | None:
+        """The controller's reply to command packet ``packet``, once it has arrived."""
+        rec = self.store.read(FEEDBACK.name)
+        if (
+            rec.seq
+            and int(rec["reply_to"]) == packet
+            and _arrived(rec, self.feedback_transfer_s, now)
+        ):
+            return rec
+        return None
+
+    # -- the controller side -----------------------------------------------------------
+    def command(self, after_packet: int, now: float) -> Record | None:
+        """The newest command packet after ``after_packet`` that has arrived, or None."""
+        if self.store.seq(COMMAND.name) <= after_packet:
+            return None
+        rec = self.store.read(COMMAND.name)
+        return rec if _arrived(rec, self.command_transfer_s, now) else None
+
+    def send_feedback(
+        self,
+        now: float,
+        reply_to: int,
+        counts: NDArray[np.int64],
+        volts: NDArray[np.float64],
+        state: int,
+    ) -> None:
+        """Sends feedback latched at ``now``, answering packet ``reply_to``."""
+        self.store.write(
+            FEEDBACK.name,
+            {"reply_to": reply_to, "counts": counts, "volts": volts, "state": state},
+            now,
+            t_sample=now,
+        )
+
+    def next_arrival_ns(self) -> int | None:
+        """When the newest packet in flight arrives, ns (for the lockstep executor)."""
+        out = []
+        for name, dt in (
+            (COMMAND.name, self.command_transfer_s),
+            (FEEDBACK.name, self.feedback_transfer_s),
+        ):
+            rec = self.store.read(name)
+            if rec.seq and not math.isnan(rec.stamp):
+                out.append(to_ns(rec.stamp + dt))
+        return max(out) if out else None

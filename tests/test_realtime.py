@@ -1,0 +1,150 @@
+"""The real-time executor: OS processes on shared memory, on the wall clock.
+
+These tests run real processes on this machine, so they assert behaviour with margins
+(the arm holds, the loop closes, a killed board brings the hold), not tight timings.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from jtservo.rcs.config import parse
+from jtservo.rcs.exceptions import ProcessFailedError, StartTimeoutError
+from jtservo.rcs.process import CyclicProcess, Io
+from jtservo.rcs.realtime import RealtimeExecutor
+from jtservo.rcs.schema import Field, RecordSchema
+from jtservo.rcs.store import Store
+from jtservo.servo.realtime import RealtimeServoSystem
+from jtservo.servo.scenarios import ready_hold, real_arm
+from jtservo.servo.system import SystemConfig
+
+pytestmark = pytest.mark.slow
+
+COUNTER = RecordSchema("counter", (Field("k", (), "i8"),))
+
+
+class _Counter(CyclicProcess):
+    name = "counter"
+    writes = ("counter",)
+
+    def __init__(self, fail_at: int = -1, setup_s: float = 0.0) -> None:
+        self.k, self.fail_at, self.setup_s = 0, fail_at, setup_s
+
+    def setup(self) -> None:
+        time.sleep(self.setup_s)
+
+    def run(self, io: Io) -> None:
+        self.k += 1
+        if self.k == self.fail_at:
+            raise ValueError("boom in the counter")
+        io.write("counter", k=self.k)
+
+
+class _Factory:
+    def __init__(self, fail_at: int = -1, setup_s: float = 0.0) -> None:
+        self.fail_at, self.setup_s = fail_at, setup_s
+
+    def processes(self, names: tuple[str, ...]) -> dict[str, CyclicProcess]:
+        return {"counter": _Counter(self.fail_at, self.setup_s)}
+
+    def activation(self, store: Store):
+        return lambda name: True
+
+    def endpoints(self, store: Store):
+        return {}
+
+
+def _counter_config():
+    table = {
+        "processes": {"counter": {"period_s": 0.01, "exec_s": 0.001}},
+        "processors": [{"name": "cpu0", "processes": ["counter"]}],
+    }
+    return parse(table, {"counter"}, {"counter"}, 0.0005)
+
+
+@pytest.mark.parametrize("method", ["fork", "spawn"])
+def test_periodic_process_runs_on_absolute_deadlines(method):
+    ex = RealtimeExecutor(_counter_config(), (COUNTER,), _Factory(), start_method=method)
+    ex.start()
+    try:
+        ex.sleep(0.5)
+        assert ex.store is not None
+        k = int(ex.store.read("counter")["k"])
+    finally:
+        results = ex.stop()
+    # 0.5 s at 10 ms: about 50 runs; absolute deadlines do not drift by a period per run.
+    assert 40 <= k <= 55
+    st = results["cpu0"]["stats"]["counter"]
+    assert st["runs"] == len(st["jitter_ns"]) >= 40
+    assert np.median(st["jitter_ns"]) < 2e6  # started within 2 ms of its release
+
+
+def test_an_error_in_a_child_reaches_the_parent_with_its_traceback():
+    ex = RealtimeExecutor(_counter_config(), (COUNTER,), _Factory(fail_at=5), start_method="fork")
+    ex.start()
+    with pytest.raises(ProcessFailedError, match="boom in the counter") as info:
+        ex.sleep(2.0)
+        ex.stop()
+    assert "Traceback" in info.value.remote_traceback
+    ex._teardown()
+
+
+def test_a_child_that_is_not_ready_in_time_fails_the_start():
+    ex = RealtimeExecutor(
+        _counter_config(),
+        (COUNTER,),
+        _Factory(setup_s=2.0),
+        start_method="fork",
+        start_timeout_s=0.5,
+    )
+    with pytest.raises(StartTimeoutError, match="not ready"):
+        ex.start()
+
+
+@pytest.mark.parametrize("method", ["fork", "spawn"])
+def test_the_servo_processes_hold_a_pose_in_real_time(method):
+    goal, cmd = ready_hold()
+    system = RealtimeServoSystem(SystemConfig.load("realtime"), real_arm(), start_method=method)
+    system.start()
+    try:
+        system.command(cmd)
+        system.run(3.0)
+    finally:
+        system.stop()
+    rep = system.report(since_s=1.0)
+    log = system.plant_log()
+    assert rep["controller"]["state"] == "RUNNING", rep["controller"]
+    assert rep["execution_fault"] == "none"
+    assert not log["braked"][-1]
+    late = log["t"] > 2.0
+    err = np.linalg.norm(log["tool"][late] - goal, axis=1)
+    assert err.max() < 0.002  # the CLI's 10 s run shows < 1 mm; margin for a busy machine
+    # The loop closes through all four boards: about 15 ms, as in the seed.
+    assert 10.0 < rep["around_the_loop_p50_ms"] < 25.0
+    assert rep["applied_torques"] > 200  # one new torque every 5 ms for 2 s, give or take
+
+
+def test_killing_the_execution_board_brings_the_watchdog_hold():
+    _, cmd = ready_hold()
+    system = RealtimeServoSystem(SystemConfig.load("realtime"), real_arm(), start_method="fork")
+    system.start()
+    try:
+        system.command(cmd)
+        system.run(1.5)
+        t_kill = system.now
+        system.kill_processor("board2")
+        system.run(1.5)
+    finally:
+        system.stop()
+    ctl = system.report()["controller"]
+    log = system.plant_log()
+    assert ctl["state"] == "HELD" and "watchdog" in ctl["hold_reason"]
+    watchdog = system.config.settings.interface().watchdog_s
+    assert t_kill < ctl["hold_time_s"] < t_kill + watchdog + 0.05
+    before = log["tool"][np.searchsorted(log["t"], t_kill) - 1]
+    after = log["tool"][log["t"] >= t_kill]
+    assert np.linalg.norm(after - before, axis=1).max() < 0.01  # sags less than 1 cm
+    assert log["braked"][-1]
