@@ -76,7 +76,9 @@ from jtservo.spatial import quat_conj, quat_from_matrix, quat_from_rotvec, quat_
 Array = NDArray[np.float64]
 
 #: Configs compared, with the around-the-loop time each is meant to have (labels only).
-CONFIGS: dict[str, str] = {"seed": "15 ms", "fast": "2 ms"}
+# "measured" is the control: the seed's 15 ms loop with this host's execution times and a
+# 5 ms world model, so a difference from "fast" is the loop time, not the model's rate.
+CONFIGS: dict[str, str] = {"seed": "15 ms", "measured": "15 ms", "fast": "2 ms"}
 #: Rotational Kv values swept by default, N·m·s/rad.
 DEFAULT_KV_ROT: tuple[float, ...] = (30, 40, 50, 60, 80, 100, 150, 200, 300)
 #: The seed's translational Kp, Kv and rotational Kp (§4.1).

@@ -39,3 +39,46 @@ def test_unparseable_input_exits_2(argv, capsys):
         main(argv)
     assert exc.value.code == EXIT_BAD_INPUT
     assert "Traceback" not in capsys.readouterr().err
+
+
+def test_timing_json_reports_the_seed_loop_from_the_trace(capsys, tmp_path):
+    assert main(["timing", "--json", "--duration", "0.3", "--out", str(tmp_path)]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["around_the_loop_ms"] == 15.0
+    assert out["processes"]["nullspace"] == pytest.approx(17.6)
+    assert out["config"]["processors"]["board2"] == ["joint_feedback", "execution"]
+    assert all((tmp_path / f.split("/")[-1]).is_file() for f in out["figures"])
+
+
+def _bad_config(tmp_path, text):
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    return str(path)
+
+
+@pytest.mark.parametrize(
+    ("make_config", "names"),
+    [
+        (lambda tmp: "no-such-preset", "config"),
+        (lambda tmp: _bad_config(tmp, "processes = [oops"), "TOML"),
+        (
+            lambda tmp: _bad_config(
+                tmp,
+                "[processes]\nwarp_drive = { free = true, exec_s = 0.001 }\n"
+                '[[processors]]\nname = "b"\nprocesses = ["warp_drive"]\n',
+            ),
+            "unknown process 'warp_drive'",
+        ),
+    ],
+)
+def test_timing_with_a_bad_config_exits_2_and_names_it(make_config, names, capsys, tmp_path):
+    assert main(["timing", "--config", make_config(tmp_path), "--no-figures"]) == EXIT_BAD_INPUT
+    err = capsys.readouterr().err
+    assert err.startswith("jtservo: error:") and names in err
+    assert "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1
+
+
+def test_run_rejects_a_duration_out_of_range(capsys):
+    assert main(["run", "--duration", "0"]) == EXIT_BAD_INPUT
+    assert "--duration" in capsys.readouterr().err

@@ -319,3 +319,32 @@ def test_without_the_blend_the_same_switch_jumps_past_the_bound(case, bound):
         assert around_b < ABS_BOUND_NM
         assert around_u > 2.0 * ABS_BOUND_NM
     assert around_u > 5.0 * around_b
+
+
+def test_going_back_mid_switch_switches_the_extra_processes_off_again():
+    system = ServoSystem(CFG, Plant(SPEC.perturbed(0, 0.02, 0.002)))
+    system.command(HOLD_WORLD)
+    system.run(1.0)
+    system.command(tool_same_pose(system))
+    system.run(0.007)  # the Job Assigner has widened the active set, not finished
+    assert system.read("ja_status")["pending"] == bufs.MODES.index(Mode.TOOL)
+    system.command(HOLD_WORLD)
+    system.run(0.3)
+    active = system.read("activation")["active"]
+    assert not active[bufs.PROCESSES.index("jacobian_tool")]
+    assert system.read("ja_status")["mode"] == bufs.MODES.index(Mode.WORLD)
+
+
+def test_a_switch_whose_process_never_answers_is_abandoned_and_the_old_mode_stays():
+    system = ServoSystem(CFG, Plant(SPEC.perturbed(0, 0.02, 0.002)))
+    system.command(HOLD_WORLD)
+    system.run(1.0)
+    system.kill_process("jacobian_tool")
+    system.command(tool_same_pose(system))
+    system.run(CFG.settings.max_switch_s + 0.1)
+    st = system.read("ja_status")
+    assert st["abandoned"] == 1 and st["pending"] == -1
+    assert st["mode"] == bufs.MODES.index(Mode.WORLD)
+    assert system.controller.state is ControllerState.RUNNING
+    assert not system.read("activation")["active"][bufs.PROCESSES.index("jacobian_tool")]
+    assert np.linalg.norm(system.plant.tool_position - P0) < 0.002

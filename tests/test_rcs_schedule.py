@@ -674,3 +674,22 @@ def test_the_same_scenario_gives_an_identical_trace():
     assert a.trace.events == b.trace.events
     assert a.stats() == b.stats()
     assert a.trace.exec_ms() == b.trace.exec_ms()
+
+
+def test_a_process_on_new_data_that_cannot_keep_up_counts_overruns():
+    """Data every 1 ms, a reader that takes 2.5 ms: it misses values and says so."""
+    writer = Dummy("writer", counter("buf"), writes=("buf",))
+    reader = Dummy("reader", reads=("buf",))
+    ex = make(
+        {
+            "writer": {"period_s": 0.001, "exec_s": 0.0001},
+            "reader": {"on_new": "buf", "exec_s": 0.0025},
+        },
+        {"a": ["writer"], "b": ["reader"]},
+        [writer, reader],
+    )
+    ex.run_until(0.05)
+    st = ex.stats()["reader"]
+    assert st["overruns"] >= st["runs"] - 2  # nearly every run found more than one new value
+    assert st["skipped"] > 0.5 * st["runs"]
+    assert ex.stats()["writer"]["overruns"] == 0

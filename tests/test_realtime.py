@@ -53,7 +53,7 @@ class _Factory:
     def activation(self, store: Store):
         return lambda name: True
 
-    def endpoints(self, store: Store):
+    def endpoints(self, store: Store, on_write):
         return {}
 
 
@@ -116,7 +116,7 @@ def test_the_servo_processes_hold_a_pose_in_real_time(method):
         system.stop()
     rep = system.report(since_s=1.0)
     log = system.plant_log()
-    assert rep["controller"]["state"] == "RUNNING", rep["controller"]
+    assert rep["controller"]["state"] == "RUNNING", (rep["controller"], rep["execution_fault"])
     assert rep["execution_fault"] == "none"
     assert not log["braked"][-1]
     late = log["t"] > 2.0
@@ -148,3 +148,16 @@ def test_killing_the_execution_board_brings_the_watchdog_hold():
     after = log["tool"][log["t"] >= t_kill]
     assert np.linalg.norm(after - before, axis=1).max() < 0.01  # sags less than 1 cm
     assert log["braked"][-1]
+
+
+def test_a_child_killed_without_a_word_is_reported_and_the_memory_released():
+    import os
+
+    ex = RealtimeExecutor(_counter_config(), (COUNTER,), _Factory(), start_method="fork")
+    ex.start()
+    assert ex.store is not None
+    segment = ex.store.layout.segment
+    ex.children["cpu0"].process.kill()  # as the OOM killer or a segfault would
+    with pytest.raises(ProcessFailedError, match="died without a word"):
+        ex.sleep(1.0)
+    assert not os.path.exists(f"/dev/shm/{segment}")

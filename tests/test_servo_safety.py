@@ -17,7 +17,7 @@ from jtservo.rcs.config import NS
 from jtservo.rcs.store import LocalStore, Record
 from jtservo.robot import k1607
 from jtservo.servo import buffers as bufs
-from jtservo.servo.command import ServoCommand
+from jtservo.servo.command import Mode, ServoCommand
 from jtservo.servo.gains import FREE_SPACE, Gains
 from jtservo.servo.processes import OUTPUT, Execution, ServoSettings
 from jtservo.servo.system import ServoSystem, SystemConfig
@@ -367,3 +367,31 @@ def test_a_valid_command_after_rejected_ones_is_followed():
     assert system.read("ja_status")["rejected"] == 1
     np.testing.assert_allclose(system.read("excmd")["p_desired"], goal)
     assert system.plant.tool_position[2] - P0[2] > 0.005
+
+
+def test_a_dead_job_assigner_is_caught_by_the_age_of_the_excmd():
+    """Joint mode needs no Forward Kinematics, so only the Excmd's age shows board 3 died."""
+    system = holding_system()
+    system.command(ServoCommand.joint(system.read("joint_feedback")["q"].copy(), JOINT_GAINS))
+    system.run(0.5)
+    assert system.read("ja_status")["mode"] == bufs.MODES.index(Mode.JOINT)
+    t_kill = system.now
+    system.kill_processor("board3")
+    system.run(1.0)
+    tq = system.read("torque")
+    assert tq["hold"] == 1 and bufs.FAULTS[int(tq["fault"])] == "stale excmd"
+    assert system.controller.state is ControllerState.HELD
+    assert system.controller.hold_time < t_kill + CFG.settings.max_excmd_age_s + 0.02
+    assert sag_after(system, t_kill) < 0.01
+
+
+def test_the_controller_holds_on_a_non_finite_torque_packet():
+    system = holding_system()
+    link = system.link
+    bad = np.full(7, np.nan)
+    link.send_command(system.now, 10**9, bad, False, system.now)  # a corrupt packet
+    system.kill_process("rrc_communications")  # nothing else on the link
+    system.run(0.05)
+    assert system.controller.state is ControllerState.HELD
+    assert "non-finite" in system.controller.hold_reason
+    assert np.isfinite(system.log.arrays()["tau"]).all()

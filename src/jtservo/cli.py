@@ -10,7 +10,9 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import signal
 import sys
+import threading
 import time
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -18,8 +20,10 @@ from typing import Any
 import numpy as np
 
 from jtservo.exceptions import JtservoError
+from jtservo.rcs.exceptions import ConfigError, RcsError
 
 EXIT_BAD_INPUT = 2
+EXIT_FAILURE = 1  # the run itself failed (a child process died, a start timed out)
 
 
 def _finite(name: str) -> Callable[[str], float]:
@@ -142,6 +146,11 @@ def run_timing(args: argparse.Namespace) -> dict[str, Any]:
 
     config = SystemConfig.load(args.config)
     out_dir = None if args.no_figures else Path(args.out)
+    if out_dir is not None:
+        try:
+            out_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise JtservoError(f"--out: cannot create {out_dir} ({exc.strerror})") from None
     return lockstep_timing(config, args.duration, out_dir, progress=_progress(args, "simulated"))
 
 
@@ -150,15 +159,20 @@ def _print_timing(s: dict[str, Any]) -> None:
     print()
     print(f"jtservo timing: {cfg['name']} ({cfg['description']}), lockstep")
     print(f"  servo period        {cfg['servo_period_ms']:.1f} ms")
-    print("  process                  processor   modelled (ms)   this host (ms)")
+    print("  process                  processor   in the trace (ms)   this host (ms)")
     host = s.get("host_processes", {})
     for name, ms in s["processes"].items():
         board = next((b for b, ps in cfg["processors"].items() if name in ps), "?")
         h = host.get(name)
         hs = f"{h:10.3f}" if h is not None else "         -"
         print(f"  {name:24s} {board:10s} {ms:10.2f}      {hs}")
+    print("  (RRC Communications' span includes its wait for the controller's reply)")
     atl = s["around_the_loop_ms"]
-    print(f"  around the loop     {atl:.2f} ms (median; max {s['around_the_loop_max_ms']:.2f} ms)")
+    if atl is None:
+        print("  around the loop     none: no torque reached the arm")
+    else:
+        mx = s["around_the_loop_max_ms"]
+        print(f"  around the loop     {atl:.2f} ms (median; max {mx:.2f} ms)")
     print(f"  hold error          {s['hold_error_max_mm']:.3f} mm max after settling")
     for f in s.get("figures", []):
         print(f"  figure              {f}")
@@ -182,8 +196,11 @@ def _print_hold(s: dict[str, Any]) -> None:
     print()
     print(f"jtservo run: hold the ready pose, {s['executor']}, {s['duration_s']:.1f} s")
     print(
-        f"  hold error          {s['hold_error_max_mm']:.3f} mm max, "
+        f"  hold error          {s['hold_error_max_mm']:.3f} mm max after settling, "
         f"{s['hold_error_final_mm']:.3f} mm at the end"
+    )
+    print(
+        f"  from power-up       {s['hold_error_max_from_start_mm']:.3f} mm max (sag on the brakes)"
     )
     p50, p99 = s.get("around_the_loop_p50_ms"), s.get("around_the_loop_p99_ms")
     if p50 is not None:
@@ -282,8 +299,14 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _terminate(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt  # SIGTERM (a CI timeout, systemd) stops like Ctrl-C: in order
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; returns the exit code (2 for bad input, without a traceback)."""
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _terminate)
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
@@ -305,6 +328,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             else:
                 (_print_timing if args.command == "timing" else _print_hold)(summary)
             return 0
+    except RcsError as exc:
+        if isinstance(exc, ConfigError):
+            print(f"jtservo: error: {exc}", file=sys.stderr)
+            return EXIT_BAD_INPUT
+        last = str(exc).strip().splitlines()
+        print(f"jtservo: failed: {last[0]} {last[-1] if len(last) > 1 else ''}", file=sys.stderr)
+        return EXIT_FAILURE
     except JtservoError as exc:
         print(f"jtservo: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT

@@ -106,31 +106,36 @@ def _start_before(trace: Trace, process: str, t_ns: int) -> int:
     return int(hit[-1, 0]) if len(hit) else t_ns
 
 
-def _data_path(trace: Trace, t_sample_ns: int, t_apply_ns: int) -> list[_Hop]:
-    """The chain of writes carrying ``t_sample_ns`` to the torque applied at ``t_apply_ns``.
+#: The seed's bold arrows of Figure 2: feedback → Joint Feedback → Forward Kinematics →
+#: Execution → (RRC) → controller. A buffer the run did not write (FK in joint mode) is
+#: skipped.
+DATA_PATH = ("rrc_feedback", "joint_feedback", "cartesian_feedback", "torque")
 
-    Walks back from the last write of that sample before the application: each earlier hop
-    is the latest write of the same sample that was already in common memory when the
-    next hop's run started, by a process not yet on the chain.
+
+def _data_path(
+    trace: Trace, t_sample_ns: int, t_apply_ns: int, buffers: tuple[str, ...] = DATA_PATH
+) -> list[_Hop]:
+    """The writes of ``buffers``, in that order, carrying ``t_sample_ns`` to the torque
+    applied at ``t_apply_ns``.
+
+    Walks back from the last write of the last buffer before the application: each
+    earlier hop is the latest write of the previous buffer, with the same sample, that
+    was already in common memory when the next hop's run started.
     """
     writes = [
         (t, buf, proc)
         for t, buf, proc, ts in _writers(trace)
-        if ts == t_sample_ns and t <= t_apply_ns
+        if ts == t_sample_ns and t <= t_apply_ns and buf in buffers
     ]
-    if not writes:
-        return []
-    t, buf, proc = writes[-1]
-    chain = [_Hop(buf, proc, t)]
-    seen = {proc}
-    while True:
-        start = _start_before(trace, chain[-1].process, chain[-1].t_ns)
-        earlier = [w for w in writes if w[0] <= start and w[2] not in seen]
-        if not earlier:
-            break
-        t, buf, proc = earlier[-1]
+    chain: list[_Hop] = []
+    limit = t_apply_ns
+    for buf in reversed(buffers):
+        hits = [w for w in writes if w[1] == buf and w[0] <= limit]
+        if not hits:
+            continue
+        t, _, proc = hits[-1]
         chain.append(_Hop(buf, proc, t))
-        seen.add(proc)
+        limit = _start_before(trace, proc, t)
     return chain[::-1]
 
 

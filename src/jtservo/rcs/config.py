@@ -26,7 +26,7 @@ def to_ns(seconds: float) -> int:
 
 def multiple_of(field: str, value: float, step: float, allow_zero: bool = False) -> float:
     """Checks that ``value`` is a (positive) integer multiple of ``step``; returns it."""
-    if not isinstance(value, (int, float)) or not math.isfinite(value):
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
         raise ConfigError(field, f"{value!r}", f"a finite number of seconds, multiple of {step}")
     ratio = value / step
     if (value < 0 or (value == 0 and not allow_zero)) or abs(ratio - round(ratio)) > 1e-6:
@@ -113,6 +113,8 @@ def _trigger(name: str, entry: Mapping[str, Any], step: float, buffers: Collecti
         period = multiple_of(f"{where}.period_s", entry["period_s"], step)
         phase = multiple_of(f"{where}.phase_s", entry.get("phase_s", 0.0), step, allow_zero=True)
         return Period(period, phase)
+    if "phase_s" in entry:
+        raise ConfigError(f"{where}.phase_s", "given without period_s", "only with period_s")
     if "on_new" in entry:
         buf = entry["on_new"]
         if buf not in buffers:
@@ -162,7 +164,12 @@ def parse(
                 "period_s, phase_s, on_new, free, exec_s",
             )
         exec_s = entry.get("exec_s")
-        if not isinstance(exec_s, (int, float)) or not math.isfinite(exec_s) or exec_s <= 0:
+        if (
+            isinstance(exec_s, bool)
+            or not isinstance(exec_s, (int, float))
+            or not math.isfinite(exec_s)
+            or exec_s <= 0
+        ):
             raise ConfigError(f"processes.{name}.exec_s", repr(exec_s), "a positive number of s")
         specs[name] = ProcessSpec(name, _trigger(name, entry, step_s, buffers), float(exec_s))
     placed: dict[str, str] = {}
@@ -170,6 +177,12 @@ def parse(
     for i, b in enumerate(boards):
         if not isinstance(b, Mapping) or not isinstance(b.get("name"), str):
             raise ConfigError(f"processors[{i}]", repr(b), "{name = ..., processes = [...]}")
+        if set(b) - {"name", "processes"}:
+            raise ConfigError(
+                f"processors.{b['name']}",
+                f"unknown keys {sorted(set(b) - {'name', 'processes'})}",
+                "name, processes",
+            )
         members = b.get("processes")
         if not isinstance(members, list) or not members:
             raise ConfigError(f"processors[{i}].processes", repr(members), "a non-empty list")

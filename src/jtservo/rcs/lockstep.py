@@ -19,7 +19,7 @@ from typing import Any, Protocol
 
 from jtservo.rcs.config import NS, RcsConfig, to_ns
 from jtservo.rcs.exceptions import BufferUsageError, ProcessFailedError
-from jtservo.rcs.process import Await, CyclicProcess, State
+from jtservo.rcs.process import Await, CyclicProcess
 from jtservo.rcs.schedule import ProcessorSchedule
 from jtservo.rcs.store import LocalStore, Record
 from jtservo.rcs.trace import FINISH, START, WRITE, Trace
@@ -79,6 +79,7 @@ class _Job:
     wait: Await | None = None
     wait_since_ns: int = 0
     finish_ns: int | None = None
+    host_ns: int = 0  # wall-clock time of its code on this host, over all its segments
 
 
 @dataclass
@@ -86,7 +87,6 @@ class _Board:
     schedule: ProcessorSchedule
     job: _Job | None = None
     killed: bool = False
-    state: State = State.READY
     names: tuple[str, ...] = field(default_factory=tuple)
 
 
@@ -147,7 +147,7 @@ class LockstepExecutor:
         """Stops a whole processor, as if its board lost power."""
         for b in self.boards:
             if b.schedule.name == name:
-                b.killed, b.job, b.state = True, None, State.KILLED
+                b.killed, b.job = True, None
                 return
         raise BufferUsageError(f"no processor '{name}'")
 
@@ -211,7 +211,7 @@ class LockstepExecutor:
         except Exception as exc:
             raise self._fail(job, exc) from exc
         finally:
-            self.trace.host_ns[job.process.name].append(time.perf_counter_ns() - t0)
+            job.host_ns += time.perf_counter_ns() - t0
 
     def _commit(self, b: _Board) -> None:
         job = b.job
@@ -221,6 +221,7 @@ class LockstepExecutor:
             seq = self.store.write(buf, values, self.now_ns / NS, t_sample)
             self.trace.add(self.now_ns, WRITE, buf, seq, t_sample)
         self.trace.add(self.now_ns, FINISH, name)
+        self.trace.host_ns[name].append(job.host_ns)
         b.schedule.finished(name, self.now_ns)
         b.job = None
 

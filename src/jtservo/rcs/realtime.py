@@ -21,8 +21,16 @@ from dataclasses import dataclass
 from multiprocessing.connection import Connection
 from typing import Any, Protocol
 
+import numpy as np
+
 from jtservo.rcs.config import NS, ProcessorSpec, RcsConfig, to_ns
-from jtservo.rcs.exceptions import BufferUsageError, ProcessFailedError, RcsError, StartTimeoutError
+from jtservo.rcs.exceptions import (
+    BufferUsageError,
+    ProcessFailedError,
+    RcsError,
+    ReadTimeoutError,
+    StartTimeoutError,
+)
 from jtservo.rcs.process import Await, CyclicProcess, State
 from jtservo.rcs.schedule import ProcessorSchedule
 from jtservo.rcs.schema import RecordSchema
@@ -43,8 +51,10 @@ class Factory(Protocol):
         """Whether a process is active."""
         ...
 
-    def endpoints(self, store: Store) -> Mapping[str, Any]:
-        """Devices reached through ``io.device``."""
+    def endpoints(
+        self, store: Store, on_write: Callable[[str, int, float, float], None]
+    ) -> Mapping[str, Any]:
+        """Devices reached through ``io.device``; ``on_write`` records their writes."""
         ...
 
 
@@ -78,13 +88,21 @@ class _RtIo:
         self._allowed = frozenset(process.writes)
         self._name = process.name
         self._endpoints = endpoints
+        self.read_timeouts = 0
 
     @property
     def now(self) -> float:
         return self._clock.ns() / NS
 
     def read(self, name: str) -> Record:
-        return self._store.read(name)
+        try:
+            return self._store.read(name)
+        except ReadTimeoutError:
+            # Its writer died mid-write or stalls: to the reader the value is simply
+            # missing, and the process's own age checks decide what to do.
+            self.read_timeouts += 1
+            schema = self._store.schema(name)
+            return Record(name, np.zeros(1, dtype=schema.dtype))
 
     def write(self, name: str, t_sample: float = float("nan"), **values: Any) -> None:
         if name not in self._allowed:
@@ -142,13 +160,33 @@ def child_session(conn: Connection, layout: SharedLayout) -> Iterator[SharedStor
             store.close()
 
 
-def await_start(conn: Connection, who: str, timeout_s: float) -> Clock:
-    """Reports ready, then waits (with a timeout) for the parent's common epoch."""
+def await_start(conn: Connection, who: str, timeout_s: float, stop: Any) -> Clock:
+    """Reports ready, then waits (with a timeout) for the parent's common epoch.
+
+    Gives up at once if the parent stops the run (another child failed to start).
+    """
     conn.send(("ready", os.getpid()))
-    if not conn.poll(timeout_s):
-        raise StartTimeoutError(f"{who}: no start from the parent in {timeout_s} s")
+    deadline = time.monotonic() + timeout_s
+    while not conn.poll(0.05):
+        if stop.is_set():
+            raise StartTimeoutError(f"{who}: stopped before the start")
+        if time.monotonic() > deadline:
+            raise StartTimeoutError(f"{who}: no start from the parent in {timeout_s} s")
     _, epoch_ns = conn.recv()
     return Clock(epoch_ns)
+
+
+class ParentWatch:
+    """Tells a child that its parent is gone (killed, so it never set the stop event)."""
+
+    def __init__(self) -> None:
+        self._ppid = os.getppid()
+        self._n = 0
+
+    def gone(self) -> bool:
+        """True once the parent has died; checked every 64th call (it is a system call)."""
+        self._n += 1
+        return self._n % 64 == 0 and os.getppid() != self._ppid
 
 
 def processor_main(
@@ -166,15 +204,16 @@ def processor_main(
         for p in procs.values():
             p.setup()
         sched = ProcessorSchedule(spec, config, store, factory.activation(store))
-        endpoints = factory.endpoints(store)
         trace = Trace()
+        endpoints = factory.endpoints(store, trace.recorder())
         for n in spec.processes:
             trace.processor[n] = spec.name
-        clock = await_start(conn, spec.name, start_timeout_s)
+        clock = await_start(conn, spec.name, start_timeout_s, stop)
         ios = {n: _RtIo(store, clock, p, trace, endpoints) for n, p in procs.items()}
+        parent = ParentWatch()
         clock.sleep_until(0)
         cpu0 = time.process_time()
-        while not stop.is_set():
+        while not stop.is_set() and not parent.gone():
             now = clock.ns()
             name = sched.pick(now)
             if name is None:
@@ -197,6 +236,7 @@ def processor_main(
                 "overruns": s.overruns,
                 "skipped": s.skipped,
                 "jitter_ns": s.jitter_ns,
+                "read_timeouts": ios[n].read_timeouts,
             }
             for n, s in sched.stats.items()
         }
@@ -306,13 +346,24 @@ class RealtimeExecutor:
             raise RcsError("the executor has not started")
         return self.clock.ns() / NS
 
+    def _receive(self, c: _Child) -> tuple[str, Any]:
+        """A child's message; a child that died without one (SIGKILL, a crash) is an error."""
+        try:
+            msg: tuple[str, Any] = c.conn.recv()
+        except (EOFError, OSError):
+            c.process.join(timeout=1)
+            return ("error", f"died without a word (exit code {c.process.exitcode})")
+        return msg
+
     def check(self) -> None:
-        """Raises :class:`ProcessFailedError` if a child has reported an error."""
+        """Raises :class:`ProcessFailedError` (after stopping the rest) if a child failed."""
         for c in self.children.values():
             if c.state is State.RUNNING and c.conn.poll(0):
-                kind, payload = c.conn.recv()
+                kind, payload = self._receive(c)
                 if kind == "error":
                     c.state = State.FAILED
+                    self.state = State.FAILED
+                    self._teardown()
                     raise ProcessFailedError(c.name, payload)
                 c.result, c.state = payload, State.STOPPED
 
@@ -339,20 +390,22 @@ class RealtimeExecutor:
         self._stop.set()
         deadline = time.monotonic() + timeout_s
         failure: ProcessFailedError | None = None
-        for c in self.children.values():
-            if c.state is not State.RUNNING:
-                continue
-            if c.conn.poll(max(deadline - time.monotonic(), 0.0)):
-                kind, payload = c.conn.recv()
-                if kind == "error":
-                    c.state = State.FAILED
-                    failure = failure or ProcessFailedError(c.name, payload)
+        try:
+            for c in self.children.values():
+                if c.state is not State.RUNNING:
+                    continue
+                if c.conn.poll(max(deadline - time.monotonic(), 0.0)):
+                    kind, payload = self._receive(c)
+                    if kind == "error":
+                        c.state = State.FAILED
+                        failure = failure or ProcessFailedError(c.name, payload)
+                    else:
+                        c.result, c.state = payload, State.STOPPED
                 else:
-                    c.result, c.state = payload, State.STOPPED
-            else:
-                c.state = State.FAILED
-                failure = failure or ProcessFailedError(c.name, "did not stop in time")
-        self._teardown()
+                    c.state = State.FAILED
+                    failure = failure or ProcessFailedError(c.name, "did not stop in time")
+        finally:
+            self._teardown()
         self.state = State.FAILED if failure else State.STOPPED
         if failure:
             raise failure
@@ -361,11 +414,12 @@ class RealtimeExecutor:
     def _teardown(self) -> None:
         self._stop.set()
         for c in self.children.values():
+            c.conn.close()  # a child still waiting for the start sees EOF and exits
+        for c in self.children.values():
             c.process.join(timeout=5)
             if c.process.is_alive():
                 c.process.kill()
                 c.process.join(timeout=5)
-            c.conn.close()
         if self.store is not None:
             self.store.close()
             self.store = None

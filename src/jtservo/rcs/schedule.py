@@ -16,8 +16,12 @@ from jtservo.rcs.store import Store
 
 @dataclass
 class ProcessStats:
-    """Per-process counts: runs, overruns (finished after the next release) and the
-    release jitter of periodic processes (start − release, ns)."""
+    """Per-process counts and the release jitter of periodic processes (start − release, ns).
+
+    An overrun is a periodic run that finished after its next release, or a run on new
+    data that found more than one new value (it missed one: it could not keep up).
+    ``skipped`` counts the releases or values missed.
+    """
 
     runs: int = 0
     overruns: int = 0
@@ -100,7 +104,12 @@ class ProcessorSchedule:
         st.runs += 1
         trig = self._trig[name]
         if isinstance(trig, OnNew):
-            self._seen[name] = self.store.seq(trig.buffer)
+            seq = self.store.seq(trig.buffer)
+            missed = seq - self._seen[name] - 1
+            if self._seen[name] and missed > 0:
+                st.overruns += 1
+                st.skipped += missed
+            self._seen[name] = seq
         elif name in self._period:
             period, _ = self._period[name]
             rel = self._release[name]

@@ -13,7 +13,9 @@ A network transport (Zenoh, issue 7) implements the same two calls.
 from __future__ import annotations
 
 import math
+import platform
 import time
+import warnings
 from abc import ABC, abstractmethod
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
@@ -46,7 +48,7 @@ class Record:
         self._data = data
         self.seq = int(data["seq"][0])
         self.stamp = float(data["stamp"][0])
-        self.t_sample = float(data["t_sample"][0])
+        self.t_sample = float(data["t_sample"][0]) if self.seq else math.nan
 
     def __getitem__(self, field: str) -> Any:
         try:
@@ -181,6 +183,13 @@ class SharedStore(Store):
     @classmethod
     def create(cls, schemas: Iterable[RecordSchema]) -> SharedStore:
         """Makes a new zeroed segment holding every record."""
+        if platform.machine().lower() not in ("x86_64", "amd64"):
+            warnings.warn(
+                f"SharedStore's seqlock relies on x86-64 store ordering; on "
+                f"{platform.machine()} a read could be torn without memory fences",
+                RuntimeWarning,
+                stacklevel=2,
+            )
         schemas = tuple(schemas)
         schema_map(schemas)
         offsets, size = [], 0

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from collections import defaultdict
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -41,6 +42,15 @@ class Trace:
         """Records one event (t_sample in s, NaN if none)."""
         ts = -1 if math.isnan(t_sample) else round(t_sample * NS)
         self.events.append((t_ns, kind, name, seq, ts))
+
+    def recorder(self) -> Callable[[str, int, float, float], None]:
+        """A callback that records a buffer write made outside a process's io, given
+        (buffer, seq, stamp s, t_sample s)."""
+
+        def record(name: str, seq: int, stamp: float, t_sample: float) -> None:
+            self.add(round(stamp * NS), WRITE, name, seq, t_sample)
+
+        return record
 
     def merge(self, other: Trace) -> None:
         """Adds another trace's events (from another OS process), keeping time order."""

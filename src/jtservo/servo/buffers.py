@@ -124,6 +124,7 @@ JA_STATUS = RecordSchema(
         Field("mode", (), "i8", "active mode code, −1 before the first"),
         Field("pending", (), "i8", "mode being switched to, −1 if none"),
         Field("rejected", (), "i8", "count of servo commands rejected as invalid"),
+        Field("abandoned", (), "i8", "count of switches abandoned after max_switch_s"),
     ),
     "Job Assigner state",
 )
@@ -166,6 +167,7 @@ FAULTS = (
     "stale nullspace",
     "non-finite torque",
     "invalid excmd",
+    "stale excmd",
 )
 
 

@@ -18,6 +18,7 @@ from numpy.typing import NDArray
 from jtservo import _kernels
 from jtservo.exceptions import InvalidInputError
 from jtservo.rcs.process import Await, CyclicProcess, Io
+from jtservo.rcs.store import Record
 from jtservo.robot import k1607
 from jtservo.robot.interface import Interface, interface
 from jtservo.robot.model import ArmModel, nullspace_projector_of
@@ -61,6 +62,10 @@ class ServoSettings:
             was sampled longer ago than this.
         max_kinematics_age_s: the same for the Cartesian feedback.
         max_model_age_s: the most a Jacobian, gravity or projector value may age, s.
+        max_excmd_age_s: the most the Job Assigner's Excmd may age (it is reissued every
+            cycle, so an old one means the Job Assigner is dead), s.
+        max_switch_s: a mode switch whose processes have not all produced output by
+            then is abandoned (the old mode stays), s.
         switch_blend_s: a mode switch fades the torque difference out over this time.
         reply_timeout_s: how long RRC Communications waits for the controller's reply;
             then it sends again (a lost packet) and counts a timeout.
@@ -73,6 +78,8 @@ class ServoSettings:
     max_feedback_age_s: float = 0.02
     max_kinematics_age_s: float = 0.03
     max_model_age_s: float = 0.1
+    max_excmd_age_s: float = 0.02
+    max_switch_s: float = 1.0
     switch_blend_s: float = 0.1
     reply_timeout_s: float = 0.02
     interface_overrides: tuple[tuple[str, float], ...] = ()
@@ -157,6 +164,12 @@ class _Modelling(CyclicProcess):
         self.model = self.settings.model()
         self.model.cartesian(k1607.spec().ready_q)  # first calls are slow: not in a cycle
 
+    @staticmethod
+    def feedback(io: Io) -> Record | None:
+        """The joint feedback, or None before the first (a model of q = 0 is no model)."""
+        jf = io.read("joint_feedback")
+        return None if jf.empty else jf
+
 
 class ForwardKinematics(_Modelling):
     """Cartesian feedback, seed eq. (2), and the elbow angle of eq. (8)."""
@@ -165,7 +178,8 @@ class ForwardKinematics(_Modelling):
     writes = ("cartesian_feedback",)
 
     def run(self, io: Io) -> None:
-        jf = io.read("joint_feedback")
+        if (jf := self.feedback(io)) is None:
+            return
         q = jf["q"]
         p, R, _ = self.model.cartesian(q)
         p, R = p.copy(), R.copy()
@@ -180,7 +194,8 @@ class Jacobian(_Modelling):
     writes = ("jacobian",)
 
     def run(self, io: Io) -> None:
-        jf = io.read("joint_feedback")
+        if (jf := self.feedback(io)) is None:
+            return
         q = jf["q"]
         _, _, J = self.model.cartesian(q)
         _, row = self.model.elbow_after_cartesian()
@@ -194,7 +209,8 @@ class JacobianTool(_Modelling):
     writes = ("jacobian_tool",)
 
     def run(self, io: Io) -> None:
-        jf = io.read("joint_feedback")
+        if (jf := self.feedback(io)) is None:
+            return
         q = jf["q"]
         io.write("jacobian_tool", t_sample=jf.t_sample, J=self.model.jacobian_tool(q), q=q)
 
@@ -206,7 +222,8 @@ class Gravity(_Modelling):
     writes = ("gravity",)
 
     def run(self, io: Io) -> None:
-        jf = io.read("joint_feedback")
+        if (jf := self.feedback(io)) is None:
+            return
         q = jf["q"]
         io.write("gravity", t_sample=jf.t_sample, tau=self.model.gravity_unchecked(q), q=q)
 
@@ -252,6 +269,8 @@ class JobAssigner(CyclicProcess):
         self._pending: tuple[Mode, frozenset[str]] | None = None
         self._switches = 0
         self._rejected = 0
+        self._abandoned = 0
+        self._pending_since = 0.0
 
     def _fresh(self, io: Io, need: frozenset[str]) -> bool:
         act = io.read("activation")
@@ -277,13 +296,20 @@ class JobAssigner(CyclicProcess):
         if tgt is not None:
             need = bufs.needed(tgt)
             if tgt.mode is self._mode and need == self._need:
+                if self._pending is not None:  # back to the current mode mid-switch
+                    io.write("activation", active=bufs.activation_mask(bufs.ALWAYS_ACTIVE | need))
                 self._issued, self._pending = tgt, None  # same mode: follow the goal
             elif self._pending != (tgt.mode, need):
-                self._pending = (tgt.mode, need)
+                self._pending, self._pending_since = (tgt.mode, need), io.now
                 io.write(
                     "activation",
                     active=bufs.activation_mask(bufs.ALWAYS_ACTIVE | self._need | need),
                 )
+            elif io.now - self._pending_since > self.settings.max_switch_s:
+                # A needed process never answered (it is dead): keep the old mode.
+                self._abandoned += 1
+                self._pending, self._target = None, self._issued
+                io.write("activation", active=bufs.activation_mask(bufs.ALWAYS_ACTIVE | self._need))
             elif self._fresh(io, need):
                 self._mode, self._need, self._pending = tgt.mode, need, None
                 self._issued = tgt
@@ -296,6 +322,7 @@ class JobAssigner(CyclicProcess):
             mode=-1 if self._mode is None else bufs.MODES.index(self._mode),
             pending=-1 if self._pending is None else bufs.MODES.index(self._pending[0]),
             rejected=self._rejected,
+            abandoned=self._abandoned,
         )
 
 
@@ -354,6 +381,8 @@ class Execution(CyclicProcess):
                 return self._hold(io, bufs.FAULTS.index("invalid excmd"), jf.t_sample)
         cmd = self._cmd
         assert cmd is not None
+        if ex.age(now) > s.max_excmd_age_s:
+            return self._hold(io, bufs.FAULTS.index("stale excmd"), jf.t_sample)
         if jf.sample_age(now) > s.max_feedback_age_s:
             return self._hold(io, bufs.FAULTS.index("stale joint feedback"), jf.t_sample)
         need = bufs.needed(cmd)

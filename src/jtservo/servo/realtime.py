@@ -18,9 +18,9 @@ import numpy as np
 
 from jtservo.rcs.config import NS, to_ns
 from jtservo.rcs.process import CyclicProcess, Period
-from jtservo.rcs.realtime import RealtimeExecutor, await_start, child_session
+from jtservo.rcs.realtime import ParentWatch, RealtimeExecutor, await_start, child_session
 from jtservo.rcs.store import SharedLayout, Store
-from jtservo.rcs.trace import APPLY, Trace
+from jtservo.rcs.trace import APPLY, WRITE, Trace
 from jtservo.robot import k1607
 from jtservo.robot.spec import ArmSpec
 from jtservo.servo import buffers as bufs
@@ -44,9 +44,12 @@ class ServoFactory:
     def activation(self, store: Store) -> Callable[[str], bool]:
         return bufs.ActivationTable(store)
 
-    def endpoints(self, store: Store) -> Mapping[str, Any]:
+    def endpoints(
+        self, store: Store, on_write: Callable[[str, int, float, float], None]
+    ) -> Mapping[str, Any]:
         i = self.settings.interface()
-        return {"serial_link": SerialLink(store, i.command_transfer_s, i.feedback_transfer_s)}
+        link = SerialLink(store, i.command_transfer_s, i.feedback_transfer_s, on_write)
+        return {"serial_link": link}
 
 
 def plant_main(
@@ -62,20 +65,23 @@ def plant_main(
     with child_session(conn, layout) as store:
         iface = settings.interface()
         plant = Plant(arm, step_s)
-        link = SerialLink(store, iface.command_transfer_s, iface.feedback_transfer_s)
         trace = Trace()
+        link = SerialLink(
+            store, iface.command_transfer_s, iface.feedback_transfer_s, trace.recorder()
+        )
 
         def applied(t_apply: float, t_sample: float) -> None:
             trace.add(to_ns(t_apply), APPLY, "k1607", 0, t_sample)
 
         controller = K1607Controller(plant, link, iface, on_apply=applied)
         log = PlantLog()
-        clock = await_start(conn, "plant", start_timeout_s)
+        clock = await_start(conn, "plant", start_timeout_s, stop)
+        parent = ParentWatch()
         tick = to_ns(iface.tick_s)
         lateness: list[int] = []
         k = 0
         cpu0 = time.process_time()
-        while not stop.is_set():
+        while not stop.is_set() and not parent.gone():
             t_tick = k * tick
             clock.sleep_until(t_tick)  # late ticks run back to back: physics keeps pace
             now = clock.ns()
@@ -129,6 +135,7 @@ class RealtimeServoSystem:
         )
         self.results: dict[str, Any] = {}
         self.final: dict[str, Any] = {}
+        self._trace = Trace()  # the parent's own writes (servo commands)
 
     def __enter__(self) -> RealtimeServoSystem:
         self.start()
@@ -150,7 +157,9 @@ class RealtimeServoSystem:
     def command(self, cmd: ServoCommand) -> None:
         """Sends a Servo command to the Job Assigner through shared memory."""
         assert self.executor.store is not None
-        self.executor.store.write("servo_command", bufs.encode(cmd), self.now)
+        now = self.now
+        seq = self.executor.store.write("servo_command", bufs.encode(cmd), now)
+        self._trace.add(to_ns(now), WRITE, "servo_command", seq)
 
     def run(self, duration: float) -> None:
         """Lets the system run, raising if a child fails."""
@@ -175,6 +184,7 @@ class RealtimeServoSystem:
     def trace(self) -> Trace:
         """Every child's trace events, merged in time order."""
         out = Trace()
+        out.merge(self._trace)
         for r in self.results.values():
             out.merge(r["trace"])
         return out

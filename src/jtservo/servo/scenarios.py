@@ -39,10 +39,14 @@ def ready_hold() -> tuple[Array, ServoCommand]:
 
 
 def hold_errors(t: Array, tool: Array, goal: Array, settle_s: float) -> dict[str, float]:
-    """Tool position error after ``settle_s``: max and final, mm."""
-    sel = t >= settle_s
-    err = np.linalg.norm(tool[sel] - goal, axis=1) * 1e3
-    return {"hold_error_max_mm": float(err.max()), "hold_error_final_mm": float(err[-1])}
+    """Tool position error, mm: max after ``settle_s``, final, and max over the whole run
+    (which includes the sag on the brakes before the first torque)."""
+    err = np.linalg.norm(tool - goal, axis=1) * 1e3
+    return {
+        "hold_error_max_mm": float(err[t >= settle_s].max()),
+        "hold_error_final_mm": float(err[-1]),
+        "hold_error_max_from_start_mm": float(err.max()),
+    }
 
 
 def lockstep_timing(

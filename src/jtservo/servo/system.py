@@ -19,12 +19,13 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from jtservo.exceptions import InvalidInputError
 from jtservo.rcs import config as rcs_config
 from jtservo.rcs.exceptions import ConfigError
 from jtservo.rcs.lockstep import LockstepExecutor
 from jtservo.rcs.process import Period
 from jtservo.rcs.store import LocalStore
-from jtservo.rcs.trace import APPLY, Trace
+from jtservo.rcs.trace import APPLY, WRITE, Trace
 from jtservo.robot import k1607
 from jtservo.robot.exceptions import ArmDataError
 from jtservo.servo import buffers as bufs
@@ -40,6 +41,8 @@ _SETTINGS_KEYS = {
     "max_feedback_age_s",
     "max_kinematics_age_s",
     "max_model_age_s",
+    "max_excmd_age_s",
+    "max_switch_s",
     "switch_blend_s",
     "reply_timeout_s",
     "servo_file",
@@ -66,7 +69,6 @@ class SystemConfig:
     settings: ServoSettings
     measure: bool = False
     source: str = ""
-    extra: Mapping[str, Any] = field(default_factory=dict)
 
     @property
     def period_s(self) -> float:
@@ -92,7 +94,12 @@ class SystemConfig:
                     f"'{text_name}' is neither a preset nor a file",
                     f"one of {', '.join(PRESETS)}, or a TOML file",
                 )
-            text, source = path.read_text(), str(path)
+            try:
+                text, source = path.read_text(encoding="utf-8"), str(path)
+            except (OSError, UnicodeDecodeError) as exc:
+                raise ConfigError(
+                    "config", f"cannot read {path}: {exc}", "a UTF-8 TOML file"
+                ) from None
         try:
             table = tomllib.loads(text)
         except tomllib.TOMLDecodeError as exc:
@@ -142,11 +149,19 @@ class SystemConfig:
             )
         for k, v in {**ex, **itf}.items():
             if k != "servo_file" and (
-                not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0
+                isinstance(v, bool)
+                or not isinstance(v, (int, float))
+                or not math.isfinite(v)
+                or v < 0
             ):
                 raise ConfigError(k, repr(v), "a non-negative number of seconds")
         period = table.get("servo_period_s", 0.005)
-        if not isinstance(period, (int, float)) or not math.isfinite(period) or period <= 0:
+        if (
+            isinstance(period, bool)
+            or not isinstance(period, (int, float))
+            or not math.isfinite(period)
+            or period <= 0
+        ):
             raise ConfigError("servo_period_s", repr(period), "a positive number of seconds")
         settings = ServoSettings(
             period_s=float(period), interface_overrides=tuple(itf.items()), **ex
@@ -155,6 +170,10 @@ class SystemConfig:
             iface = settings.interface()
         except ArmDataError as exc:
             raise ConfigError("interface", str(exc), "positive times, watchdog ≥ tick") from None
+        try:  # here, not in a child process after the start
+            settings.servo_params()
+        except InvalidInputError as exc:
+            raise ConfigError("execution.servo_file", str(exc), "a valid servo file") from None
         rcs_config.multiple_of("interface.tick_s", iface.tick_s, float(step))
         # The link paces RRC Communications: an exchange takes the round trip, rounded up
         # to the next tick. That is the servo period; the config must say the same.
@@ -241,21 +260,6 @@ class PlantLog:
         return {k: np.asarray(getattr(self, k)) for k in ("t", "q", "tool", "tau", "braked")}
 
 
-class _LoggedDevice(ControllerDevice):
-    def __init__(self, controller: K1607Controller, log: PlantLog | None) -> None:
-        super().__init__(controller)
-        self.log = log
-
-    def advance(self, t_ns: int) -> None:
-        while self._next <= t_ns:
-            c = self.controller
-            c.tick(self._next / rcs_config.NS)
-            if self.log is not None:
-                self.log.record(c.plant.time, c.plant)
-            c.plant.step(c.substeps)
-            self._next += self.tick_ns
-
-
 class ServoSystem:
     """The Servo Level processes, the emulated controller and the arm, in lockstep.
 
@@ -271,7 +275,6 @@ class ServoSystem:
             config = config.with_exec_times(measure_exec_times(config))
         self.config = config
         self.plant = plant if plant is not None else Plant(k1607.spec(), config.rcs.step_s)
-        rcs_config.multiple_of("plant timestep", config.rcs.step_s, self.plant.timestep)
         if abs(self.plant.timestep - config.rcs.step_s) > 1e-12:
             raise ConfigError(
                 "physics_step_s",
@@ -280,8 +283,10 @@ class ServoSystem:
             )
         iface = config.settings.interface()
         self.store = LocalStore(bufs.SCHEMAS)
-        self.link = SerialLink(self.store, iface.command_transfer_s, iface.feedback_transfer_s)
         self.trace = Trace()
+        self.link = SerialLink(
+            self.store, iface.command_transfer_s, iface.feedback_transfer_s, self.trace.recorder()
+        )
         self.controller = K1607Controller(self.plant, self.link, iface, on_apply=self._applied)
         self.log = PlantLog() if log_plant else None
         self.processes = build(list(config.rcs.processes), config.settings)
@@ -290,12 +295,16 @@ class ServoSystem:
             self.processes,
             self.store,
             bufs.ActivationTable(self.store),
-            devices={"controller": _LoggedDevice(self.controller, self.log)},
+            devices={"controller": ControllerDevice(self.controller, self._record)},
             endpoints={"serial_link": self.link},
             wake_hint=self.link.next_arrival_ns,
         )
         self.trace.processor.update(self.executor.trace.processor)
         self.executor.trace = self.trace
+
+    def _record(self, t: float) -> None:
+        if self.log is not None:
+            self.log.record(t, self.plant)
 
     def _applied(self, t_apply: float, t_sample: float) -> None:
         self.trace.add(rcs_config.to_ns(t_apply), APPLY, "k1607", 0, t_sample)
@@ -307,7 +316,8 @@ class ServoSystem:
 
     def command(self, cmd: ServoCommand) -> None:
         """Sends a Servo command to the Job Assigner (as Primitive Execution would)."""
-        self.store.write("servo_command", bufs.encode(cmd), self.now)
+        seq = self.store.write("servo_command", bufs.encode(cmd), self.now)
+        self.trace.add(self.executor.now_ns, WRITE, "servo_command", seq)
 
     def run(self, duration: float) -> None:
         """Advances the whole system by ``duration`` s of simulated time."""

@@ -56,6 +56,7 @@ class K1607Controller:
         self._cmd_seq = 0
         self._last_new = -np.inf
         self.substeps = round(interface.tick_s / plant.timestep)
+        self._limit = plant.arm.limits.torque  # the amplifiers' limits
         plant.engage_brake(interface.brake_stiffness, interface.brake_damping)
 
     def _hold(self, now: float, reason: str) -> None:
@@ -80,14 +81,19 @@ class K1607Controller:
             if pkt["hold"] and self.state is not ControllerState.HELD:
                 self._hold(now, "hold requested by the servo")
             elif cmd_seq > self._cmd_seq and self.state is not ControllerState.HELD:
-                self._cmd_seq = cmd_seq
-                self._last_new = now
-                if self.state is ControllerState.BRAKED:
-                    self.plant.release_brake()
-                    self.state = ControllerState.RUNNING
-                self.plant.set_torque(pkt["tau"])
-                if self.on_apply is not None:
-                    self.on_apply(now, pkt.t_sample)
+                tau = pkt["tau"]
+                if not np.isfinite(tau).all():  # a corrupt packet: trust nothing after it
+                    self._hold(now, "non-finite torque in a command packet")
+                else:
+                    self._cmd_seq = cmd_seq
+                    self._last_new = now
+                    if self.state is ControllerState.BRAKED:
+                        self.plant.release_brake()
+                        self.state = ControllerState.RUNNING
+                        self.hold_reason = ""
+                    self.plant.set_torque(np.clip(tau, -self._limit, self._limit))
+                    if self.on_apply is not None:
+                        self.on_apply(now, pkt.t_sample)
             counts, volts = self.interface.raw.to_raw(self.plant.q, self.plant.qd)
             self.link.send_feedback(now, pkt.seq, counts, volts, int(self.state))
         if (
@@ -96,17 +102,27 @@ class K1607Controller:
         ):
             self._hold(now, f"watchdog: no new torque for {self.interface.watchdog_s * 1e3:.0f} ms")
 
-    def step(self, now: float) -> None:
-        """A tick and then one tick's worth of physics."""
+    def step(self, now: float, after_tick: Callable[[float], None] | None = None) -> None:
+        """A tick, then ``after_tick(now)`` (a recorder), then one tick's worth of physics."""
         self.tick(now)
+        if after_tick is not None:
+            after_tick(now)
         self.plant.step(self.substeps)
 
 
 class ControllerDevice:
-    """The controller and plant as a lockstep device: ticks at multiples of the tick."""
+    """The controller and plant as a lockstep device: ticks at multiples of the tick.
 
-    def __init__(self, controller: K1607Controller) -> None:
+    Args:
+        controller: the emulated controller.
+        after_tick: called after each tick, before the physics step (to record the plant).
+    """
+
+    def __init__(
+        self, controller: K1607Controller, after_tick: Callable[[float], None] | None = None
+    ) -> None:
         self.controller = controller
+        self.after_tick = after_tick
         self.tick_ns = to_ns(controller.interface.tick_s)
         self._next = 0
 
@@ -115,5 +131,5 @@ class ControllerDevice:
 
     def advance(self, t_ns: int) -> None:
         while self._next <= t_ns:
-            self.controller.step(self._next / NS)
+            self.controller.step(self._next / NS, self.after_tick)
             self._next += self.tick_ns

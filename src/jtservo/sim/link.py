@@ -9,6 +9,8 @@ bandwidth shows up as delay on either executor, without sleeping.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -51,19 +53,34 @@ class SerialLink:
         store: holds the two packet records.
         command_transfer_s: one-way time of a command packet, s.
         feedback_transfer_s: one-way time of a feedback packet, s.
+        on_write: called with (buffer, seq, stamp s, t_sample s) after each packet is
+            sent, so the timing trace has the link's writes too.
     """
 
-    def __init__(self, store: Store, command_transfer_s: float, feedback_transfer_s: float):
+    def __init__(
+        self,
+        store: Store,
+        command_transfer_s: float,
+        feedback_transfer_s: float,
+        on_write: Callable[[str, int, float, float], None] | None = None,
+    ):
         self.store = store
         self.command_transfer_s = command_transfer_s
         self.feedback_transfer_s = feedback_transfer_s
+        self.on_write = on_write
+
+    def _write(self, name: str, values: dict[str, Any], now: float, t_sample: float) -> int:
+        seq = self.store.write(name, values, now, t_sample)
+        if self.on_write is not None:
+            self.on_write(name, seq, now, t_sample)
+        return seq
 
     # -- the RRC side ------------------------------------------------------------------
     def send_command(
         self, now: float, cmd_seq: int, tau: NDArray[np.float64], hold: bool, t_sample: float
     ) -> int:
         """Sends a command packet; returns its packet seq (to match the reply)."""
-        return self.store.write(
+        return self._write(
             COMMAND.name, {"cmd_seq": cmd_seq, "tau": tau, "hold": int(hold)}, now, t_sample
         )
 
@@ -95,11 +112,11 @@ class SerialLink:
         state: int,
     ) -> None:
         """Sends feedback latched at ``now``, answering packet ``reply_to``."""
-        self.store.write(
+        self._write(
             FEEDBACK.name,
             {"reply_to": reply_to, "counts": counts, "volts": volts, "state": state},
             now,
-            t_sample=now,
+            now,
         )
 
     def next_arrival_ns(self) -> int | None:
