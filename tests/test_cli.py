@@ -82,3 +82,31 @@ def test_timing_with_a_bad_config_exits_2_and_names_it(make_config, names, capsy
 def test_run_rejects_a_duration_out_of_range(capsys):
     assert main(["run", "--duration", "0"]) == EXIT_BAD_INPUT
     assert "--duration" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_contact_json_reports_the_seed_experiment(capsys, tmp_path):
+    assert main(["contact", "--json", "--out", str(tmp_path)]) == 0
+    out = json.loads(capsys.readouterr().out)
+    for key in (
+        "steady_force_n",
+        "expected_force_n",
+        "ratio",
+        "peak_impact_force_n",
+        "impact_speed_m_s",
+        "contact_delay_s",
+        "figure",
+    ):
+        assert key in out
+    assert abs(out["ratio"] - 1.0) < 0.05  # seed: "very close to the theoretical value"
+    assert out["expected_force_n"] == pytest.approx(300.0 * out["final_error_m"])
+    assert out["final_error_m"] == pytest.approx(0.137, abs=0.002)
+    assert out["peak_impact_force_n"] > out["steady_force_n"]  # the impact spike
+    assert 0.0 < out["impact_speed_m_s"] < 0.1
+    png = tmp_path / "fig5_contact_forces.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_contact_rejects_a_slide_out_of_range(capsys):
+    assert main(["contact", "--slide", "2"]) == EXIT_BAD_INPUT
+    assert "--slide" in capsys.readouterr().err

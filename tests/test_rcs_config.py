@@ -9,6 +9,7 @@ from importlib import resources
 import pytest
 
 from jtservo.exceptions import InvalidInputError
+from jtservo.primitive.buffers import PROCESSES as PRIMITIVE_PROCESSES
 from jtservo.rcs import config as rc
 from jtservo.rcs.exceptions import ConfigError
 from jtservo.rcs.process import Free, OnNew, Period
@@ -44,8 +45,9 @@ def test_every_preset_loads(name):
     assert cfg.name == name
     assert cfg.source == f"preset '{name}'"
     d = cfg.describe()
-    assert set(d["processes"]) == set(buffers.PROCESSES)
-    assert sorted(p for ps in d["processors"].values() for p in ps) == sorted(buffers.PROCESSES)
+    every = set(buffers.PROCESSES) | set(PRIMITIVE_PROCESSES)
+    assert set(d["processes"]) == every
+    assert sorted(p for ps in d["processors"].values() for p in ps) == sorted(every)
     assert d["physics_step_ms"] == pytest.approx(0.5)
     for entry in d["processes"].values():
         assert entry["exec_ms"] > 0
@@ -78,6 +80,8 @@ def test_seed_preset_contents():
             "jacobian_tool": 4.7,
             "gravity": 2.1,
             "nullspace": 17.6,
+            "primitive_planning": 1.0,
+            "primitive_execution": 1.0,
         }
     )
     d = cfg.describe()
@@ -86,6 +90,7 @@ def test_seed_preset_contents():
         "board2": ["joint_feedback", "execution"],
         "board3": ["job_assigner", "forward_kinematics"],
         "board4": ["jacobian", "jacobian_tool", "gravity", "nullspace"],
+        "board5": ["primitive_planning", "primitive_execution"],
     }
     assert d["processes"]["rrc_communications"] == {"free": True, "exec_ms": pytest.approx(0.1)}
     assert d["processes"]["jacobian"] == {"free": True, "exec_ms": pytest.approx(4.7)}
@@ -319,8 +324,8 @@ def test_repeated_processor_names_are_rejected():
 
 def test_empty_processor_is_rejected():
     t = seed_table()
-    t["processors"].append({"name": "board5", "processes": []})
-    assert rejected(t).field == "processors[4].processes"
+    t["processors"].append({"name": "board6", "processes": []})
+    assert rejected(t).field == "processors[5].processes"
 
 
 def test_nothing_is_mutated_by_a_rejection():

@@ -95,6 +95,8 @@ def test_seed_processes_run_on_their_boards(seed):
         "jacobian_tool": "board4",
         "gravity": "board4",
         "nullspace": "board4",
+        "primitive_planning": "board5",
+        "primitive_execution": "board5",
     }
     # No two runs overlap on one board.
     by_board: dict[str, list[tuple[int, int]]] = {}

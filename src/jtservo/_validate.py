@@ -66,3 +66,31 @@ def symmetric_psd(
             "symmetric positive semi-definite matrix, all eigenvalues >= 0",
         )
     return K
+
+
+ROTATION_TOLERANCE = 1e-6  # |RᵀR − I| allowed: float round-off, not a sheared matrix
+
+
+def rotation_matrix(
+    field: str, value: ArrayLike, error: type[InvalidInputError] = InvalidInputError
+) -> NDArray[np.float64]:
+    """Returns ``value`` as a finite (3, 3) rotation matrix (orthonormal, det +1), or raises.
+
+    Common memory and files can hold anything: a reflection or a sheared matrix would
+    pass a finiteness check and then drive the arm somewhere wild.
+    """
+    try:
+        R = finite_array(field, value, (3, 3))
+    except InvalidInputError as exc:
+        if error is InvalidInputError:
+            raise
+        raise error(field, exc.problem, exc.allowed) from None
+    err = float(np.abs(R.T @ R - np.eye(3)).max())
+    det = float(np.linalg.det(R))
+    if err > ROTATION_TOLERANCE or det <= 0.0:
+        raise error(
+            field,
+            f"not a rotation (|RᵀR − I| = {err:.3g}, det = {det:.3g})",
+            f"RᵀR = I within {ROTATION_TOLERANCE}, det = +1",
+        )
+    return R

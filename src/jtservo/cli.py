@@ -179,9 +179,21 @@ def _print_timing(s: dict[str, Any]) -> None:
 
 
 def run_hold(args: argparse.Namespace) -> dict[str, Any]:
-    """Holds the ready pose through the Servo processes, in lockstep or in real time."""
+    """Runs a task file, or holds the ready pose, through the processes."""
     from jtservo.servo.scenarios import lockstep_timing, realtime_hold
     from jtservo.servo.system import SystemConfig
+
+    if args.taskfile is not None:
+        from jtservo.experiments.task import run_task
+
+        return run_task(
+            args.taskfile,
+            args.config or ("realtime" if args.realtime else "seed"),
+            args.scene,
+            args.realtime,
+            args.start_method,
+            progress=_progress(args, "task"),
+        )
 
     if args.realtime:
         config = SystemConfig.load(args.config or "realtime")
@@ -190,6 +202,70 @@ def run_hold(args: argparse.Namespace) -> dict[str, Any]:
         )
     config = SystemConfig.load(args.config or "seed")
     return lockstep_timing(config, args.duration, None, progress=_progress(args, "simulated"))
+
+
+def _print_task(s: dict[str, Any]) -> None:
+    print()
+    print(f"jtservo run: task '{s['task']}' ({s['source']}), {s['executor']}, scene {s['scene']}")
+    for i, st in enumerate(s["steps"]):
+        err = ""
+        if "error_at_end_mm" in st:
+            err = f", {st['error_at_end_mm']:.2f} mm from its goal at the end"
+        elif "error_at_end_deg" in st:
+            err = f", {st['error_at_end_deg']:.2f}° from its joint goal at the end"
+        print(f"  step {i}: {st['type']:5s} {st['t_start_s']:6.2f} → {st['t_end_s']:6.2f} s{err}")
+
+
+def run_contact_cmd(args: argparse.Namespace) -> dict[str, Any]:
+    """The table-contact experiment of seed Figures 4 and 5 (and the slide)."""
+    from pathlib import Path
+
+    from jtservo.experiments.contact import ContactSettings, run_contact
+
+    settings = ContactSettings(
+        config=args.config, slide_m=args.slide, command_velocity=not args.position_only
+    )
+    out = run_contact(settings, Path(args.out), progress=_progress(args, "contact"))
+    if args.tracking:
+        from jtservo.experiments.tracking import run_tracking
+
+        out["free_space_tracking"] = [
+            run_tracking(t, config=args.config) for t in ("trapezoid", "quintic")
+        ]
+    return out
+
+
+def _print_contact(s: dict[str, Any]) -> None:
+    print()
+    print("jtservo contact: the gripper onto a stiff table with the 'table' gains (seed §4.1)")
+    print(
+        f"  steady force        {s['steady_force_n']:.2f} N; expected Kp_z·d = "
+        f"{s['kp_z_n_per_m']:.0f} N/m × {s['final_error_m']:.4f} m = "
+        f"{s['expected_force_n']:.2f} N (ratio {s['ratio']:.3f}; seed: 'very close')"
+    )
+    print(
+        f"  impact              {s['impact_speed_m_s']:.3f} m/s (seed: about 0.07 m/s), "
+        f"peak {s['peak_impact_force_n']:.0f} N"
+    )
+    print(f"  contact delay       {1e3 * s['contact_delay_s']:.1f} ms after the expected contact")
+    print(
+        f"  fragile threshold   {s['fragile_force_n']:.0f} N: steady force "
+        f"{'below' if s['steady_below_fragile'] else 'ABOVE'} it"
+    )
+    if "slide" in s:
+        sl = s["slide"]
+        print(
+            f"  slide               {sl['travel_m']:.3f} m, normal force "
+            f"{sl['normal_force_min_n']:.1f}–{sl['normal_force_max_n']:.1f} N "
+            f"(mean {sl['normal_force_mean_n']:.1f}, std {sl['normal_force_std_n']:.2f}); "
+            f"contact lost {sl['contact_lost_ticks']} ticks"
+        )
+    for tr in s.get("free_space_tracking", []):
+        print(
+            f"  free space {tr['trajectory']:9s} {tr['distance_m']} m in {tr['duration_s']} s: "
+            f"RMS {tr['rms_error_mm']:.2f} mm, max {tr['max_error_mm']:.2f} mm"
+        )
+    print(f"  figure              {s['figure']}")
 
 
 def _print_hold(s: dict[str, Any]) -> None:
@@ -281,11 +357,21 @@ def build_parser() -> argparse.ArgumentParser:
 
     run = sub.add_parser(
         "run",
-        help="hold the ready pose through the Servo processes (lockstep or real time)",
-        description="Holds the ready pose in world mode with the seed's free-space gains on a "
-        "simulated arm whose masses differ from the controller's model. With --realtime, "
-        "each processor and the plant are OS processes on shared memory, on the wall clock.",
-        epilog="example: jtservo run --realtime --duration 10 --json",
+        help="run a task file, or hold the ready pose, through the processes",
+        description="Runs a TOML task file of Primitive motions and dwells (checked before "
+        "anything moves), or without one holds the ready pose in world mode with the seed's "
+        "free-space gains, on a simulated arm whose masses differ from the controller's "
+        "model. With --realtime, each processor and the plant are OS processes on shared "
+        "memory, on the wall clock.",
+        epilog="examples: jtservo run --realtime --duration 10 --json; "
+        "jtservo run configs/tasks/table_contact.toml --scene table",
+    )
+    run.add_argument("taskfile", nargs="?", default=None, help="a task file (TOML)")
+    run.add_argument(
+        "--scene",
+        choices=["none", "table"],
+        default="none",
+        help="what is around the arm (task files)",
     )
     run.add_argument("--realtime", action="store_true", help="OS processes on the wall clock")
     run.add_argument(
@@ -296,6 +382,33 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--duration", type=_finite("--duration"), default=10.0, help="seconds")
     run.add_argument("--start-method", choices=["spawn", "fork", "forkserver"], default="spawn")
     run.add_argument("--json", action="store_true", help="print JSON only")
+
+    contact = sub.add_parser(
+        "contact",
+        help="the table-contact experiment of seed Figures 4 and 5",
+        description="Moves the gripper straight down onto a six-axis force/torque sensor on a "
+        "stiff table with the seed's 'table' gains, to a goal 0.137 m past the surface, "
+        "dwells and moves back up; reports the steady force against Kp_z·d, the impact, the "
+        "contact delay, and draws the Figure 5 look-alike.",
+        epilog="examples: jtservo contact --json; jtservo contact --slide 0.2 --tracking",
+    )
+    contact.add_argument("--config", default="seed", help="process preset or TOML file")
+    contact.add_argument(
+        "--slide",
+        type=_finite("--slide"),
+        default=0.0,
+        help="also slide this far along y on the table, m",
+    )
+    contact.add_argument(
+        "--position-only", action="store_true", help="send x_d only, no ẋ_d (as the seed did)"
+    )
+    contact.add_argument(
+        "--tracking",
+        action="store_true",
+        help="also report free-space tracking: 0.5 m in 2 s, both trajectories",
+    )
+    contact.add_argument("--out", default="runs/contact", help="folder for the figure")
+    contact.add_argument("--json", action="store_true", help="print JSON only")
     return parser
 
 
@@ -325,8 +438,19 @@ def main(argv: Sequence[str] | None = None) -> int:
             summary = run_timing(args) if args.command == "timing" else run_hold(args)
             if args.json:
                 print(json.dumps(summary, indent=2))
+            elif args.command == "timing":
+                _print_timing(summary)
             else:
-                (_print_timing if args.command == "timing" else _print_hold)(summary)
+                (_print_task if "steps" in summary else _print_hold)(summary)
+            return 0
+        if args.command == "contact":
+            if not (0.0 <= args.slide <= 0.5):
+                raise JtservoError("--slide: must be between 0 and 0.5 m")
+            summary = run_contact_cmd(args)
+            if args.json:
+                print(json.dumps(summary, indent=2))
+            else:
+                _print_contact(summary)
             return 0
     except RcsError as exc:
         if isinstance(exc, ConfigError):

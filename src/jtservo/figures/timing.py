@@ -37,6 +37,8 @@ SHORT = {
     "jacobian_tool": "JacT",
     "gravity": "Grav",
     "nullspace": "Null",
+    "primitive_planning": "PPl",
+    "primitive_execution": "PEx",
 }
 
 #: Box colours for the seed's processes (others cycle through the fallback palette).

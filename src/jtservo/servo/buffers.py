@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from jtservo._validate import finite_array
+from jtservo._validate import finite_array, rotation_matrix
 from jtservo.exceptions import InvalidInputError
 from jtservo.rcs.schema import Field, RecordSchema
 from jtservo.rcs.store import Record, Store
@@ -34,6 +34,7 @@ PROCESSES: tuple[str, ...] = (
     "jacobian",
     "jacobian_tool",
 )
+_SERVO_PROCESSES = frozenset(PROCESSES)
 #: Always active, whatever the mode.
 ALWAYS_ACTIVE = frozenset({"rrc_communications", "joint_feedback", "execution", "job_assigner"})
 
@@ -207,13 +208,6 @@ class GainsCache:
         return self._gains
 
 
-def _rotation(name: str, R: np.ndarray) -> None:
-    # Common memory can hold anything a writer put there: a reflection or a sheared
-    # matrix would pass a finiteness check and then drive the arm somewhere wild.
-    if np.abs(R.T @ R - np.eye(3)).max() > 1e-6 or np.linalg.det(R) <= 0.0:
-        raise InvalidCommandError(name, "not a rotation matrix", "orthonormal, det = +1")
-
-
 def decode(rec: Record, gains_cache: GainsCache | None = None) -> ServoCommand:
     """The command in a servo_command / excmd record, checked like a new one.
 
@@ -238,7 +232,7 @@ def decode(rec: Record, gains_cache: GainsCache | None = None) -> ServoCommand:
     f: Callable[[str], Any] = lambda k: finite_array(k, rec[k], rec[k].shape)  # noqa: E731
     elbow = finite_array("elbow", rec["elbow"], (2,))
     for name in ("R_desired", "R_world_object"):
-        _rotation(name, f(name))
+        rotation_matrix(name, rec[name], error=InvalidCommandError)
     return ServoCommand(
         mode=mode,
         gains=gains,
@@ -283,6 +277,8 @@ class ActivationTable:
         self._active: frozenset[str] = ALWAYS_ACTIVE
 
     def __call__(self, name: str) -> bool:
+        if name not in _SERVO_PROCESSES:  # other levels' processes are always on
+            return True
         seq = self.store.seq(ACTIVATION.name)
         if seq != self._seq:
             self._seq = seq

@@ -69,6 +69,9 @@ class ServoSettings:
         switch_blend_s: a mode switch fades the torque difference out over this time.
         reply_timeout_s: how long RRC Communications waits for the controller's reply;
             then it sends again (a lost packet) and counts a timeout.
+        gains_file, planning_file: the Primitive Level's files (None: the packaged ones).
+        command_velocity: Primitive Execution sends ẋ_d with x_d (the seed sent only x_d;
+            its §4.1 notes the velocity "would not be difficult").
         interface_overrides: timing changes to the K-1607 interface data.
         servo_overrides: ServoParams fields to override.
     """
@@ -82,6 +85,9 @@ class ServoSettings:
     max_switch_s: float = 1.0
     switch_blend_s: float = 0.1
     reply_timeout_s: float = 0.02
+    gains_file: str | None = None
+    planning_file: str | None = None
+    command_velocity: bool = True
     interface_overrides: tuple[tuple[str, float], ...] = ()
     servo_overrides: tuple[tuple[str, Any], ...] = ()
 
@@ -459,6 +465,14 @@ FACTORIES: Mapping[str, type[CyclicProcess]] = {
 assert tuple(sorted(FACTORIES)) == tuple(sorted(bufs.PROCESSES))
 
 
+def factories() -> dict[str, type[CyclicProcess]]:
+    """Every process the system can run: the Servo Level's and the Primitive Level's."""
+    from jtservo.primitive.processes import FACTORIES as PRIMITIVE
+
+    return {**FACTORIES, **PRIMITIVE}
+
+
 def build(names: tuple[str, ...] | list[str], settings: ServoSettings) -> dict[str, CyclicProcess]:
     """The process objects for the configured names (not yet set up)."""
-    return {n: FACTORIES[n](settings) for n in names}  # type: ignore[call-arg]
+    known = factories()
+    return {n: known[n](settings) for n in names}  # type: ignore[call-arg]

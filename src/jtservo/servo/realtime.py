@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from jtservo.rcs.config import NS, to_ns
+from jtservo.rcs.exceptions import RcsError
 from jtservo.rcs.process import CyclicProcess, Period
 from jtservo.rcs.realtime import ParentWatch, RealtimeExecutor, await_start, child_session
 from jtservo.rcs.store import SharedLayout, Store
@@ -26,7 +27,7 @@ from jtservo.robot.spec import ArmSpec
 from jtservo.servo import buffers as bufs
 from jtservo.servo.command import ServoCommand
 from jtservo.servo.processes import ServoSettings, build
-from jtservo.servo.system import PlantLog, SystemConfig
+from jtservo.servo.system import SCHEMAS, PlantLog, SystemConfig
 from jtservo.sim.controller import K1607Controller
 from jtservo.sim.link import SerialLink
 from jtservo.sim.plant import Plant
@@ -131,7 +132,7 @@ class RealtimeServoSystem:
         arm = arm if arm is not None else k1607.spec()
         extra = {"plant": (plant_main, (arm, config.settings, config.rcs.step_s))}
         self.executor = RealtimeExecutor(
-            config.rcs, bufs.SCHEMAS, ServoFactory(config.settings), extra, start_method
+            config.rcs, SCHEMAS, ServoFactory(config.settings), extra, start_method
         )
         self.results: dict[str, Any] = {}
         self.final: dict[str, Any] = {}
@@ -156,10 +157,21 @@ class RealtimeServoSystem:
 
     def command(self, cmd: ServoCommand) -> None:
         """Sends a Servo command to the Job Assigner through shared memory."""
-        assert self.executor.store is not None
+        self.write("servo_command", bufs.encode(cmd))
+
+    def write(self, name: str, values: dict[str, Any]) -> None:
+        """Writes a buffer from the parent (the operator), traced."""
+        if self.executor.store is None:
+            raise RcsError("the system is not running")
         now = self.now
-        seq = self.executor.store.write("servo_command", bufs.encode(cmd), now)
-        self._trace.add(to_ns(now), WRITE, "servo_command", seq)
+        seq = self.executor.store.write(name, values, now)
+        self._trace.add(to_ns(now), WRITE, name, seq)
+
+    def read(self, name: str) -> Any:
+        """The latest record of a buffer (while running)."""
+        if self.executor.store is None:
+            raise RcsError("the system is not running")
+        return self.executor.store.read(name)
 
     def run(self, duration: float) -> None:
         """Lets the system run, raising if a child fails."""

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
@@ -20,6 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from jtservo.exceptions import InvalidInputError
+from jtservo.primitive import buffers as primitive_buffers
 from jtservo.rcs import config as rcs_config
 from jtservo.rcs.exceptions import ConfigError
 from jtservo.rcs.lockstep import LockstepExecutor
@@ -30,12 +31,15 @@ from jtservo.robot import k1607
 from jtservo.robot.exceptions import ArmDataError
 from jtservo.servo import buffers as bufs
 from jtservo.servo.command import ServoCommand
-from jtservo.servo.processes import ServoSettings, build
+from jtservo.servo.processes import ServoSettings, build, factories
 from jtservo.sim.controller import ControllerDevice, K1607Controller
 from jtservo.sim.link import SerialLink
 from jtservo.sim.plant import Plant
 
 Array = NDArray[np.float64]
+#: Every common-memory record of the system: the Servo Level's, the link's, the Primitive's.
+SCHEMAS = (*bufs.SCHEMAS, *primitive_buffers.SCHEMAS)
+BUFFERS = frozenset(s.name for s in SCHEMAS)
 PRESETS = ("seed", "measured", "fast", "realtime")
 _SETTINGS_KEYS = {
     "max_feedback_age_s",
@@ -119,6 +123,7 @@ class SystemConfig:
             "processors",
             "execution",
             "interface",
+            "primitive",
         }
         extra = set(table) - known_top
         if extra:
@@ -126,7 +131,7 @@ class SystemConfig:
         step = table.get("physics_step_s", 0.0005)
         if not isinstance(step, (int, float)) or not (1e-5 <= step <= 0.005):
             raise ConfigError("physics_step_s", repr(step), "1e-5 to 5e-3 s")
-        rc = rcs_config.parse(table, bufs.PROCESSES, bufs.BUFFERS, float(step))
+        rc = rcs_config.parse(table, tuple(factories()), BUFFERS, float(step))
         missing = sorted(set(bufs.PROCESSES) - set(rc.processes))
         if missing:
             raise ConfigError(
@@ -141,6 +146,19 @@ class SystemConfig:
             raise ConfigError(
                 "execution", f"unknown keys {sorted(bad)}", str(sorted(_SETTINGS_KEYS))
             )
+        prim = dict(table.get("primitive", {}))
+        bad = set(prim) - {"gains_file", "planning_file", "command_velocity"}
+        if bad:
+            raise ConfigError(
+                "primitive",
+                f"unknown keys {sorted(bad)}",
+                "gains_file, planning_file, command_velocity",
+            )
+        if not isinstance(prim.get("command_velocity", True), bool):
+            raise ConfigError(
+                "primitive.command_velocity", repr(prim["command_velocity"]), "true or false"
+            )
+        ex.update(prim)
         itf = dict(table.get("interface", {}))
         bad = set(itf) - _INTERFACE_KEYS
         if bad:
@@ -148,7 +166,7 @@ class SystemConfig:
                 "interface", f"unknown keys {sorted(bad)}", str(sorted(_INTERFACE_KEYS))
             )
         for k, v in {**ex, **itf}.items():
-            if k != "servo_file" and (
+            if k not in ("servo_file", "gains_file", "planning_file", "command_velocity") and (
                 isinstance(v, bool)
                 or not isinstance(v, (int, float))
                 or not math.isfinite(v)
@@ -282,13 +300,15 @@ class ServoSystem:
                 f"the plant's timestep, {self.plant.timestep} s",
             )
         iface = config.settings.interface()
-        self.store = LocalStore(bufs.SCHEMAS)
+        self.store = LocalStore(SCHEMAS)
         self.trace = Trace()
         self.link = SerialLink(
             self.store, iface.command_transfer_s, iface.feedback_transfer_s, self.trace.recorder()
         )
         self.controller = K1607Controller(self.plant, self.link, iface, on_apply=self._applied)
         self.log = PlantLog() if log_plant else None
+        #: Called with (t s, plant) at every controller tick, before the physics step.
+        self.recorders: list[Callable[[float, Plant], None]] = []
         self.processes = build(list(config.rcs.processes), config.settings)
         self.executor = LockstepExecutor(
             config.rcs,
@@ -305,6 +325,8 @@ class ServoSystem:
     def _record(self, t: float) -> None:
         if self.log is not None:
             self.log.record(t, self.plant)
+        for r in self.recorders:
+            r(t, self.plant)
 
     def _applied(self, t_apply: float, t_sample: float) -> None:
         self.trace.add(rcs_config.to_ns(t_apply), APPLY, "k1607", 0, t_sample)
@@ -315,9 +337,14 @@ class ServoSystem:
         return self.executor.now_ns / rcs_config.NS
 
     def command(self, cmd: ServoCommand) -> None:
-        """Sends a Servo command to the Job Assigner (as Primitive Execution would)."""
-        seq = self.store.write("servo_command", bufs.encode(cmd), self.now)
-        self.trace.add(self.executor.now_ns, WRITE, "servo_command", seq)
+        """Sends a Servo command to the Job Assigner directly, as Primitive Execution does
+        (while a Primitive motion runs, its next cycle overwrites this)."""
+        self.write("servo_command", bufs.encode(cmd))
+
+    def write(self, name: str, values: dict[str, Any]) -> None:
+        """Writes a buffer from outside the processes (the operator), traced."""
+        seq = self.store.write(name, values, self.now)
+        self.trace.add(self.executor.now_ns, WRITE, name, seq)
 
     def run(self, duration: float) -> None:
         """Advances the whole system by ``duration`` s of simulated time."""

@@ -8,6 +8,15 @@ before it is compiled. The plant gets:
 * armature (rotor inertia), viscous damping and dry friction (frictionloss, set to the
   stiction level; :class:`~jtservo.sim.plant.Plant` lowers it to Coulomb when moving);
 * a gripper body on the tool plate, with a ``tool`` site at the tool point.
+
+Collision bits (MuJoCo collides geoms a and b when ``contype_a & conaffinity_b`` or
+``contype_b & conaffinity_a`` is non-zero):
+
+* the pedestal and arm links: contype 0, conaffinity 0 — they touch nothing;
+* the gripper (:data:`GRIPPER_CONTYPE`, :data:`GRIPPER_CONAFFINITY`) = (2, 1);
+* scene geoms (:data:`SCENE_CONTYPE`, :data:`SCENE_CONAFFINITY`) = (1, 2): they touch the
+  gripper but not one another. A scene geom left at MuJoCo's default (1, 1) also touches
+  the gripper, as before.
 """
 
 from __future__ import annotations
@@ -23,6 +32,9 @@ from jtservo.spatial import quat_from_matrix
 #: hard stops behave like stops rather than springs.
 LIMIT_SOLREF = (0.005, 1.0)
 ARM_RGBA = (0.75, 0.75, 0.78, 1.0)
+#: Collision bits of the gripper geom and of scene geoms (see the module docstring).
+GRIPPER_CONTYPE, GRIPPER_CONAFFINITY = 2, 1
+SCENE_CONTYPE, SCENE_CONAFFINITY = 1, 2
 
 
 def arm_spec(arm: ArmSpec, timestep: float = 0.0005) -> mujoco.MjSpec:
@@ -105,15 +117,25 @@ def _add_gripper(arm: ArmSpec, link7: mujoco.MjsBody) -> None:
     body.mass = max(inertia.mass, 1e-6)
     body.ipos = inertia.com
     body.inertia = np.diag(inertia.inertia)
-    half = 0.5 * g.length
-    # Collision geometry: the gripper is what touches the world.
+    # Collision geometry: the gripper is what touches the world. A capsule of the
+    # gripper's radius over its length, so its lowest point (pointing down) is the tool
+    # point and a press onto a flat surface makes one contact there.
+    # (A gripper no longer than its diameter is a sphere of half its length.)
+    r = min(g.radius, 0.5 * g.length)
+    bottom, top = arm.tool_length - r, arm.tool_plate + r
+    shape: dict[str, object] = (
+        {"type": mujoco.mjtGeom.mjGEOM_CAPSULE, "fromto": [0.0, 0.0, top, 0.0, 0.0, bottom]}
+        if bottom - top > 1e-6
+        else {"type": mujoco.mjtGeom.mjGEOM_SPHERE, "pos": [0.0, 0.0, bottom]}
+    )
     body.add_geom(
         name="gripper",
-        type=mujoco.mjtGeom.mjGEOM_CYLINDER,
-        size=[g.radius, half, 0.0],
-        pos=[0.0, 0.0, arm.tool_plate + half],
+        **shape,
+        size=[r, 0.0, 0.0],
         rgba=[0.2, 0.2, 0.25, 1.0],
         mass=0.0,
+        contype=GRIPPER_CONTYPE,
+        conaffinity=GRIPPER_CONAFFINITY,
     )
     body.add_site(name="tool", pos=[0.0, 0.0, arm.tool_length], size=[0.01, 0.0, 0.0])
 

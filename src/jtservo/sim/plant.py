@@ -49,6 +49,7 @@ class Plant:
         self._stribeck_v = arm.drive.stribeck_velocity
         self._tau_limit = arm.limits.torque
         self._brake: tuple[Array, Array, Array] | None = None
+        self._sensor_mean = np.zeros(self.model.nsensordata)
         self.reset(arm.ready_q)
 
     @property
@@ -85,6 +86,63 @@ class Plant:
     def commanded_torque(self) -> Array:
         """The torque the actuators apply from now to the next step (7,), N·m, clamped."""
         return np.clip(self.data.ctrl[:NJ], -self._tau_limit, self._tau_limit)
+
+    def sensor(self, name: str) -> Array:
+        """The reading of the MuJoCo sensor ``name`` (a copy of its ``sensordata``).
+
+        MuJoCo evaluates sensors, like contacts and :attr:`tool_position`, from the state
+        a step starts from (then it integrates), so after :meth:`step` the reading is
+        one physics step older than :attr:`q` and :attr:`qd`; after :meth:`reset` it is
+        the reset state's. Force and torque sensors include the constraint (contact)
+        forces of that step.
+
+        Raises:
+            SimulationError: the model has no sensor of that name.
+        """
+        return self.data.sensordata[self._sensor_slice(name)].copy()
+
+    def sensor_mean(self, name: str) -> Array:
+        """The sensor ``name`` averaged over the physics steps of the last :meth:`step`.
+
+        A contact's force lasts a few physics steps; sampled once a tick, its peak
+        depends on where the samples fall. The average over the tick is what an
+        integrating sensor sampled at the tick rate reads.
+        """
+        return self._sensor_mean[self._sensor_slice(name)].copy()
+
+    def _sensor_slice(self, name: str) -> slice:
+        try:
+            s = self.model.sensor(name)
+        except KeyError:
+            raise SimulationError(f"sensor: no sensor named {name!r} in the model") from None
+        adr, dim = int(s.adr[0]), int(s.dim[0])
+        return slice(adr, adr + dim)
+
+    def contact_force(self, geom: str) -> Array:
+        """The total contact force on the geom ``geom``, world frame (3,), N.
+
+        The sum over the active contacts that involve it (from ``mj_contactForce``), at the
+        same instant as :meth:`sensor`. Zero when it touches nothing.
+
+        Raises:
+            SimulationError: the model has no geom of that name.
+        """
+        try:
+            gid = self.model.geom(geom).id
+        except KeyError:
+            raise SimulationError(f"contact_force: no geom named {geom!r} in the model") from None
+        total = np.zeros(3)
+        f6 = np.zeros(6)
+        for i in range(self.data.ncon):
+            c = self.data.contact[i]
+            if c.efc_address < 0 or gid not in (c.geom1, c.geom2):
+                continue
+            mujoco.mj_contactForce(self.model, self.data, i, f6)
+            # The contact frame's rows are its axes, the normal first, from geom1 to geom2;
+            # f6[:3] is the force geom1 exerts on geom2 in that frame.
+            f = c.frame.reshape(3, 3).T @ f6[:3]
+            total += f if c.geom2 == gid else -f
+        return total
 
     def reset(self, q: ArrayLike, qd: ArrayLike | None = None) -> None:
         """Puts the arm at rest (or at ``qd``) at ``q``, time zero, no torque."""
@@ -133,6 +191,7 @@ class Plant:
         qvel = self.data.qvel[:NJ]
         qpos = self.data.qpos[:NJ]
         brake = self._brake
+        acc = np.zeros(self.model.nsensordata)
         for _ in range(n):
             v = qvel
             f = self._friction_drop * np.sign(v) * (1.0 - np.exp(-np.abs(v) / self._stribeck_v))
@@ -142,5 +201,7 @@ class Plant:
                 self.data.ctrl[:NJ] = 0.0
             self.data.qfrc_applied[:NJ] = f
             mujoco.mj_step(self.model, self.data)
+            acc += self.data.sensordata
+        self._sensor_mean = acc / max(n, 1)
         if not np.isfinite(self.data.qpos).all():
             raise SimulationError(f"simulation diverged at t = {self.data.time:.4f} s")

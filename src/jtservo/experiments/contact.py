@@ -1,0 +1,239 @@
+"""Compliant contact with a stiff table: the seed's Figures 4 and 5, and the slide (§4.1).
+
+The arm starts 0.1 m above a six-axis force/torque sensor lying on a rigid table, holds,
+moves straight down on a trapezoid to a goal 0.137 m below the sensor's top (the seed's
+d, which counts the sensor's thickness) with the ``table`` gains, dwells, and moves back
+up. Everything runs through the Primitive and Servo processes with the seed's timing,
+on a "real" arm whose masses differ from the controller's model.
+
+The fragile-object threshold (``fragile_force_n``, 60 N): the seed's styrofoam cup,
+placed upside down under the gripper, was not crushed with these gains "even though the
+resulting position error is increased further" by the cup's height; an 8 oz cup stands
+about 9 cm, so it bore at least 300 N/m × (0.137 + 0.09) m ≈ 68 N. The seed's light bulb
+was slid at the same gains, so its steady load was the same order. 60 N stays 12 % under
+the load the seed shows those objects bearing; it is a bound on the steady and sliding
+forces, not on the brief impact spike, which the seed also shows as large.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from jtservo.primitive.motion import Dwell, Motion
+from jtservo.primitive.planning import GainsTable
+from jtservo.primitive.runner import Operator
+from jtservo.robot import k1607
+from jtservo.servo.system import ServoSystem, SystemConfig
+from jtservo.sim.plant import Plant
+from jtservo.sim.scenes import FT_FORCE, TableScene
+from jtservo.spatial import quat_from_matrix
+
+Array = NDArray[np.float64]
+Progress = Callable[[float, float], None]
+
+
+@dataclass(frozen=True)
+class ContactSettings:
+    """The experiment's settings (defaults: the seed's numbers where it gives them).
+
+    Attributes:
+        config: the Servo/Primitive process config (preset or file).
+        d_m: goal depth below the sensor's top, m (the seed's final error d).
+        clearance_m: start height above the sensor's top, m.
+        hold_s, down_s, dwell_s, up_s: durations of the phases, s.
+        sensor_thickness_m: the force sensor plate's thickness, m.
+        slide_m: length of the slide along y (0: no slide), m; slide_s its duration.
+        contact_threshold_n: force that counts as contact, N.
+        sensor_cutoff_hz: the force sensor's output low-pass (a typical F/T acquisition
+            filter), Hz; applied to the slide's statistics, reported beside the raw ones.
+        fragile_force_n: the fragile-object threshold (see the module docstring), N.
+        command_velocity: send ẋ_d with x_d (False: as the seed did, position only).
+        seed, mass_error, com_error: the "real" arm's errors from the nominal data.
+    """
+
+    config: str = "seed"
+    d_m: float = 0.137
+    clearance_m: float = 0.10
+    hold_s: float = 0.5
+    down_s: float = 4.0
+    dwell_s: float = 3.0
+    up_s: float = 4.0
+    sensor_thickness_m: float = 0.025
+    slide_m: float = 0.0
+    slide_s: float = 5.0
+    contact_threshold_n: float = 2.0
+    sensor_cutoff_hz: float = 20.0
+    fragile_force_n: float = 60.0
+    command_velocity: bool = True
+    seed: int = 0
+    mass_error: float = 0.02
+    com_error: float = 0.002
+
+
+@dataclass
+class _Log:
+    t: list[float]
+    z: list[float]
+    y: list[float]
+    fz: list[float]
+    z_d: list[float]
+
+    def arrays(self) -> dict[str, Array]:
+        return {k: np.asarray(v) for k, v in asdict(self).items()}
+
+
+def low_pass(x: Array, dt: float, cutoff_hz: float) -> Array:
+    """A first-order low-pass filter (the force sensor's output filter), zero state."""
+    alpha = dt / (dt + 1.0 / (2.0 * np.pi * cutoff_hz))
+    out = np.empty_like(x)
+    acc = 0.0
+    for i, v in enumerate(x):
+        acc += alpha * (v - acc)
+        out[i] = acc
+    return out
+
+
+def _first(mask: NDArray[np.bool_]) -> int | None:
+    idx = np.flatnonzero(mask)
+    return int(idx[0]) if len(idx) else None
+
+
+def run_contact(
+    settings: ContactSettings | None = None,
+    out_dir: Path | None = None,
+    progress: Progress | None = None,
+) -> dict[str, Any]:
+    """Runs the contact experiment (and the slide, if ``slide_m`` > 0); returns the figures.
+
+    Returns a JSON-ready dict with at least ``steady_force_n``, ``expected_force_n``,
+    ``ratio``, ``peak_impact_force_n``, ``impact_speed_m_s``, ``contact_delay_s`` and,
+    with ``out_dir``, ``figure``.
+    """
+    s = settings or ContactSettings()
+    config = SystemConfig.load(s.config)
+    if not s.command_velocity:
+        config = replace(config, settings=replace(config.settings, command_velocity=False))
+    spec = k1607.spec()
+    model = k1607.nominal(with_gripper=True)
+    p_start, R_start = model.pose(spec.ready_q)
+    surface_z = float(p_start[2]) - s.clearance_m
+    table = TableScene(
+        top_z=surface_z - s.sensor_thickness_m,
+        centre_xy=(float(p_start[0]), float(p_start[1])),
+        sensor_thickness=s.sensor_thickness_m,
+    )
+    plant = Plant(spec.perturbed(s.seed, s.mass_error, s.com_error), config.rcs.step_s, table)
+    system = ServoSystem(config, plant)
+    log = _Log([], [], [], [], [])
+
+    def record(t: float, plant: Plant) -> None:
+        st = system.read("primitive_status")
+        log.t.append(t)
+        p = plant.tool_position
+        log.z.append(float(p[2]))
+        log.y.append(float(p[1]))
+        log.fz.append(float(plant.sensor_mean(FT_FORCE)[2]))  # over the tick just ended
+        log.z_d.append(float(st["p_desired"][2]) if not st.empty else float("nan"))
+
+    system.recorders.append(record)
+    op = Operator(system, model)
+    quat = quat_from_matrix(R_start)
+    goal = p_start - np.array([0.0, 0.0, s.clearance_m + s.d_m])
+    steps: list[Any] = [
+        Motion(p_start, quat, s.hold_s),  # take the arm off its brakes, free space
+        Motion(goal, quat, s.down_s, contact="table"),
+        Dwell(s.dwell_s),
+    ]
+    if s.slide_m > 0:
+        slide_goal = goal + np.array([0.0, s.slide_m, 0.0])
+        steps += [Motion(slide_goal, quat, s.slide_s, contact="table"), Dwell(0.5)]
+        up_goal = p_start + np.array([0.0, s.slide_m, 0.0])
+    else:
+        up_goal = p_start
+    steps.append(Motion(up_goal, quat, s.up_s, contact="table"))
+    system.run(0.05)  # first feedback, so the operator knows the pose
+    op.check(steps)
+    total = sum(st.duration_s for st in steps)
+    results = []
+    for st in steps:
+        results.append(op.execute(st))
+        if progress is not None:
+            progress(min(system.now, total), total)
+    a = log.arrays()
+    kp_z = float(GainsTable.load(config.settings.gains_file).lookup("table").Kp[2, 2])
+    down, dwell = results[1], results[2]
+    # Expected contact: the goal crosses the surface; actual: the sensor feels it.
+    in_down = (a["t"] >= down.t_start) & (a["t"] <= dwell.t_end)
+    i_exp = _first(in_down & (a["z_d"] <= surface_z))
+    i_act = _first(in_down & (a["fz"] > s.contact_threshold_n))
+    if i_exp is None or i_act is None:
+        raise RuntimeError("the gripper never reached the table")
+    # The approach speed just before the touch: over the 10 ms before the first force.
+    before = (a["t"] < a["t"][i_act]) & (a["t"] >= a["t"][i_act] - 0.0101)
+    t_b, z_b = a["t"][before], a["z"][before]
+    impact_speed = float(-(z_b[-1] - z_b[0]) / (t_b[-1] - t_b[0]))
+    after = (a["t"] >= a["t"][i_act]) & (a["t"] < a["t"][i_act] + 0.5)
+    steady = (a["t"] >= dwell.t_end - 1.0) & (a["t"] < dwell.t_end)
+    z_goal = float(goal[2])
+    d_final = float(np.mean(a["z"][steady]) - z_goal)
+    f_steady = float(np.mean(a["fz"][steady]))
+    out: dict[str, Any] = {
+        "steady_force_n": f_steady,
+        "expected_force_n": kp_z * d_final,
+        "ratio": f_steady / (kp_z * d_final),
+        "expected_force_nominal_n": kp_z * s.d_m,
+        "final_error_m": d_final,
+        "kp_z_n_per_m": kp_z,
+        "peak_impact_force_n": float(a["fz"][after].max()),
+        "impact_speed_m_s": impact_speed,
+        "contact_delay_s": float(a["t"][i_act] - a["t"][i_exp]),
+        "expected_contact_s": float(a["t"][i_exp]),
+        "actual_contact_s": float(a["t"][i_act]),
+        "fragile_force_n": s.fragile_force_n,
+        "steady_below_fragile": bool(f_steady < s.fragile_force_n),
+        "released": bool(a["fz"][-1] < s.contact_threshold_n),
+        "settings": asdict(s),
+    }
+    if s.slide_m > 0:
+        slide = results[3]
+        sel = (a["t"] >= slide.t_start + 0.3) & (a["t"] <= slide.t_end)
+        f_raw = a["fz"][sel]
+        f = low_pass(a["fz"], dt_tick := float(np.median(np.diff(a["t"]))), s.sensor_cutoff_hz)
+        f = f[sel]
+        z_rest = float(np.mean(a["z"][steady]))
+        out["slide"] = {
+            "normal_force_mean_n": float(f.mean()),
+            "normal_force_min_n": float(f.min()),
+            "normal_force_max_n": float(f.max()),
+            "normal_force_std_n": float(f.std()),
+            "contact_lost_ticks": int(np.sum(f < s.contact_threshold_n)),
+            "sensor_cutoff_hz": s.sensor_cutoff_hz,
+            # The unfiltered contact: a friction-excited micro-vibration (see the docs).
+            "raw_force_std_n": float(f_raw.std()),
+            "raw_force_max_n": float(f_raw.max()),
+            "raw_open_ticks_fraction": float(np.mean(f_raw < s.contact_threshold_n)),
+            "tool_lift_max_um": float((a["z"][sel].max() - z_rest) * 1e6),
+            "tick_s": dt_tick,
+            "travel_m": float(a["y"][sel][-1] - a["y"][sel][0]),
+            "below_fragile": bool(f.max() < s.fragile_force_n),
+        }
+    if out_dir is not None:
+        from jtservo.figures.contact import contact_forces
+
+        out_dir.mkdir(parents=True, exist_ok=True)
+        fig = contact_forces(
+            a,
+            kp_z,
+            surface_z,
+            out_dir / "fig5_contact_forces.png",
+            expected_contact_s=out["expected_contact_s"],
+            actual_contact_s=out["actual_contact_s"],
+        )
+        out["figure"] = str(fig)
+    return out

@@ -1,0 +1,105 @@
+"""Running a task file (a sequence of Primitive motions and dwells) on the simulated arm."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from jtservo.primitive.motion import Dwell, JointMotion, Motion
+from jtservo.primitive.runner import Operator
+from jtservo.primitive.task import Task
+from jtservo.robot import k1607
+from jtservo.servo.system import ServoSystem, SystemConfig
+from jtservo.sim.plant import Plant, Scene
+from jtservo.sim.scenes import TableScene
+
+SCENES = ("none", "table")
+Progress = Callable[[float, float], None]
+
+
+def scene_named(name: str) -> Scene | None:
+    """The scene for a name: "none", or "table" (the contact experiment's table, its
+    sensor's top 0.1 m under the ready pose's tool point)."""
+    if name == "none":
+        return None
+    if name == "table":
+        p, _ = k1607.nominal(with_gripper=True).pose(k1607.spec().ready_q)
+        return TableScene(top_z=float(p[2]) - 0.1 - 0.025, centre_xy=(float(p[0]), float(p[1])))
+    from jtservo.sim.exceptions import SimulationError
+
+    raise SimulationError(f"scene: '{name}' (allowed: {', '.join(SCENES)})")
+
+
+def run_task(
+    path: str | Path,
+    config: str = "seed",
+    scene: str = "none",
+    realtime: bool = False,
+    start_method: str = "spawn",
+    progress: Progress | None = None,
+) -> dict[str, Any]:
+    """Loads, checks (before anything moves) and runs a task file; returns a summary.
+
+    Raises:
+        TaskFileError, UnreachableGoalError, UnknownObjectError: before any motion.
+    """
+    task = Task.load(path)
+    cfg = SystemConfig.load(config or ("realtime" if realtime else "seed"))
+    spec = k1607.spec()
+    arm = spec.perturbed(0, 0.02, 0.002)
+    sc = scene_named(scene)
+    system: Any
+    if realtime:
+        from jtservo.servo.realtime import RealtimeServoSystem
+
+        if sc is not None:
+            raise NotImplementedError("scenes in real time are not supported yet")
+        system = RealtimeServoSystem(cfg, arm, start_method=start_method)
+        system.start()
+    else:
+        system = ServoSystem(cfg, Plant(arm, cfg.rcs.step_s, sc))
+    try:
+        op = Operator(system)
+        system.run(0.05)
+        p0, R0, _ = op.pose_now()
+        steps = task.resolve(p0, R0)
+        op.check(steps)
+        total = sum(s.duration_s for s in steps)
+        done = 0.0
+        results = []
+        for st in steps:
+            r = op.execute(st)
+            done += st.duration_s
+            if progress is not None:
+                progress(done, total)
+            entry: dict[str, Any] = {
+                "type": "dwell"
+                if isinstance(st, Dwell)
+                else "joint"
+                if isinstance(st, JointMotion)
+                else "move",
+                "motion_id": r.motion_id,
+                "t_start_s": r.t_start,
+                "t_end_s": r.t_end,
+            }
+            p, _, q = op.pose_now()
+            if isinstance(st, Motion):
+                entry["goal_m"] = st.p_world_goal.tolist()
+                entry["error_at_end_mm"] = float(np.linalg.norm(p - st.p_world_goal) * 1e3)
+            elif isinstance(st, JointMotion):
+                entry["error_at_end_deg"] = float(np.rad2deg(np.abs(q - st.q_goal).max()))
+            results.append(entry)
+    finally:
+        if realtime:
+            system.stop()
+    return {
+        "task": task.name,
+        "source": task.source,
+        "config": cfg.name,
+        "scene": scene,
+        "executor": "realtime" if realtime else "lockstep",
+        "steps": results,
+    }

@@ -1,0 +1,168 @@
+"""The operator's end of the Primitive Level: send motions, wait for them, check them first.
+
+Works with either executor's system (lockstep :class:`~jtservo.servo.system.ServoSystem`
+or :class:`~jtservo.servo.realtime.RealtimeServoSystem`): it only writes the
+``primitive_command`` buffer, reads ``primitive_status`` and lets time pass.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from jtservo.primitive import buffers as pb
+from jtservo.primitive.exceptions import PrimitiveError, UnknownObjectError
+from jtservo.primitive.motion import Dwell, JointMotion, Motion, Step
+from jtservo.primitive.planning import GainsTable
+from jtservo.primitive.reach import ReachCheck
+from jtservo.robot import k1607
+from jtservo.robot.model import ArmModel
+
+Array = NDArray[np.float64]
+
+
+class System(Protocol):
+    """What the operator needs of a running system."""
+
+    @property
+    def now(self) -> float: ...
+
+    def write(self, name: str, values: dict[str, Any]) -> None: ...
+
+    def read(self, name: str) -> Any: ...
+
+    def run(self, duration: float) -> None: ...
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """How a step went.
+
+    Attributes:
+        step: the step.
+        motion_id: its id (0 for a dwell).
+        t_start, t_end: when it was sent and when it was done, s.
+    """
+
+    step: Step
+    motion_id: int
+    t_start: float
+    t_end: float
+
+
+class Operator:
+    """Sends Primitive commands to a system and waits for them.
+
+    Args:
+        system: the running system.
+        model: the controller's world model (for the reach check and the start pose).
+        reach: the workspace check (default: the K-1607's limits).
+        gains: the gains table Primitive Planning uses (to refuse unknown objects early).
+        poll_s: how often to look at the status while waiting, s.
+    """
+
+    def __init__(
+        self,
+        system: System,
+        model: ArmModel | None = None,
+        reach: ReachCheck | None = None,
+        gains: GainsTable | None = None,
+        poll_s: float = 0.005,
+    ) -> None:
+        self.system = system
+        self.model = model or k1607.nominal(with_gripper=True)
+        lim = k1607.spec().limits
+        self.reach = reach or ReachCheck(self.model, lim.lower, lim.upper)
+        self.gains = gains or GainsTable.load()
+        self.poll_s = poll_s
+        self._next_id = 1
+
+    def pose_now(self) -> tuple[Array, Array, Array]:
+        """(p_world_tool, R_world_tool, q) from the latest joint feedback."""
+        jf = self.system.read("joint_feedback")
+        if jf.empty:
+            raise PrimitiveError("no joint feedback yet: is the system running?")
+        q = jf["q"].copy()
+        p, R = self.model.pose(q)
+        return p, R, q
+
+    def check(self, steps: list[Step]) -> None:
+        """Checks every step, chained from the current pose, before anything moves.
+
+        Raises:
+            UnknownObjectError: a contact object (or joint gains entry) is not in the table.
+            UnreachableGoalError: a goal or the path to it is out of reach.
+        """
+        p, R, q = self.pose_now()
+        for step in steps:
+            if isinstance(step, (Motion, JointMotion)):
+                gains = self.gains.lookup(step.gains_name)  # an unknown object raises
+                need = 6 if isinstance(step, Motion) else 7
+                if gains.n != need:
+                    raise UnknownObjectError(
+                        "contact" if need == 6 else "gains",
+                        f"'{step.gains_name}' has {gains.n}×{gains.n} gains",
+                        f"an entry with {need}×{need} gains",
+                    )
+            if isinstance(step, Motion):
+                q = self.reach.path(p, R, step.p_world_goal, step.R_world_goal, q)
+                p, R = step.p_world_goal, step.R_world_goal
+            elif isinstance(step, JointMotion):
+                q = self.reach.joints(step.q_goal)
+                p, R = self.model.pose(q)
+
+    def send(self, step: Motion | JointMotion) -> int:
+        """Writes the motion to common memory; returns its id."""
+        mid = self._next_id
+        self._next_id += 1
+        if isinstance(step, Motion):
+            values = {
+                "kind": pb.KINDS.index("cartesian"),
+                "p_goal": step.p_world_goal,
+                "R_goal": step.R_world_goal,
+                "q_goal": np.zeros(7),
+                "contact": pb.encode_name(step.contact),
+            }
+        else:
+            values = {
+                "kind": pb.KINDS.index("joint"),
+                "p_goal": np.zeros(3),
+                "R_goal": np.eye(3),
+                "q_goal": step.q_goal,
+                "contact": pb.encode_name(step.gains),
+            }
+        values |= {
+            "motion_id": mid,
+            "trajectory": pb.TRAJECTORIES.index(step.trajectory),
+            "duration_s": step.duration_s,
+        }
+        self.system.write("primitive_command", values)
+        return mid
+
+    def execute(self, step: Step, timeout_s: float | None = None) -> StepResult:
+        """Runs one step to its end (a motion: until Primitive Execution says done)."""
+        t0 = self.system.now
+        if isinstance(step, Dwell):
+            self.system.run(step.duration_s)
+            return StepResult(step, 0, t0, self.system.now)
+        mid = self.send(step)
+        limit = t0 + step.duration_s + (timeout_s if timeout_s is not None else 2.0)
+        while True:
+            self.system.run(self.poll_s)
+            st = self.system.read("primitive_status")
+            if not st.empty and int(st["motion_id"]) == mid:
+                state = pb.STATES[int(st["state"])]
+                if state == "done":
+                    return StepResult(step, mid, t0, self.system.now)
+                if state == "rejected":
+                    raise PrimitiveError(f"motion {mid} was rejected by Primitive Planning")
+            if self.system.now > limit:
+                raise PrimitiveError(f"motion {mid} did not finish by t = {limit:.2f} s")
+
+    def run(self, steps: list[Step]) -> list[StepResult]:
+        """Checks every step, then runs them in order."""
+        self.check(steps)
+        return [self.execute(s) for s in steps]
