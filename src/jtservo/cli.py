@@ -408,6 +408,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="also report free-space tracking: 0.5 m in 2 s, both trajectories",
     )
     contact.add_argument("--out", default="runs/contact", help="folder for the figure")
+    contact.add_argument(
+        "--seed", type=int, default=0, help="seed of the simulated arm's mass errors"
+    )
     contact.add_argument("--json", action="store_true", help="print JSON only")
     return parser
 
@@ -444,8 +447,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 (_print_task if "steps" in summary else _print_hold)(summary)
             return 0
         if args.command == "contact":
-            if not (0.0 <= args.slide <= 0.5):
-                raise JtservoError("--slide: must be between 0 and 0.5 m")
+            if not (0.0 <= args.slide <= 0.25):
+                raise JtservoError("--slide: must be between 0 and 0.25 m (the sensor plate)")
             summary = run_contact_cmd(args)
             if args.json:
                 print(json.dumps(summary, indent=2))

@@ -25,6 +25,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from jtservo.exceptions import InvalidInputError
+from jtservo.primitive.exceptions import PrimitiveError
 from jtservo.primitive.motion import Dwell, Motion
 from jtservo.primitive.planning import GainsTable
 from jtservo.primitive.runner import Operator
@@ -46,7 +48,9 @@ class ContactSettings:
         config: the Servo/Primitive process config (preset or file).
         d_m: goal depth below the sensor's top, m (the seed's final error d).
         clearance_m: start height above the sensor's top, m.
-        hold_s, down_s, dwell_s, up_s: durations of the phases, s.
+        hold_s, down_s, dwell_s, up_s: durations of the phases, s. The seed gives no
+            time for the descent, only the impact speed, about 0.07 m/s: 3.5 s makes the
+            trapezoid's constant speed 0.237 m / (0.95 × 3.5 s) = 0.071 m/s.
         sensor_thickness_m: the force sensor plate's thickness, m.
         slide_m: length of the slide along y (0: no slide), m; slide_s its duration.
         contact_threshold_n: force that counts as contact, N.
@@ -61,7 +65,7 @@ class ContactSettings:
     d_m: float = 0.137
     clearance_m: float = 0.10
     hold_s: float = 0.5
-    down_s: float = 4.0
+    down_s: float = 3.5
     dwell_s: float = 3.0
     up_s: float = 4.0
     sensor_thickness_m: float = 0.025
@@ -86,6 +90,21 @@ class _Log:
 
     def arrays(self) -> dict[str, Array]:
         return {k: np.asarray(v) for k, v in asdict(self).items()}
+
+
+MAX_SLIDE_M = 0.25  # the sensor plate is 0.6 m across, centred under the start
+
+
+def ready_table(clearance_m: float = 0.1, sensor_thickness_m: float = 0.025) -> TableScene:
+    """The table with its sensor plate's top ``clearance_m`` under the ready pose's tool
+    point, centred there."""
+    p, _ = k1607.nominal(with_gripper=True).pose(k1607.spec().ready_q)
+    surface_z = float(p[2]) - clearance_m
+    return TableScene(
+        top_z=surface_z - sensor_thickness_m,
+        centre_xy=(float(p[0]), float(p[1])),
+        sensor_thickness=sensor_thickness_m,
+    )
 
 
 def low_pass(x: Array, dt: float, cutoff_hz: float) -> Array:
@@ -116,18 +135,23 @@ def run_contact(
     with ``out_dir``, ``figure``.
     """
     s = settings or ContactSettings()
+    if not 0.0 <= s.slide_m <= MAX_SLIDE_M:
+        raise InvalidInputError("slide_m", f"{s.slide_m} m", f"0 to {MAX_SLIDE_M} m (the plate)")
+    if out_dir is not None:
+        try:
+            out_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise InvalidInputError(
+                "out_dir", f"cannot create {out_dir} ({exc.strerror})", "a writable folder"
+            ) from None
     config = SystemConfig.load(s.config)
     if not s.command_velocity:
         config = replace(config, settings=replace(config.settings, command_velocity=False))
     spec = k1607.spec()
     model = k1607.nominal(with_gripper=True)
     p_start, R_start = model.pose(spec.ready_q)
-    surface_z = float(p_start[2]) - s.clearance_m
-    table = TableScene(
-        top_z=surface_z - s.sensor_thickness_m,
-        centre_xy=(float(p_start[0]), float(p_start[1])),
-        sensor_thickness=s.sensor_thickness_m,
-    )
+    table = ready_table(s.clearance_m, s.sensor_thickness_m)
+    surface_z = table.surface_z
     plant = Plant(spec.perturbed(s.seed, s.mass_error, s.com_error), config.rcs.step_s, table)
     system = ServoSystem(config, plant)
     log = _Log([], [], [], [], [])
@@ -173,7 +197,7 @@ def run_contact(
     i_exp = _first(in_down & (a["z_d"] <= surface_z))
     i_act = _first(in_down & (a["fz"] > s.contact_threshold_n))
     if i_exp is None or i_act is None:
-        raise RuntimeError("the gripper never reached the table")
+        raise PrimitiveError("the gripper never reached the table")
     # The approach speed just before the touch: over the 10 ms before the first force.
     before = (a["t"] < a["t"][i_act]) & (a["t"] >= a["t"][i_act] - 0.0101)
     t_b, z_b = a["t"][before], a["z"][before]
@@ -226,7 +250,6 @@ def run_contact(
     if out_dir is not None:
         from jtservo.figures.contact import contact_forces
 
-        out_dir.mkdir(parents=True, exist_ok=True)
         fig = contact_forces(
             a,
             kp_z,

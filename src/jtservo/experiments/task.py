@@ -8,13 +8,13 @@ from typing import Any
 
 import numpy as np
 
+from jtservo.exceptions import InvalidInputError
 from jtservo.primitive.motion import Dwell, JointMotion, Motion
 from jtservo.primitive.runner import Operator
 from jtservo.primitive.task import Task
 from jtservo.robot import k1607
 from jtservo.servo.system import ServoSystem, SystemConfig
 from jtservo.sim.plant import Plant, Scene
-from jtservo.sim.scenes import TableScene
 
 SCENES = ("none", "table")
 Progress = Callable[[float, float], None]
@@ -26,11 +26,10 @@ def scene_named(name: str) -> Scene | None:
     if name == "none":
         return None
     if name == "table":
-        p, _ = k1607.nominal(with_gripper=True).pose(k1607.spec().ready_q)
-        return TableScene(top_z=float(p[2]) - 0.1 - 0.025, centre_xy=(float(p[0]), float(p[1])))
-    from jtservo.sim.exceptions import SimulationError
+        from jtservo.experiments.contact import ready_table
 
-    raise SimulationError(f"scene: '{name}' (allowed: {', '.join(SCENES)})")
+        return ready_table()
+    raise InvalidInputError("scene", f"'{name}'", ", ".join(SCENES))
 
 
 def run_task(
@@ -56,7 +55,9 @@ def run_task(
         from jtservo.servo.realtime import RealtimeServoSystem
 
         if sc is not None:
-            raise NotImplementedError("scenes in real time are not supported yet")
+            raise InvalidInputError(
+                "--scene", f"'{scene}' with --realtime", "no scene in real time (not supported yet)"
+            )
         system = RealtimeServoSystem(cfg, arm, start_method=start_method)
         system.start()
     else:
@@ -65,7 +66,7 @@ def run_task(
         op = Operator(system)
         system.run(0.05)
         p0, R0, _ = op.pose_now()
-        steps = task.resolve(p0, R0)
+        steps = task.resolve(p0, R0, op.model.pose, op.planning.default_trajectory)
         op.check(steps)
         total = sum(s.duration_s for s in steps)
         done = 0.0

@@ -20,24 +20,28 @@ def contact_forces(
     expected_contact_s: float | None = None,
     actual_contact_s: float | None = None,
 ) -> Path:
-    """Draws measured Fz and the expected Kp_z × (z − z_d) over time as a PNG.
+    """Draws measured Fz and the expected Kp_z × (surface − z_d) over time as a PNG.
 
     Args:
-        log: arrays ``t`` (s), ``z`` (true tool height, m), ``z_d`` (goal height, m) and
-            ``fz`` (the force/torque sensor's normal force, N).
+        log: arrays ``t`` (s), ``z_d`` (goal height, m) and ``fz`` (the force/torque
+            sensor's normal force, N).
         kp_z: the Z position gain, N/m.
         surface_z: height of the sensor's top, m (the expected force counts from here).
         path: the PNG to write.
         expected_contact_s, actual_contact_s: marked with vertical lines if given.
     """
-    t, z, z_d, fz = log["t"], log["z"], log["z_d"], log["fz"]
-    # The expected force: the servo's Z spring, once the gripper is on the surface.
-    expected = np.where(z <= surface_z + 1e-3, kp_z * np.maximum(z - z_d, 0.0), 0.0)
+    t, z_d, fz = log["t"], log["z_d"], log["fz"]
+    # The expected force, as the seed draws it: the servo's Z spring stretched from the
+    # sensor's top (so its thickness counts) to the goal, from the moment the goal
+    # passes the surface. The actual force starts later when the arm lags the goal.
+    expected = kp_z * np.maximum(surface_z - z_d, 0.0)
     fig = Figure(figsize=(8.0, 4.5), dpi=120, layout="constrained")
     FigureCanvasAgg(fig)
     ax = fig.add_subplot()
     ax.plot(t, fz, color="tab:blue", lw=1.2, label="actual (force/torque sensor)")
-    ax.plot(t, expected, color="tab:orange", lw=1.5, ls="--", label="expected, Kp_z × (z − z_d)")
+    ax.plot(
+        t, expected, color="tab:orange", lw=1.5, ls="--", label="expected, Kp_z × (surface − z_d)"
+    )
     if expected_contact_s is not None:
         ax.axvline(expected_contact_s, color="grey", ls=":", lw=1, label="expected contact")
     if actual_contact_s is not None:

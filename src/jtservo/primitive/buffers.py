@@ -15,6 +15,15 @@ NAME_BYTES = 32  # a contact-object name, UTF-8, zero padded
 KINDS = ("cartesian", "joint")  # a motion's kind code is its index here
 TRAJECTORIES = ("trapezoid", "quintic")
 STATES = ("idle", "running", "done", "rejected")
+#: Why Planning or Execution rejected a motion (the status's ``reason`` indexes it).
+REASONS = (
+    "none",
+    "malformed command",
+    "unknown contact object",
+    "outside the workspace",
+    "too fast",
+    "no joint feedback",
+)
 
 _MOTION = (
     Field("motion_id", (), "i8", "operator's id of the motion, > 0"),
@@ -36,6 +45,7 @@ PRIMITIVE_PLAN = RecordSchema(
         Field("n", (), "i8", "gain size, 6 (Cartesian) or 7 (joint)"),
         Field("Kp", (7, 7), "f8", "stiffness, seed units"),
         Field("Kv", (7, 7), "f8", "damping, seed units"),
+        Field("reason", (), "i8", "REASONS index if rejected (n = 0)"),
     ),
     "Primitive Planning → Primitive Execution",
 )
@@ -49,7 +59,8 @@ PRIMITIVE_STATUS = RecordSchema(
         Field("R_desired", (3, 3), "f8", "orientation sent this cycle"),
         Field("v_desired", (6,), "f8", "ẋ_d sent this cycle, m/s and rad/s"),
         Field("q_desired", (7,), "f8", "θ_d sent this cycle (joint motions), rad"),
-        Field("rejected", (), "i8", "count of motions Planning rejected"),
+        Field("rejected", (), "i8", "count of motions rejected"),
+        Field("reason", (), "i8", "index into REASONS of the last rejection"),
     ),
     "Primitive Execution → operator",
 )

@@ -20,13 +20,19 @@ from jtservo.spatial import quat_to_matrix, unit_quaternion
 
 Array = NDArray[np.float64]
 MAX_DURATION_S = 600.0
+#: Shorter motions are refused: a few 5 ms Primitive cycles at least, so that a motion
+#: is a trajectory, not a step of the goal.
+MIN_DURATION_S = 0.05
 
 
-def _duration(value: float) -> float:
+def duration(value: float) -> float:
+    """A motion's duration checked: a number in [MIN_DURATION_S, MAX_DURATION_S], s."""
     if not isinstance(value, (int, float)) or isinstance(value, bool):
         raise InvalidMotionError("duration_s", repr(value), "a number of seconds")
-    if not (math.isfinite(value) and 0.0 < value <= MAX_DURATION_S):
-        raise InvalidMotionError("duration_s", f"{value}", f"0 < T ≤ {MAX_DURATION_S} s")
+    if not (math.isfinite(value) and MIN_DURATION_S <= value <= MAX_DURATION_S):
+        raise InvalidMotionError(
+            "duration_s", f"{value}", f"{MIN_DURATION_S} ≤ T ≤ {MAX_DURATION_S} s"
+        )
     return float(value)
 
 
@@ -61,7 +67,7 @@ class Motion:
         q = unit_quaternion("quaternion", self.quat_world_goal)
         object.__setattr__(self, "quat_world_goal", q)
         object.__setattr__(self, "R_world_goal", quat_to_matrix(q))
-        object.__setattr__(self, "duration_s", _duration(self.duration_s))
+        object.__setattr__(self, "duration_s", duration(self.duration_s))
         object.__setattr__(self, "trajectory", _trajectory(self.trajectory))
         if self.contact is not None and (not isinstance(self.contact, str) or not self.contact):
             raise InvalidMotionError("contact", repr(self.contact), "an object name, or None")
@@ -95,7 +101,7 @@ class JointMotion:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "q_goal", finite_array("q_goal", self.q_goal, (7,)))
-        object.__setattr__(self, "duration_s", _duration(self.duration_s))
+        object.__setattr__(self, "duration_s", duration(self.duration_s))
         object.__setattr__(self, "trajectory", _trajectory(self.trajectory))
 
 
@@ -106,7 +112,7 @@ class Dwell:
     duration_s: float
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "duration_s", _duration(self.duration_s))
+        object.__setattr__(self, "duration_s", duration(self.duration_s))
 
 
 Step = Motion | JointMotion | Dwell

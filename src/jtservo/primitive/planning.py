@@ -231,4 +231,31 @@ class GainsTable:
                 raise PlanningFileError.at(
                     file, f"{name}.{exc.field}", exc.problem, exc.allowed
                 ) from None
+            for key, K in (("Kp", Kp), ("Kv", Kv)):
+                # A motion's gains must hold every direction: definite, not just PSD.
+                low = float(np.linalg.eigvalsh(K).min())
+                if low <= 0.0:
+                    raise PlanningFileError.at(
+                        file,
+                        f"{name}.{key}",
+                        f"smallest eigenvalue {low:.3g}",
+                        "symmetric positive definite",
+                    )
         return cls(entries)
+
+
+def gains_for_motion(table: GainsTable, name: str, kind: str) -> Gains:
+    """The gains entry ``name`` for a "cartesian" (6×6) or "joint" (7×7) motion.
+
+    Raises:
+        UnknownObjectError: no such entry, or its gains are of the wrong size.
+    """
+    gains = table.lookup(name)
+    need = 6 if kind == "cartesian" else 7
+    if gains.n != need:
+        raise UnknownObjectError(
+            "contact" if need == 6 else "gains",
+            f"'{name}' has {gains.n}×{gains.n} gains",
+            f"an entry with {need}×{need} gains for a {kind} motion",
+        )
+    return gains

@@ -14,11 +14,15 @@ from numpy.typing import NDArray
 from jtservo._validate import rotation_matrix
 from jtservo.exceptions import InvalidInputError
 from jtservo.primitive import buffers as pb
-from jtservo.primitive.planning import GainsTable, PlanningSettings
+from jtservo.primitive.motion import duration
+from jtservo.primitive.planning import GainsTable, PlanningSettings, gains_for_motion
 from jtservo.primitive.profile import QuinticProfile, TrapezoidProfile
+from jtservo.primitive.reach import ReachCheck
 from jtservo.primitive.trajectory import CartesianTrajectory, JointTrajectory
 from jtservo.rcs.process import CyclicProcess, Io
 from jtservo.rcs.store import Record
+from jtservo.robot import k1607
+from jtservo.robot.model import ArmModel
 from jtservo.servo import buffers as bufs
 from jtservo.servo.command import Mode, ServoCommand
 from jtservo.servo.gains import Gains
@@ -37,7 +41,12 @@ def _check_plan_input(rec: Record) -> None:
 
 
 class PrimitivePlanning(CyclicProcess):
-    """Turns an operator's motion into a plan: gains by contact object, trajectory data."""
+    """Turns an operator's motion into a plan: gains by contact object, trajectory data.
+
+    Whatever is in common memory is checked again here (the operator checked it too):
+    the codes, finite values, the duration, the contact object, and the goal against
+    the workspace and the joint limits.
+    """
 
     name = "primitive_planning"
     reads = ("primitive_command",)
@@ -50,34 +59,47 @@ class PrimitivePlanning(CyclicProcess):
     def setup(self) -> None:
         self.gains = GainsTable.load(self.settings.gains_file)
         self.planning = PlanningSettings.load(self.settings.planning_file)
+        self.reach = reach_check(self.settings.model())
+
+    def _plan(self, rec: Record) -> tuple[Gains | None, int]:
+        """The gains, or None and a REASONS index."""
+        try:
+            _check_plan_input(rec)
+            code, traj = int(rec["kind"]), int(rec["trajectory"])
+            if not (0 <= code < len(pb.KINDS) and 0 <= traj < len(pb.TRAJECTORIES)):
+                return None, pb.REASONS.index("malformed command")
+            duration(float(rec["duration_s"]))
+        except InvalidInputError:
+            return None, pb.REASONS.index("malformed command")
+        kind = pb.KINDS[code]
+        try:
+            gains = gains_for_motion(
+                self.gains, pb.decode_name(rec["contact"]) or "free_space", kind
+            )
+        except InvalidInputError:
+            return None, pb.REASONS.index("unknown contact object")
+        try:
+            if kind == "cartesian":
+                self.reach.region(rec["p_goal"])
+            else:
+                self.reach.joints(rec["q_goal"])
+        except InvalidInputError:
+            return None, pb.REASONS.index("outside the workspace")
+        return gains, 0
 
     def run(self, io: Io) -> None:
         rec = io.read("primitive_command")
         if rec.empty:
             return
         values = {f: rec[f] for f in pb.PRIMITIVE_COMMAND.field_names()}
-        Kp, Kv, n = np.zeros((7, 7)), np.zeros((7, 7)), 0
-        try:
-            _check_plan_input(rec)
-            kind = pb.KINDS[int(rec["kind"])]
-            if not 0 <= int(rec["trajectory"]) < len(pb.TRAJECTORIES):
-                raise InvalidInputError("trajectory", str(int(rec["trajectory"])), "a known code")
-            if not 0.0 < float(rec["duration_s"]) <= 600.0:
-                raise InvalidInputError("duration_s", str(float(rec["duration_s"])), "(0, 600] s")
-            name = pb.decode_name(rec["contact"]) or "free_space"
-            gains = self.gains.lookup(name)
-            need = 6 if kind == "cartesian" else 7
-            if gains.n != need:
-                raise InvalidInputError(
-                    "contact",
-                    f"'{name}' has {gains.n}×{gains.n} gains",
-                    f"{need}×{need} for a {kind} motion",
-                )
+        Kp, Kv = np.zeros((7, 7)), np.zeros((7, 7))
+        gains, reason = self._plan(rec)
+        n = 0  # a rejected motion: Execution reports it and keeps the last goal
+        if gains is None:
+            self.rejected += 1
+        else:
             n = gains.n
             Kp[:n, :n], Kv[:n, :n] = gains.Kp, gains.Kv
-        except (InvalidInputError, IndexError):
-            self.rejected += 1
-            n = 0  # a rejected motion: Execution reports it and keeps the last goal
         io.write(
             "primitive_plan",
             **values,
@@ -85,7 +107,14 @@ class PrimitivePlanning(CyclicProcess):
             n=n,
             Kp=Kp,
             Kv=Kv,
+            reason=reason,
         )
+
+
+def reach_check(model: ArmModel) -> ReachCheck:
+    """The workspace check with the K-1607's joint and speed limits."""
+    lim = k1607.spec().limits
+    return ReachCheck(model, lim.lower, lim.upper, joint_speed=lim.velocity)
 
 
 class PrimitiveExecution(CyclicProcess):
@@ -106,9 +135,11 @@ class PrimitiveExecution(CyclicProcess):
         self._cart: CartesianTrajectory | None = None
         self._joint: JointTrajectory | None = None
         self._rejected = 0
+        self._reason = 0
 
     def setup(self) -> None:
         self.model = self.settings.model()
+        self.reach = reach_check(self.model)
 
     def _start_pose(self, io: Io) -> tuple[Array, Array, Array] | None:
         """(p, R, q) now: the Cartesian feedback if fresh (seed §4.1), else from q."""
@@ -122,46 +153,62 @@ class PrimitiveExecution(CyclicProcess):
         p, R = self.model.pose(q)
         return p, R, q
 
+    def _reject(self, reason: str) -> None:
+        self._state = "rejected"
+        self._rejected += 1
+        self._reason = pb.REASONS.index(reason)
+
     def _begin(self, io: Io, rec: Record) -> None:
         n = int(rec["n"])
         self._id = int(rec["motion_id"])
         if n == 0:
-            self._state = "rejected"
-            self._rejected += 1
+            self._state, self._rejected = "rejected", self._rejected + 1
+            self._reason = int(rec["reason"])
             return
         start = self._start_pose(io)
         if start is None:
-            self._state = "rejected"
-            self._rejected += 1
-            return
+            return self._reject("no joint feedback")
         p0, R0, q0 = start
-        # A motion that follows another starts from where the last one's goal was, not
-        # from the feedback: x_d does not jump, so neither does the torque, and a motion
-        # that starts in contact (a slide) keeps its preload. The first motion starts
-        # from the Cartesian feedback, as in the seed.
-        if self._cart is not None and self._kind == "cartesian":
-            last = self._cart.at(self._T)
-            p0, R0 = last.p_world, last.R_world
-        if self._joint is not None and self._kind == "joint":
-            q0 = self._joint.at(self._T)[0]
-        T = float(rec["duration_s"])
         kind = pb.KINDS[int(rec["kind"])]
+        Kp, Kv = rec["Kp"][:n, :n], rec["Kv"][:n, :n]
+        gains = Gains(Kp, Kv)
+        # A motion that follows another with the same gains starts from the x_d being
+        # sent now, not from the feedback: x_d does not jump (even when it preempts a
+        # running motion), and a motion that starts in contact (a slide) keeps its
+        # preload. With new gains, the old goal's error would meet the new stiffness,
+        # so it starts from the feedback, as the seed's first motion does.
+        same_gains = (
+            self._gains is not None
+            and self._gains.n == n
+            and np.array_equal(self._gains.Kp, gains.Kp)
+            and np.array_equal(self._gains.Kv, gains.Kv)
+        )
+        t_now = min(io.now - self._t0, self._T)
+        if same_gains and kind == self._kind == "cartesian" and self._cart is not None:
+            x = self._cart.at(t_now)
+            p0, R0 = x.p_world, x.R_world
+        if same_gains and kind == self._kind == "joint" and self._joint is not None:
+            q0 = self._joint.at(t_now)[0]
+        T = float(rec["duration_s"])
         traj = pb.TRAJECTORIES[int(rec["trajectory"])]
         frac = float(rec["accel_fraction"])
         profile = TrapezoidProfile(T, frac) if traj == "trapezoid" else QuinticProfile(T)
-        Kp, Kv = rec["Kp"][:n, :n], rec["Kv"][:n, :n]
-        self._gains = Gains(Kp, Kv)
-        self._kind, self._T, self._t0 = kind, T, io.now
         if kind == "cartesian":
-            self._cart = CartesianTrajectory(
-                p0,
-                R0,
-                rec["p_goal"].copy(),
-                rec["R_goal"].copy(),
-                profile,
-            )
+            cart = CartesianTrajectory(p0, R0, rec["p_goal"].copy(), rec["R_goal"].copy(), profile)
+            dist = float(np.linalg.norm(cart.p1 - cart.p0))
+            check: tuple[float, float, Array | None] = (dist, cart.angle_rad, None)
         else:
-            self._joint = JointTrajectory(q0, rec["q_goal"].copy(), profile)
+            joint = JointTrajectory(q0, rec["q_goal"].copy(), profile)
+            check = (0.0, 0.0, joint.q1 - joint.q0)
+        try:
+            self.reach.speed(*check, profile.peak_rate)
+        except InvalidInputError:
+            return self._reject("too fast")  # the running motion goes on
+        if kind == "cartesian":
+            self._cart = cart
+        else:
+            self._joint = joint
+        self._gains, self._kind, self._T, self._t0 = gains, kind, T, io.now
         self._state = "running"
 
     def run(self, io: Io) -> None:
@@ -200,6 +247,7 @@ class PrimitiveExecution(CyclicProcess):
             v_desired=v,
             q_desired=q,
             rejected=self._rejected,
+            reason=self._reason,
         )
 
 

@@ -31,6 +31,8 @@ class Workspace:
         reach_margin: how far inside the arm's full stretch a goal must be, m.
         limit_margin_rad: joint solutions must keep this far from the joint limits.
         tolerance_m, tolerance_rad: how close a joint solution must come to the goal.
+        max_speed_m_s, max_rate_rad_s: the fastest a Cartesian motion may move the tool
+            (peak of its profile); joint motions are held to the joints' speed limits.
     """
 
     floor_z: float = 0.05
@@ -39,6 +41,8 @@ class Workspace:
     limit_margin_rad: float = np.deg2rad(2.0)
     tolerance_m: float = 1e-3
     tolerance_rad: float = np.deg2rad(0.5)
+    max_speed_m_s: float = 1.0
+    max_rate_rad_s: float = 2.0
 
 
 def _pose_error(model: ArmModel, q: Array, p: Array, R: Array) -> tuple[Array, Array]:
@@ -95,9 +99,15 @@ class ReachCheck:
     """
 
     def __init__(
-        self, model: ArmModel, lower: Array, upper: Array, workspace: Workspace | None = None
+        self,
+        model: ArmModel,
+        lower: Array,
+        upper: Array,
+        workspace: Workspace | None = None,
+        joint_speed: Array | None = None,
     ) -> None:
         self.model = model
+        self.joint_speed = joint_speed
         self.ws = workspace or Workspace()
         self.lower = lower + self.ws.limit_margin_rad
         self.upper = upper - self.ws.limit_margin_rad
@@ -160,6 +170,42 @@ class ReachCheck:
             Rs = R0 @ quat_to_matrix(quat_from_rotvec(rv * s)) if angle > 1e-12 else R0
             q = self.pose(p0 + s * (p1 - p0), Rs, q)
         return q
+
+    def speed(
+        self, distance_m: float, angle_rad: float, dq: Array | None, peak_rate: float
+    ) -> None:
+        """Raises UnreachableGoalError if a motion's peak speed is above the limits.
+
+        Args:
+            distance_m, angle_rad: how far the tool moves and turns (Cartesian motions).
+            dq: (7,) joint travel, rad (joint motions), else None.
+            peak_rate: the profile's peak ṡ, 1/s.
+        """
+        ws = self.ws
+        if dq is None:
+            v, w = distance_m * peak_rate, angle_rad * peak_rate
+            if v > ws.max_speed_m_s:
+                raise UnreachableGoalError(
+                    "duration_s",
+                    f"too short: the tool would move at {v:.2f} m/s",
+                    f"≤ {ws.max_speed_m_s} m/s (a longer duration)",
+                )
+            if w > ws.max_rate_rad_s:
+                raise UnreachableGoalError(
+                    "duration_s",
+                    f"too short: the tool would turn at {w:.2f} rad/s",
+                    f"≤ {ws.max_rate_rad_s} rad/s (a longer duration)",
+                )
+            return
+        if self.joint_speed is not None:
+            rates = np.abs(dq) * peak_rate
+            i = int(np.argmax(rates / self.joint_speed))
+            if rates[i] > self.joint_speed[i]:
+                raise UnreachableGoalError(
+                    "duration_s",
+                    f"too short: joint {i + 1} would turn at {rates[i]:.2f} rad/s",
+                    f"≤ {self.joint_speed[i]:.2f} rad/s, its limit (a longer duration)",
+                )
 
     def joints(self, q: Array) -> Array:
         """Checks a joint goal against the limits (less the margin) and the workspace."""

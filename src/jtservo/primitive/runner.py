@@ -13,11 +13,13 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
+from jtservo.exceptions import InvalidInputError
 from jtservo.primitive import buffers as pb
-from jtservo.primitive.exceptions import PrimitiveError, UnknownObjectError
+from jtservo.primitive.exceptions import PrimitiveError
 from jtservo.primitive.motion import Dwell, JointMotion, Motion, Step
-from jtservo.primitive.planning import GainsTable
+from jtservo.primitive.planning import GainsTable, PlanningSettings, gains_for_motion
 from jtservo.primitive.reach import ReachCheck
+from jtservo.primitive.trajectory import CartesianTrajectory
 from jtservo.robot import k1607
 from jtservo.robot.model import ArmModel
 
@@ -75,10 +77,13 @@ class Operator:
         self.system = system
         self.model = model or k1607.nominal(with_gripper=True)
         lim = k1607.spec().limits
-        self.reach = reach or ReachCheck(self.model, lim.lower, lim.upper)
-        self.gains = gains or GainsTable.load()
+        self.reach = reach or ReachCheck(self.model, lim.lower, lim.upper, joint_speed=lim.velocity)
+        # The gains Primitive Planning will use: the system's configured file.
+        config = getattr(system, "config", None)
+        settings = getattr(config, "settings", None)
+        self.gains = gains or GainsTable.load(getattr(settings, "gains_file", None))
+        self.planning = PlanningSettings.load(getattr(settings, "planning_file", None))
         self.poll_s = poll_s
-        self._next_id = 1
 
     def pose_now(self) -> tuple[Array, Array, Array]:
         """(p_world_tool, R_world_tool, q) from the latest joint feedback."""
@@ -97,27 +102,39 @@ class Operator:
             UnreachableGoalError: a goal or the path to it is out of reach.
         """
         p, R, q = self.pose_now()
-        for step in steps:
-            if isinstance(step, (Motion, JointMotion)):
-                gains = self.gains.lookup(step.gains_name)  # an unknown object raises
-                need = 6 if isinstance(step, Motion) else 7
-                if gains.n != need:
-                    raise UnknownObjectError(
-                        "contact" if need == 6 else "gains",
-                        f"'{step.gains_name}' has {gains.n}×{gains.n} gains",
-                        f"an entry with {need}×{need} gains",
-                    )
-            if isinstance(step, Motion):
-                q = self.reach.path(p, R, step.p_world_goal, step.R_world_goal, q)
-                p, R = step.p_world_goal, step.R_world_goal
-            elif isinstance(step, JointMotion):
-                q = self.reach.joints(step.q_goal)
-                p, R = self.model.pose(q)
+        for i, step in enumerate(steps):
+            try:
+                p, R, q = self._check_step(step, p, R, q)
+            except InvalidInputError as exc:
+                raise type(exc)(f"step[{i}].{exc.field}", exc.problem, exc.allowed) from None
+
+    def _check_step(self, step: Step, p: Array, R: Array, q: Array) -> tuple[Array, Array, Array]:
+        """One step from the pose (p, R, q) it starts at; returns the pose it ends at."""
+        if isinstance(step, Dwell):
+            return p, R, q
+        kind = "cartesian" if isinstance(step, Motion) else "joint"
+        gains_for_motion(self.gains, step.gains_name, kind)  # an unknown object raises
+        profile = self.planning.make_profile(step.duration_s, step.trajectory)
+        if isinstance(step, Motion):
+            q = self.reach.path(p, R, step.p_world_goal, step.R_world_goal, q)
+            traj = CartesianTrajectory(p, R, step.p_world_goal, step.R_world_goal, profile)
+            dist = float(np.linalg.norm(step.p_world_goal - p))
+            self.reach.speed(dist, traj.angle_rad, None, profile.peak_rate)
+            return step.p_world_goal, step.R_world_goal, q
+        self.reach.speed(0.0, 0.0, step.q_goal - q, profile.peak_rate)
+        q = self.reach.joints(step.q_goal)
+        p, R = self.model.pose(q)
+        return p, R, q
 
     def send(self, step: Motion | JointMotion) -> int:
-        """Writes the motion to common memory; returns its id."""
-        mid = self._next_id
-        self._next_id += 1
+        """Writes the motion to common memory; returns its id (after any id the system
+        has seen, so a second operator on the same system never reuses one)."""
+        last = 0
+        for name in ("primitive_command", "primitive_status"):
+            rec = self.system.read(name)
+            if not rec.empty:
+                last = max(last, int(rec["motion_id"]))
+        mid = last + 1
         if isinstance(step, Motion):
             values = {
                 "kind": pb.KINDS.index("cartesian"),
@@ -158,7 +175,8 @@ class Operator:
                 if state == "done":
                     return StepResult(step, mid, t0, self.system.now)
                 if state == "rejected":
-                    raise PrimitiveError(f"motion {mid} was rejected by Primitive Planning")
+                    why = pb.REASONS[int(st["reason"])]
+                    raise PrimitiveError(f"motion {mid} was rejected: {why}")
             if self.system.now > limit:
                 raise PrimitiveError(f"motion {mid} did not finish by t = {limit:.2f} s")
 

@@ -132,6 +132,7 @@ class Task:
         p_start: Array,
         R_start: Array,
         pose_of: Callable[[Array], tuple[Array, Array]] | None = None,
+        default_trajectory: str = "trapezoid",
     ) -> list[Step]:
         """The steps as motions, relative positions taken from the previous goal.
 
@@ -139,6 +140,7 @@ class Task:
             p_start, R_start: the tool pose the task starts from.
             pose_of: the tool pose (p, R) of a joint goal, so that an ``offset`` after a
                 joint step counts from it (default: the nominal K-1607 model).
+            default_trajectory: for moves that name none (the planning file's default).
 
         Raises:
             TaskFileError: a value is out of range (with the step and key named).
@@ -178,7 +180,7 @@ class Task:
                         quat,
                         st.get("duration_s", 0.0),
                         st.get("contact"),
-                        st.get("trajectory", "trapezoid"),
+                        st.get("trajectory", default_trajectory),
                     )
                     p, quat = m.p_world_goal, m.quat_world_goal
                     out.append(m)

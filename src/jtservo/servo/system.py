@@ -154,6 +154,10 @@ class SystemConfig:
                 f"unknown keys {sorted(bad)}",
                 "gains_file, planning_file, command_velocity",
             )
+        for key in ("gains_file", "planning_file", "servo_file"):
+            value = {**ex, **prim}.get(key)
+            if value is not None and not isinstance(value, str):
+                raise ConfigError(key, repr(value), "a file path (a string)")
         if not isinstance(prim.get("command_velocity", True), bool):
             raise ConfigError(
                 "primitive.command_velocity", repr(prim["command_velocity"]), "true or false"
