@@ -9,20 +9,24 @@ import pytest
 from jtservo.cli import EXIT_BAD_INPUT, main
 
 
-def test_demo_json_reports_a_converging_step(capsys):
-    assert main(["demo", "--json", "--duration", "3"]) == 0
+@pytest.mark.slow
+def test_demo_json_sets_the_paper_beside_this_run(capsys, tmp_path):
+    assert main(["demo", "--json", "--out", str(tmp_path)]) == 0
     out = json.loads(capsys.readouterr().out)
-    assert out["plant"] == "perturbed"
-    assert out["final_position_error_mm"] < 5.0
-    assert out["servo_cycles"] == 600
+    rows = {r["quantity"]: r for r in out["comparison"]}
+    assert rows["around-the-loop time (ms)"]["this_run"] == 15.0
+    assert abs(rows["steady contact force (N)"]["this_run"] - 41.1) < 0.05 * 41.1
+    assert rows["around the loop, 1 ms period (ms)"]["this_run"] <= 2.0
+    for f in out["figures"]:
+        assert (tmp_path / f.split("/")[-1]).read_bytes()[:4] == b"\x89PNG"
 
 
 @pytest.mark.parametrize(
     "argv",
     [
-        ["demo", "--mass-error", "2"],
-        ["demo", "--duration", "1000"],
-        ["demo", "--axis", "0", "0", "0"],
+        ["demo", "--out", "/dev/null/x"],
+        ["timing", "--duration", "1000"],
+        ["run", "--duration", "-1"],
     ],
 )
 def test_bad_input_exits_2_without_traceback(argv, capsys):
@@ -33,7 +37,9 @@ def test_bad_input_exits_2_without_traceback(argv, capsys):
     assert len(err.strip().splitlines()) == 1
 
 
-@pytest.mark.parametrize("argv", [["demo", "--dx", "nan"], ["demo", "--dx", "abc"], ["nope"]])
+@pytest.mark.parametrize(
+    "argv", [["timing", "--duration", "nan"], ["run", "--duration", "abc"], ["nope"]]
+)
 def test_unparseable_input_exits_2(argv, capsys):
     with pytest.raises(SystemExit) as exc:
         main(argv)
