@@ -57,20 +57,26 @@ from jtservo.servo import FREE_SPACE, JacobianTransposeServo, ServoCommand, Serv
 from jtservo.servo.cartesian_error import world_error
 from jtservo.servo.gains import Gains
 from jtservo.servo.law import ServoOutput, WorldModel, world_model
+from jtservo.servo.system import SystemConfig
 from jtservo.servo.terms import nullspace_torque
 from jtservo.spatial import quat_from_matrix, quat_from_rotvec, quat_mul
 
 Array = NDArray[np.float64]
 
-#: Seed Table 1, "Servo Process Execution Times", ms per cycle of each process.
+#: Seed Table 1, "Servo Process Execution Times", ms per cycle of each process: the
+#: seed preset's modelled execution times (one source for the numbers).
+_SEED = SystemConfig.load("seed").rcs.processes
 SEED_TABLE1_MS: dict[str, float] = {
-    "job_assignment_planning": 1.4,
-    "execution": 3.5,
-    "joint_feedback": 0.5,
-    "gravity": 2.1,
-    "nullspace": 17.6,
-    "jacobian": 4.7,
-    "forward_kinematics": 3.2,
+    ("job_assignment_planning" if n == "job_assigner" else n): round(_SEED[n].exec_s * 1e3, 3)
+    for n in (
+        "job_assigner",
+        "execution",
+        "joint_feedback",
+        "gravity",
+        "nullspace",
+        "jacobian",
+        "forward_kinematics",
+    )
 }
 
 #: The spec's bare-arm gravity check value at q = 0, N·m (../shared/spec/k1607.md).

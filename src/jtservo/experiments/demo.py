@@ -16,23 +16,24 @@ from jtservo.servo.system import SystemConfig
 
 Progress = Callable[[str], None]
 
-#: The seed's Table 1, ms.
-TABLE_1_MS = {
-    "job_assigner": 1.4,
-    "execution": 3.5,
-    "joint_feedback": 0.5,
-    "gravity": 2.1,
-    "nullspace": 17.6,
-    "jacobian": 4.7,
-    "forward_kinematics": 3.2,
-}
+#: The processes of the seed's Table 1 (their times are the seed preset's exec_s).
+TABLE_1 = (
+    "job_assigner",
+    "execution",
+    "joint_feedback",
+    "gravity",
+    "nullspace",
+    "jacobian",
+    "forward_kinematics",
+)
 
 
 def run_demo(out_dir: Path, progress: Progress | None = None) -> dict[str, Any]:
     """Runs the timing and table-contact experiments; returns the comparison and results."""
     say = progress or (lambda _msg: None)
     say("servo timing (lockstep, the seed's Table 1 and allocation)")
-    timing = lockstep_timing(SystemConfig.load("seed"), 0.5, out_dir)
+    seed = SystemConfig.load("seed")
+    timing = lockstep_timing(seed, 0.5, out_dir)
     say("servo timing with this host's execution times")
     measured = lockstep_timing(SystemConfig.load("measured"), 0.5, None)
     say("servo timing with a 1 ms period (beyond the paper)")
@@ -73,11 +74,12 @@ def run_demo(out_dir: Path, progress: Progress | None = None) -> dict[str, Any]:
         },
     ]
     host = measured["host_processes"]
-    for name, ms in TABLE_1_MS.items():
+    for name in TABLE_1:
+        ms = seed.rcs.processes[name].exec_s * 1e3
         rows.append(
             {
                 "quantity": f"{name} execution time (ms)",
-                "paper": ms,
+                "paper": round(ms, 2),
                 "this_run": round(host.get(name, float("nan")), 3),
             }
         )
