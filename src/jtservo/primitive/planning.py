@@ -18,13 +18,14 @@ from typing import Any
 
 import numpy as np
 
+from jtservo.primitive.buffers import TRAJECTORIES
 from jtservo.primitive.exceptions import InvalidMotionError, PlanningFileError, UnknownObjectError
 from jtservo.primitive.profile import Profile, QuinticProfile, TrapezoidProfile
 from jtservo.servo.exceptions import InvalidGainsError
 from jtservo.servo.gains import Gains
 
-#: Trajectory kinds a motion may name.
-TRAJECTORY_KINDS = ("trapezoid", "quintic")
+#: Trajectory kinds a motion may name (the codes of the common-memory records).
+TRAJECTORY_KINDS = TRAJECTORIES
 #: The gains entry used when a motion names no contact object.
 FREE_SPACE = "free_space"
 

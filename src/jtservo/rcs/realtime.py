@@ -10,6 +10,7 @@ has a timeout.
 
 from __future__ import annotations
 
+import ctypes
 import multiprocessing as mp
 import os
 import signal
@@ -56,6 +57,26 @@ class Factory(Protocol):
     ) -> Mapping[str, Any]:
         """Devices reached through ``io.device``; ``on_write`` records their writes."""
         ...
+
+
+class StopFlag:
+    """A stop request every child polls: one int in shared memory, no lock.
+
+    ``multiprocessing.Event`` takes a lock on every ``is_set``; a child killed while it
+    holds that lock (SIGKILL is a failure this executor must survive) would leave the
+    parent and every other child blocked on it for good. A plain shared int cannot.
+    """
+
+    def __init__(self, ctx: Any) -> None:
+        self._flag = ctx.RawValue(ctypes.c_int, 0)
+
+    def set(self) -> None:
+        """Asks every child to stop."""
+        self._flag.value = 1
+
+    def is_set(self) -> bool:
+        """True once a stop was asked."""
+        return bool(self._flag.value)
 
 
 class Clock:
@@ -286,7 +307,7 @@ class RealtimeExecutor:
         self.children: dict[str, _Child] = {}
         self.store: SharedStore | None = None
         self.clock: Clock | None = None
-        self._stop = self.ctx.Event()
+        self._stop = StopFlag(self.ctx)
 
     def start(self, lead_s: float = 0.1) -> None:
         """Starts every child, waits until all are ready, then releases them together.

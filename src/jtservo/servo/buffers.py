@@ -6,7 +6,7 @@ memory segment and (later) network messages all use them.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -295,7 +295,3 @@ def activation_mask(active: frozenset[str]) -> np.ndarray:
         raise InvalidInputError("active", f"unknown processes {sorted(unknown)}", str(PROCESSES))
     return np.array([p in active for p in PROCESSES], dtype=np.uint8)
 
-
-def values(rec: Record, names: Mapping[str, str]) -> dict[str, Any]:
-    """Copies fields out of a record under new names (helper for processes)."""
-    return {new: rec[old] for new, old in names.items()}
