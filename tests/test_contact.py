@@ -41,13 +41,17 @@ def test_the_run_is_deterministic(contact):
     assert again == contact
 
 
-def test_the_slide_keeps_contact_at_the_sensor_bandwidth():
+def test_the_slide_keeps_contact_without_chatter_below_the_fragile_threshold():
     out = run_contact(ContactSettings(slide_m=0.2))
     sl = out["slide"]
     assert sl["travel_m"] == pytest.approx(0.2, abs=0.01)
-    assert sl["contact_lost_ticks"] == 0
+    # Unfiltered: the contact never opens, and the force stays near Kp_z·d.
+    assert sl["raw_open_ticks_fraction"] == 0.0
+    assert sl["raw_force_std_n"] < 5.0
+    assert sl["raw_force_max_n"] < out["fragile_force_n"]
+    assert sl["tool_lift_max_um"] < 20.0
+    assert sl["contact_lost_ticks"] == 0 and sl["below_fragile"]
     assert sl["normal_force_mean_n"] == pytest.approx(out["expected_force_n"], rel=0.1)
-    assert sl["tool_lift_max_um"] < 100.0  # the unfiltered chatter is micrometres
 
 
 def test_low_pass_has_unit_gain_and_the_right_time_constant():

@@ -194,7 +194,9 @@ def test_off_centre_press_gives_the_moment_about_the_plate_centre(plant: Plant) 
     assert force[2] == pytest.approx(F_Z, rel=0.03)
     dx, dy = plant.tool_position[:2] - SCENE.centre_xy
     assert dy < -0.09  # the test pushes well off the centre
-    np.testing.assert_allclose(torque, [dy * force[2], -dx * force[2], 0.0], atol=0.05)
+    # The moment of the whole force (normal and the small friction force) at the tool
+    # point, about the plate's top centre.
+    np.testing.assert_allclose(torque, np.cross([dx, dy, 0.0], force), atol=0.01)
 
 
 def test_above_the_surface_the_sensor_reads_nothing(plant: Plant) -> None:

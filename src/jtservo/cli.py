@@ -202,11 +202,17 @@ def _print_contact(s: dict[str, Any]) -> None:
     )
     if "slide" in s:
         sl = s["slide"]
+        verdict = "below" if sl["below_fragile"] else "ABOVE"
         print(
-            f"  slide               {sl['travel_m']:.3f} m, normal force "
-            f"{sl['normal_force_min_n']:.1f}–{sl['normal_force_max_n']:.1f} N "
-            f"(mean {sl['normal_force_mean_n']:.1f}, std {sl['normal_force_std_n']:.2f}); "
-            f"contact lost {sl['contact_lost_ticks']} ticks"
+            f"  slide               {sl['travel_m']:.3f} m; normal force through the sensor's "
+            f"{sl['sensor_cutoff_hz']:.0f} Hz filter {sl['normal_force_min_n']:.1f}–"
+            f"{sl['normal_force_max_n']:.1f} N (mean {sl['normal_force_mean_n']:.1f}), "
+            f"{verdict} the fragile threshold"
+        )
+        print(
+            f"  slide, unfiltered   up to {sl['raw_force_max_n']:.1f} N (std "
+            f"{sl['raw_force_std_n']:.1f} N), contact open in "
+            f"{100 * sl['raw_open_ticks_fraction']:.0f} % of ticks"
         )
     for tr in s.get("free_space_tracking", []):
         print(

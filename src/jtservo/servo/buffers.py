@@ -294,4 +294,3 @@ def activation_mask(active: frozenset[str]) -> np.ndarray:
     if unknown:
         raise InvalidInputError("active", f"unknown processes {sorted(unknown)}", str(PROCESSES))
     return np.array([p in active for p in PROCESSES], dtype=np.uint8)
-

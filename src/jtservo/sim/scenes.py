@@ -39,6 +39,8 @@ from jtservo.exceptions import InvalidInputError
 from jtservo.sim.exceptions import SimulationError
 from jtservo.sim.mjcf import SCENE_CONAFFINITY, SCENE_CONTYPE
 
+GRIPPER_GEOM = "gripper"  # the gripper's collision geom and body (jtservo.sim.mjcf)
+
 Array = NDArray[np.float64]
 
 #: Names of what :class:`TableScene` adds to the spec.
@@ -110,6 +112,9 @@ class TableScene:
         friction: sliding friction coefficient of the contact, ≥ 0.
         solref: contact (time constant s, damping ratio); the time constant must be at
             least twice the physics step (MuJoCo's limit), checked when built.
+        friction_solref: the friction's own (time constant s, damping ratio) in the
+            gripper's contacts (MuJoCo's solreffriction, elliptic cone): soft enough that
+            a slide does not chatter (see the comment in ``__call__``).
 
     Raises:
         InvalidSceneError: a setting is out of range (``field`` names it).
@@ -122,6 +127,7 @@ class TableScene:
     sensor_size_xy: tuple[float, float] = (0.6, 0.6)
     friction: float = 0.3
     solref: tuple[float, float] = (0.002, 1.0)
+    friction_solref: tuple[float, float] = (0.1, 1.0)
 
     def __post_init__(self) -> None:
         put = object.__setattr__
@@ -144,6 +150,7 @@ class TableScene:
         put(self, "friction", friction)
         t, zeta = _pair("solref", self.solref, True, "")
         put(self, "solref", (t, zeta))
+        put(self, "friction_solref", _pair("friction_solref", self.friction_solref, True, ""))
 
     @property
     def surface_z(self) -> float:
@@ -204,6 +211,22 @@ class TableScene:
             **contact,
         )
         plate.add_site(name=FT_SITE, pos=[0.0, 0.0, 0.0], size=[0.01, 0.0, 0.0])
+        # Sliding the gripper on the plate: with MuJoCo's default (pyramidal) cone, and
+        # with an elliptic cone whose friction is as stiff as the normal contact, the
+        # sliding contact opens and closes at ~285 Hz and its force swings 0–190 N
+        # (benchmarks/sliding_contact.py shows it without the arm). An elliptic cone
+        # with softer friction dynamics (solreffriction) slides steadily, so the
+        # gripper's contacts with the table and plate are explicit pairs that set it.
+        spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
+        for geom, body in ((TABLE_BODY, TABLE_BODY), (FT_BODY, FT_BODY)):
+            pair = spec.add_pair()
+            pair.geomname1, pair.geomname2 = GRIPPER_GEOM, geom
+            pair.condim = 3
+            pair.friction = [self.friction, self.friction, *_SPIN_ROLL_FRICTION, 0.0001]
+            pair.solref = list(self.solref)
+            pair.solreffriction = list(self.friction_solref)
+            exclude = spec.add_exclude()
+            exclude.bodyname1, exclude.bodyname2 = body, GRIPPER_GEOM
         for name, kind in (
             (FT_FORCE, mujoco.mjtSensor.mjSENS_FORCE),
             (FT_TORQUE, mujoco.mjtSensor.mjSENS_TORQUE),
