@@ -50,6 +50,7 @@ from numpy.typing import NDArray
 from spatialmath import SE3
 
 from jtservo._validate import finite_pair
+from jtservo.experiments.demo import TABLE_1
 from jtservo.robot import k1607
 from jtservo.robot.model import ArmModel, gripper_inertia, nullspace_projector_of
 from jtservo.robot.spec import ArmSpec, RigidBodyInertia
@@ -68,15 +69,7 @@ Array = NDArray[np.float64]
 _SEED = SystemConfig.load("seed").rcs.processes
 SEED_TABLE1_MS: dict[str, float] = {
     ("job_assignment_planning" if n == "job_assigner" else n): round(_SEED[n].exec_s * 1e3, 3)
-    for n in (
-        "job_assigner",
-        "execution",
-        "joint_feedback",
-        "gravity",
-        "nullspace",
-        "jacobian",
-        "forward_kinematics",
-    )
+    for n in TABLE_1
 }
 
 #: The spec's bare-arm gravity check value at q = 0, N·m (../shared/spec/k1607.md).

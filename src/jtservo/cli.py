@@ -16,6 +16,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any
 
 from jtservo.exceptions import JtservoError
@@ -40,21 +41,25 @@ def _finite(name: str) -> Callable[[str], float]:
     return parse
 
 
+def _out_dir(path: str) -> Path:
+    """The ``--out`` folder, created now: an unwritable one fails before any simulation."""
+    out = Path(path)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise JtservoError(f"--out: cannot create {out} ({exc.strerror})") from None
+    return out
+
+
 def run_demo(args: argparse.Namespace) -> dict[str, Any]:
     """The paper's results on the simulated K-1607, through every process."""
-    from pathlib import Path
-
     from jtservo.experiments.demo import run_demo as demo
 
     def say(msg: str) -> None:
         if not args.json:
             print(f"  running: {msg} ...", file=sys.stderr, flush=True)
 
-    out = Path(args.out)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise JtservoError(f"--out: cannot create {out} ({exc.strerror})") from None
+    out = _out_dir(args.out)
     wall0 = time.perf_counter()
     result = demo(out, say)
     result["wall_time_s"] = time.perf_counter() - wall0
@@ -87,18 +92,11 @@ def _progress(args: argparse.Namespace, label: str) -> Callable[[float, float], 
 
 def run_timing(args: argparse.Namespace) -> dict[str, Any]:
     """Lockstep run of the Servo processes: Table 1, around-the-loop time, Figure 3."""
-    from pathlib import Path
-
     from jtservo.servo.scenarios import lockstep_timing
     from jtservo.servo.system import SystemConfig
 
     config = SystemConfig.load(args.config)
-    out_dir = None if args.no_figures else Path(args.out)
-    if out_dir is not None:
-        try:
-            out_dir.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise JtservoError(f"--out: cannot create {out_dir} ({exc.strerror})") from None
+    out_dir = None if args.no_figures else _out_dir(args.out)
     return lockstep_timing(config, args.duration, out_dir, progress=_progress(args, "simulated"))
 
 
@@ -166,8 +164,6 @@ def _print_task(s: dict[str, Any]) -> None:
 
 def run_contact_cmd(args: argparse.Namespace) -> dict[str, Any]:
     """The table-contact experiment of seed Figures 4 and 5 (and the slide)."""
-    from pathlib import Path
-
     from jtservo.experiments.contact import ContactSettings, run_contact
 
     settings = ContactSettings(
@@ -342,6 +338,21 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _print_run(s: dict[str, Any]) -> None:
+    (_print_task if "steps" in s else _print_hold)(s)
+
+
+#: Each command: what it runs, and how its summary is printed without --json.
+_COMMANDS: dict[
+    str, tuple[Callable[[argparse.Namespace], dict[str, Any]], Callable[[dict[str, Any]], None]]
+] = {
+    "demo": (run_demo, _print_demo),
+    "timing": (run_timing, _print_timing),
+    "run": (run_hold, _print_run),
+    "contact": (run_contact_cmd, _print_contact),
+}
+
+
 def _terminate(signum: int, frame: object) -> None:
     raise KeyboardInterrupt  # SIGTERM (a CI timeout, systemd) stops like Ctrl-C: in order
 
@@ -353,32 +364,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        if args.command == "demo":
-            summary = run_demo(args)
+        if args.command in ("timing", "run") and not (0.1 <= args.duration <= 600.0):
+            raise JtservoError("--duration: must be between 0.1 and 600 s")
+        if args.command == "contact" and not (0.0 <= args.slide <= 0.25):
+            raise JtservoError("--slide: must be between 0 and 0.25 m (the sensor plate)")
+        if args.command in _COMMANDS:
+            run, show = _COMMANDS[args.command]
+            summary = run(args)
             if args.json:
                 print(json.dumps(summary, indent=2))
             else:
-                _print_demo(summary)
-            return 0
-        if args.command in ("timing", "run"):
-            if not (0.1 <= args.duration <= 600.0):
-                raise JtservoError("--duration: must be between 0.1 and 600 s")
-            summary = run_timing(args) if args.command == "timing" else run_hold(args)
-            if args.json:
-                print(json.dumps(summary, indent=2))
-            elif args.command == "timing":
-                _print_timing(summary)
-            else:
-                (_print_task if "steps" in summary else _print_hold)(summary)
-            return 0
-        if args.command == "contact":
-            if not (0.0 <= args.slide <= 0.25):
-                raise JtservoError("--slide: must be between 0 and 0.25 m (the sensor plate)")
-            summary = run_contact_cmd(args)
-            if args.json:
-                print(json.dumps(summary, indent=2))
-            else:
-                _print_contact(summary)
+                show(summary)
             return 0
     except RcsError as exc:
         if isinstance(exc, ConfigError):
