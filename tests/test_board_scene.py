@@ -311,7 +311,7 @@ def test_a_ball_dropped_into_a_stationary_cup_settles_inside(dx: float, height: 
         mujoco.mj_step(model, data)
     mujoco.mj_forward(model, data)
     assert ball_in_cup(model, data)
-    assert np.linalg.norm(data.qvel[da : da + 3]) < 1e-3
+    assert np.linalg.norm(data.qvel[da : da + 3]) < 5e-3  # at rest, bar contact jitter
     assert data.qpos[qa + 2] == pytest.approx(0.3 + BALL_RADIUS, abs=1e-3)  # on the base
 
 

@@ -335,7 +335,169 @@ def build_parser() -> argparse.ArgumentParser:
         "--seed", type=int, default=0, help="seed of the simulated arm's mass errors"
     )
     contact.add_argument("--json", action="store_true", help="print JSON only")
+
+    catch = sub.add_parser(
+        "catch",
+        help="catch the rolling ping-pong ball (seed §4.2): trials and the catch rate",
+        description="Rolls the ball down a randomly pinned board (a new layout and release "
+        "per trial, from --seed) while the camera, Image Processing and the Ball World "
+        "Model run at the vision's update period and latency, and the arm catches it in "
+        "the cup with the chosen strategy, through every process. Reports the catch rate "
+        "with its Wilson 95 % interval and the misses by cause.",
+        epilog="examples: jtservo catch --trials 100 --seed 0 --json; "
+        "jtservo catch --trials 30 --compare; "
+        "jtservo catch --trials 10 --camera rendered --plot-trial 3 --video 3",
+    )
+    catch.add_argument("--trials", type=int, default=20, help="number of trials")
+    catch.add_argument("--seed", type=int, default=0, help="seed of the layouts and releases")
+    catch.add_argument(
+        "--strategy",
+        choices=["gain-schedule", "accel-limit", "replan"],
+        default="gain-schedule",
+        help="the catch strategy (gain-schedule: the seed's)",
+    )
+    catch.add_argument(
+        "--compare", action="store_true", help="run all three strategies on the same trials"
+    )
+    catch.add_argument(
+        "--camera",
+        choices=["raster", "rendered"],
+        default="raster",
+        help="raster: the fast mode (no GL); rendered: MuJoCo's offscreen renderer",
+    )
+    catch.add_argument(
+        "--vision-period-ms",
+        type=_finite("--vision-period-ms"),
+        default=None,
+        help="new ball position every this, ms (default: the vision file's; seed 66.7)",
+    )
+    catch.add_argument(
+        "--vision-latency-ms",
+        type=_finite("--vision-latency-ms"),
+        default=None,
+        help="first exposure to ball position, ms (default: the vision file's; seed 103)",
+    )
+    catch.add_argument("--vision", default=None, help="a vision settings file (TOML)")
+    catch.add_argument(
+        "--dump",
+        action="store_true",
+        help="after each catch, tip the ball into the chute and return to the start",
+    )
+    catch.add_argument("--layout", default=None, help="a pin layout file instead of random ones")
+    catch.add_argument("--catch-file", default=None, help="a catch plan (default: catch.toml)")
+    catch.add_argument("--config", default="seed", help="process preset or TOML file")
+    catch.add_argument("--workers", type=int, default=None, help="parallel trials (default 2)")
+    catch.add_argument("--plot-trial", type=int, default=None, help="draw this trial's paths")
+    catch.add_argument("--video", type=int, default=None, help="write an MP4 of this trial")
+    catch.add_argument("--out", default="runs/catch", help="folder for figures and video")
+    catch.add_argument("--json", action="store_true", help="print JSON only")
     return parser
+
+
+def run_catch_cmd(args: argparse.Namespace) -> dict[str, Any]:
+    """Ball-catching trials (seed §4.2): the catch rate and the misses by cause."""
+    from dataclasses import replace
+
+    from jtservo.experiments.catch import CatchSettings, run_catch, run_trial, trial_layout
+    from jtservo.primitive.catch import STRATEGIES
+
+    if not 1 <= args.trials <= 10000:
+        raise JtservoError("--trials: must be 1 to 10000")
+    if args.workers is not None and not 1 <= args.workers <= 64:
+        raise JtservoError("--workers: must be 1 to 64")
+    for opt in ("plot_trial", "video"):
+        k = getattr(args, opt)
+        if k is not None and not 0 <= k < args.trials:
+            raise JtservoError(
+                f"--{opt.replace('_', '-')}: must be a trial index, 0 to {args.trials - 1}"
+            )
+    for opt in ("layout", "vision", "catch_file"):
+        f = getattr(args, opt)
+        if f is not None and not Path(f).is_file():
+            raise JtservoError(f"--{opt.replace('_', '-')}: no file {f}")
+    base = CatchSettings(
+        strategy=args.strategy,
+        config=args.config,
+        camera=args.camera,
+        vision_period_s=None if args.vision_period_ms is None else args.vision_period_ms * 1e-3,
+        vision_latency_s=None if args.vision_latency_ms is None else args.vision_latency_ms * 1e-3,
+        vision_file=args.vision,
+        dump=args.dump,
+        layout_file=args.layout,
+        catch_file=args.catch_file,
+    )
+    base.system_config()  # a bad config, vision or catch file fails here, before any trial
+    out = _out_dir(args.out)
+    strategies = list(STRATEGIES) if args.compare else [args.strategy]
+
+    def progress(label: str) -> Callable[[int, int], None] | None:
+        if args.json:
+            return None
+
+        def show(done: int, total: int) -> None:
+            print(f"  {label}: trial {done} / {total}", file=sys.stderr, flush=True)
+
+        return show
+
+    reports = []
+    for strategy in strategies:
+        settings = replace(base, strategy=strategy)
+        rep = run_catch(settings, args.trials, args.seed, args.workers, progress(strategy))
+        reports.append(rep)
+    result: dict[str, Any] = dict(reports[0]) if len(reports) == 1 else {"strategies": reports}
+    from jtservo.figures.catch import catch_paths, catch_summary
+    from jtservo.sim.board import BoardScene
+
+    figures = [str(catch_summary(reports, out / "catch_outcomes.png"))]
+    for k in sorted({args.plot_trial, args.video} - {None}):
+        # Run again with its paths (and its video): a trial is a function of its seed.
+        video = str(out / f"catch_trial{k}_{base.strategy}.mp4") if k == args.video else None
+        tr = run_trial(replace(base, record_paths=True, video_file=video), args.seed, k)
+        assert tr.paths is not None
+        fig = catch_paths(
+            tr.paths,
+            BoardScene(pins=trial_layout(base, args.seed, k)),
+            out / f"catch_trial{k}_{base.strategy}.png",
+            title=f"trial {k} (seed {args.seed}), {base.strategy}: {tr.outcome}",
+        )
+        figures.append(str(fig))
+        if video is not None:
+            figures.append(video)
+    result["figures"] = figures
+    return result
+
+
+def _print_catch(s: dict[str, Any]) -> None:
+    reports = s["strategies"] if "strategies" in s else [s]
+    first = reports[0]
+    print()
+    print(
+        f"jtservo catch: {first['trials']} trials, vision every {first['vision_period_ms']:.1f} "
+        f"ms with {first['vision_latency_ms']:.0f} ms latency, {first['camera']} camera "
+        "(seed: about 80 % caught)"
+    )
+    print(f"  {'strategy':15s} {'caught':>8s} {'rate':>7s} {'95 % interval':>16s}   misses")
+    for r in reports:
+        lo, hi = r["ci95"]
+        miss = ", ".join(f"{k} {v}" for k, v in r["misses"].items() if v) or "none"
+        print(
+            f"  {r['strategy']:15s} {r['caught']:4d}/{r['trials']:<3d} "
+            f"{100 * r['catch_rate']:6.1f}%   {100 * lo:5.1f}–{100 * hi:5.1f} %   {miss}"
+        )
+    for r in reports:
+        if "dumped" in r:
+            print(
+                f"  {r['strategy']}: after {r['caught']} catches, {r['dumped']} balls back in "
+                f"play through the chute, the arm back first {r['back_before_ball']} times"
+            )
+        if r.get("no_exit"):
+            print(f"  ({r['strategy']}: {r['no_exit']} balls stuck on the board, not counted)")
+    print(
+        f"  real-time factor {first['real_time_factor']:.2f} (simulated / wall time per trial), "
+        f"{first['workers']} worker(s), {first['wall_s']:.0f} s in all"
+    )
+    for f in s.get("figures", []):
+        print(f"  figure: {f}")
 
 
 def _print_run(s: dict[str, Any]) -> None:
@@ -350,6 +512,7 @@ _COMMANDS: dict[
     "timing": (run_timing, _print_timing),
     "run": (run_hold, _print_run),
     "contact": (run_contact_cmd, _print_contact),
+    "catch": (run_catch_cmd, _print_catch),
 }
 
 

@@ -12,7 +12,7 @@ from jtservo.exceptions import InvalidInputError
 from jtservo.rcs.schema import Field, RecordSchema
 
 NAME_BYTES = 32  # a contact-object name, UTF-8, zero padded
-KINDS = ("cartesian", "joint")  # a motion's kind code is its index here
+KINDS = ("cartesian", "joint", "catch")  # a motion's kind code is its index here
 TRAJECTORIES = ("trapezoid", "quintic")
 STATES = ("idle", "running", "done", "rejected")
 #: Why Planning or Execution rejected a motion (the status's ``reason`` indexes it).
@@ -23,6 +23,7 @@ REASONS = (
     "outside the workspace",
     "too fast",
     "no joint feedback",
+    "no vision",
 )
 
 _MOTION = (
@@ -34,6 +35,7 @@ _MOTION = (
     Field("R_goal", (3, 3), "f8", "goal tool orientation, world"),
     Field("q_goal", (7,), "f8", "joint goal, rad (joint motions)"),
     Field("contact", (NAME_BYTES,), "u1", "name of the object to be contacted"),
+    Field("strategy", (), "i8", "catch motions: index into jtservo.primitive.catch.STRATEGIES"),
 )
 
 PRIMITIVE_COMMAND = RecordSchema("primitive_command", _MOTION, "operator → Primitive Planning")
@@ -64,7 +66,24 @@ PRIMITIVE_STATUS = RecordSchema(
     ),
     "Primitive Execution → operator",
 )
-SCHEMAS = (PRIMITIVE_COMMAND, PRIMITIVE_PLAN, PRIMITIVE_STATUS)
+
+
+def _catch_plan() -> RecordSchema:
+    from jtservo.primitive.catch import CATCH_PLAN
+
+    return RecordSchema(
+        CATCH_PLAN.name,
+        (
+            *CATCH_PLAN.fields,
+            Field("board_origin", (3,), "f8", "taught board origin, world, m"),
+            Field("board_R", (3, 3), "f8", "taught R_world_board"),
+        ),
+        CATCH_PLAN.doc,
+    )
+
+
+CATCH_PLAN = _catch_plan()
+SCHEMAS = (PRIMITIVE_COMMAND, PRIMITIVE_PLAN, PRIMITIVE_STATUS, CATCH_PLAN)
 PROCESSES = ("primitive_planning", "primitive_execution")
 
 

@@ -106,6 +106,27 @@ class JointMotion:
 
 
 @dataclass(frozen=True)
+class CatchMotion:
+    """Catch the rolling ball (seed §4.2) with one of the catch strategies.
+
+    Attributes:
+        strategy: "gain-schedule" (the seed's), "accel-limit" or "replan".
+        duration_s: the longest the catch may run, s (it ends earlier, after the ball
+            has left the board).
+    """
+
+    strategy: str = "gain-schedule"
+    duration_s: float = 6.0
+
+    def __post_init__(self) -> None:
+        from jtservo.primitive.catch import STRATEGIES
+
+        if self.strategy not in STRATEGIES:
+            raise InvalidMotionError("strategy", repr(self.strategy), ", ".join(STRATEGIES))
+        object.__setattr__(self, "duration_s", duration(self.duration_s))
+
+
+@dataclass(frozen=True)
 class Dwell:
     """Keep the last goal for ``duration_s``."""
 
@@ -115,7 +136,7 @@ class Dwell:
         object.__setattr__(self, "duration_s", duration(self.duration_s))
 
 
-Step = Motion | JointMotion | Dwell
+Step = Motion | JointMotion | CatchMotion | Dwell
 
 
 def motion(

@@ -30,7 +30,7 @@ TRAJECTORY_KINDS = TRAJECTORIES
 FREE_SPACE = "free_space"
 
 
-def _read(path: str | Path | None, packaged: str) -> tuple[str, dict[str, Any]]:
+def read_data_file(path: str | Path | None, packaged: str) -> tuple[str, dict[str, Any]]:
     """(file name for messages, parsed TOML) of ``path`` or of the packaged file."""
     if path is None:
         name = f"jtservo/primitive/data/{packaged}"
@@ -100,7 +100,7 @@ class PlanningSettings:
             PlanningFileError: the file is missing, not TOML, has unknown or missing keys,
                 or a value is out of range; ``field`` names the file and key.
         """
-        file, raw = _read(path, "planning.toml")
+        file, raw = read_data_file(path, "planning.toml")
         _no_unknown(file, "", raw, ("default_trajectory", "trapezoid", "quintic"))
         trap = _table(file, "trapezoid", raw.get("trapezoid"))
         _no_unknown(file, "trapezoid.", trap, ("accel_fraction",))
@@ -210,7 +210,7 @@ class GainsTable:
                 missing keys, wrong lengths, non-finite values, or gains that are not
                 symmetric positive semi-definite; ``field`` names the file and key.
         """
-        file, raw = _read(path, "gains.toml")
+        file, raw = read_data_file(path, "gains.toml")
         if not raw:
             raise PlanningFileError.at(file, "(file)", "no contact objects", "[name] tables")
         entries: dict[str, Gains] = {}

@@ -14,6 +14,7 @@ from numpy.typing import NDArray
 from jtservo._validate import rotation_matrix
 from jtservo.exceptions import InvalidInputError
 from jtservo.primitive import buffers as pb
+from jtservo.primitive.catch import STRATEGIES, BallObservation, CatchController, CatchPlan
 from jtservo.primitive.motion import duration
 from jtservo.primitive.planning import GainsTable, PlanningSettings, gains_for_motion
 from jtservo.primitive.profile import QuinticProfile, TrapezoidProfile
@@ -50,7 +51,7 @@ class PrimitivePlanning(CyclicProcess):
 
     name = "primitive_planning"
     reads = ("primitive_command",)
-    writes = ("primitive_plan",)
+    writes = ("primitive_plan", "catch_plan")
 
     def __init__(self, settings: ServoSettings) -> None:
         self.settings = settings
@@ -60,6 +61,13 @@ class PrimitivePlanning(CyclicProcess):
         self.gains = GainsTable.load(self.settings.gains_file)
         self.planning = PlanningSettings.load(self.settings.planning_file)
         self.reach = reach_check(self.settings.model())
+        self.catch_plan = CatchPlan.load(self.settings.catch_file)
+        self.board = None
+        if self.settings.vision is not None:
+            from jtservo.primitive.board_pose import BoardPose
+            from jtservo.sensory.processes import board_pose_path
+
+            self.board = BoardPose.load(board_pose_path(self.settings.vision))
 
     def _plan(self, rec: Record) -> tuple[Gains | None, int]:
         """The gains, or None and a REASONS index."""
@@ -72,6 +80,8 @@ class PrimitivePlanning(CyclicProcess):
         except InvalidInputError:
             return None, pb.REASONS.index("malformed command")
         kind = pb.KINDS[code]
+        if kind == "catch":
+            return self._plan_catch(rec)
         try:
             gains = gains_for_motion(
                 self.gains, pb.decode_name(rec["contact"]) or "free_space", kind
@@ -87,6 +97,18 @@ class PrimitivePlanning(CyclicProcess):
             return None, pb.REASONS.index("outside the workspace")
         return gains, 0
 
+    def _plan_catch(self, rec: Record) -> tuple[Gains | None, int]:
+        """A catch: the plan's maximum gains; the whole goal line must be reachable."""
+        if self.board is None:
+            return None, pb.REASONS.index("no vision")
+        if not 0 <= int(rec["strategy"]) < len(STRATEGIES):
+            return None, pb.REASONS.index("malformed command")
+        try:
+            catch_reach(self.reach, self.catch_plan, self.board.origin, self.board.R_world_board)
+        except InvalidInputError:
+            return None, pb.REASONS.index("outside the workspace")
+        return Gains(np.diag(self.catch_plan.Kp_max), np.diag(self.catch_plan.Kv_max)), 0
+
     def run(self, io: Io) -> None:
         rec = io.read("primitive_command")
         if rec.empty:
@@ -100,6 +122,17 @@ class PrimitivePlanning(CyclicProcess):
         else:
             n = gains.n
             Kp[:n, :n], Kv[:n, :n] = gains.Kp, gains.Kv
+        if gains is not None and pb.KINDS[int(rec["kind"])] == "catch":
+            assert self.board is not None
+            io.write(
+                "catch_plan",
+                **self.catch_plan.record(),
+                motion_id=int(rec["motion_id"]),
+                strategy=int(rec["strategy"]),
+                duration_s=float(rec["duration_s"]),
+                board_origin=np.asarray(self.board.origin, dtype=np.float64),
+                board_R=np.asarray(self.board.R_world_board, dtype=np.float64),
+            )
         io.write(
             "primitive_plan",
             **values,
@@ -109,6 +142,31 @@ class PrimitivePlanning(CyclicProcess):
             Kv=Kv,
             reason=reason,
         )
+
+
+def catch_reach(reach: ReachCheck, plan: CatchPlan, origin: Array, R_world_board: Array) -> None:
+    """Checks that the cup can reach the whole goal line: both ends and the middle, at
+    the nominal orientation, the nearest and the farthest out.
+
+    Raises:
+        InvalidInputError: a point is outside the arm's reach (``field`` says which).
+    """
+    ctl = CatchController(plan, "gain-schedule", origin, R_world_board, 0.0, np.zeros(3), np.eye(3))
+    q = k1607.spec().ready_q
+    far = ctl.out_distance(2.0)
+    for u in (0.0, -plan.u_limit_m, plan.u_limit_m):
+        for out in (min(plan.back_m, 0.03), max(plan.back_m, far)):
+            p = ctl.tool_goal(ctl.mouth_at(u, out))
+            try:
+                reach.region(p)
+                q = reach.pose(p, ctl.R_nom, q)
+            except InvalidInputError as exc:
+                raise InvalidInputError(
+                    "board",
+                    f"the catch line's point u = {u:+.2f} m, {out:.2f} m out, tool at "
+                    f"{np.round(p, 3).tolist()} m is out of reach ({exc.problem})",
+                    "a board whose bottom edge the cup can reach along its whole length",
+                ) from None
 
 
 def reach_check(model: ArmModel) -> ReachCheck:
@@ -121,7 +179,7 @@ class PrimitiveExecution(CyclicProcess):
     """Evaluates the planned trajectory every cycle and sends the Servo command."""
 
     name = "primitive_execution"
-    reads = ("primitive_plan", "cartesian_feedback", "joint_feedback")
+    reads = ("primitive_plan", "cartesian_feedback", "joint_feedback", "catch_plan", "ball_state")
     writes = ("servo_command", "primitive_status")
 
     def __init__(self, settings: ServoSettings) -> None:
@@ -134,6 +192,8 @@ class PrimitiveExecution(CyclicProcess):
         self._gains: Gains | None = None
         self._cart: CartesianTrajectory | None = None
         self._joint: JointTrajectory | None = None
+        self._catch: CatchController | None = None
+        self.catch_log: list[tuple[float, str, Array]] = []  # (t, phase, mouth goal)
         self._rejected = 0
         self._reason = 0
 
@@ -172,6 +232,8 @@ class PrimitiveExecution(CyclicProcess):
         kind = pb.KINDS[int(rec["kind"])]
         Kp, Kv = rec["Kp"][:n, :n], rec["Kv"][:n, :n]
         gains = Gains(Kp, Kv)
+        if kind == "catch":
+            return self._begin_catch(io, rec, gains, p0, R0)
         # A motion that follows another with the same gains starts from the x_d being
         # sent now, not from the feedback: x_d does not jump (even when it preempts a
         # running motion), and a motion that starts in contact (a slide) keeps its
@@ -211,6 +273,52 @@ class PrimitiveExecution(CyclicProcess):
         self._gains, self._kind, self._T, self._t0 = gains, kind, T, io.now
         self._state = "running"
 
+    def _begin_catch(self, io: Io, rec: Record, gains: Gains, p0: Array, R0: Array) -> None:
+        cp = io.read("catch_plan")
+        if cp.empty or int(cp["motion_id"]) != int(rec["motion_id"]):
+            return self._reject("malformed command")
+        try:
+            plan = CatchPlan.from_record(cp)
+        except InvalidInputError:
+            return self._reject("malformed command")
+        strategy = STRATEGIES[int(cp["strategy"])]
+        self._catch = CatchController(
+            plan, strategy, cp["board_origin"], cp["board_R"], io.now, p0, R0
+        )
+        self._gains, self._kind, self._T, self._t0 = (
+            gains,
+            "catch",
+            float(rec["duration_s"]),
+            io.now,
+        )
+        self._state = "running"
+
+    def _catch_command(self, io: Io) -> ServoCommand | None:
+        ctl = self._catch
+        assert ctl is not None
+        fk = io.read("cartesian_feedback")
+        if fk.empty:
+            return None
+        ball = None
+        bs = io.read("ball_state")
+        if not bs.empty and int(bs["count"]) >= 1:
+            ball = BallObservation(
+                bs.t_sample,
+                bs["p_board"].copy(),
+                _prev_board(bs),
+                float(bs["dt_s"]),
+                int(bs["count"]),
+            )
+        c = ctl.step(io.now, ball, fk["p"].copy(), fk["R"].copy())
+        self.catch_log.append((io.now, c.phase, c.mouth_goal))
+        if self._state == "running" and (
+            (ctl.passed_t is not None and io.now - ctl.passed_t >= ctl.plan.done_after_s)
+            or io.now - self._t0 >= self._T
+        ):
+            self._state = "done"
+        self._status(io, c.p, c.R, c.v, np.zeros(7))
+        return ServoCommand(Mode.WORLD, Gains(c.Kp, c.Kv), c.p, c.R, c.v)
+
     def run(self, io: Io) -> None:
         plan = io.read("primitive_plan")
         if not plan.empty and int(plan["motion_id"]) != self._id:
@@ -218,6 +326,11 @@ class PrimitiveExecution(CyclicProcess):
         if self._gains is None:  # nothing to execute yet
             if self._state == "rejected":
                 self._status(io, np.zeros(3), np.eye(3), np.zeros(6), np.zeros(7))
+            return
+        if self._kind == "catch":
+            cmd = self._catch_command(io)
+            if cmd is not None:
+                io.write("servo_command", **bufs.encode(cmd))
             return
         t = min(io.now - self._t0, self._T)
         if self._state == "running" and io.now - self._t0 >= self._T:
@@ -249,6 +362,13 @@ class PrimitiveExecution(CyclicProcess):
             rejected=self._rejected,
             reason=self._reason,
         )
+
+
+def _prev_board(bs: Record) -> Array:
+    """P_{n−1} in the board frame, from the world value and the state's frame pair."""
+    # p_board − R^T (p_world − p_prev_world): the same rigid map as P_n's.
+    v_b = np.asarray(bs["v_board"]) * float(bs["dt_s"])
+    return np.asarray(bs["p_board"]) - v_b
 
 
 FACTORIES: dict[str, type[CyclicProcess]] = {

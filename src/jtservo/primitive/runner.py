@@ -16,7 +16,7 @@ from numpy.typing import NDArray
 from jtservo.exceptions import InvalidInputError
 from jtservo.primitive import buffers as pb
 from jtservo.primitive.exceptions import PrimitiveError
-from jtservo.primitive.motion import Dwell, JointMotion, Motion, Step
+from jtservo.primitive.motion import CatchMotion, Dwell, JointMotion, Motion, Step
 from jtservo.primitive.planning import GainsTable, PlanningSettings, gains_for_motion
 from jtservo.primitive.reach import ReachCheck
 from jtservo.primitive.trajectory import CartesianTrajectory
@@ -112,6 +112,9 @@ class Operator:
         """One step from the pose (p, R, q) it starts at; returns the pose it ends at."""
         if isinstance(step, Dwell):
             return p, R, q
+        if isinstance(step, CatchMotion):
+            self._check_catch()
+            return p, R, q
         kind = "cartesian" if isinstance(step, Motion) else "joint"
         gains_for_motion(self.gains, step.gains_name, kind)  # an unknown object raises
         profile = self.planning.make_profile(step.duration_s, step.trajectory)
@@ -126,7 +129,22 @@ class Operator:
         p, R = self.model.pose(q)
         return p, R, q
 
-    def send(self, step: Motion | JointMotion) -> int:
+    def _check_catch(self) -> None:
+        """The system must run the vision, and the cup must reach the whole goal line."""
+        from jtservo.primitive.board_pose import BoardPose
+        from jtservo.primitive.catch import CatchPlan
+        from jtservo.primitive.processes import catch_reach
+        from jtservo.sensory.processes import board_pose_path
+
+        settings = getattr(getattr(self.system, "config", None), "settings", None)
+        vision = getattr(settings, "vision", None)
+        if vision is None:
+            raise PrimitiveError("a catch needs the vision: this system does not run it")
+        pose = BoardPose.load(board_pose_path(vision))
+        plan = CatchPlan.load(getattr(settings, "catch_file", None))
+        catch_reach(self.reach, plan, pose.origin, pose.R_world_board)
+
+    def send(self, step: Motion | JointMotion | CatchMotion) -> int:
         """Writes the motion to common memory; returns its id (after any id the system
         has seen, so a second operator on the same system never reuses one)."""
         last = 0
@@ -135,7 +153,20 @@ class Operator:
             if not rec.empty:
                 last = max(last, int(rec["motion_id"]))
         mid = last + 1
-        if isinstance(step, Motion):
+        trajectory = 0
+        if isinstance(step, CatchMotion):
+            from jtservo.primitive.catch import STRATEGIES
+
+            values = {
+                "kind": pb.KINDS.index("catch"),
+                "p_goal": np.zeros(3),
+                "R_goal": np.eye(3),
+                "q_goal": np.zeros(7),
+                "contact": pb.encode_name(None),
+                "strategy": STRATEGIES.index(step.strategy),
+            }
+        elif isinstance(step, Motion):
+            trajectory = pb.TRAJECTORIES.index(step.trajectory)
             values = {
                 "kind": pb.KINDS.index("cartesian"),
                 "p_goal": step.p_world_goal,
@@ -144,6 +175,7 @@ class Operator:
                 "contact": pb.encode_name(step.contact),
             }
         else:
+            trajectory = pb.TRAJECTORIES.index(step.trajectory)
             values = {
                 "kind": pb.KINDS.index("joint"),
                 "p_goal": np.zeros(3),
@@ -153,7 +185,7 @@ class Operator:
             }
         values |= {
             "motion_id": mid,
-            "trajectory": pb.TRAJECTORIES.index(step.trajectory),
+            "trajectory": trajectory,
             "duration_s": step.duration_s,
         }
         self.system.write("primitive_command", values)

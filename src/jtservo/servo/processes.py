@@ -74,6 +74,8 @@ class ServoSettings:
             its §4.1 notes the velocity "would not be difficult").
         interface_overrides: timing changes to the K-1607 interface data.
         servo_overrides: ServoParams fields to override.
+        vision: the ball-catching vision's settings (None: no vision processes).
+        catch_file: the catch plan's parameters (None: the packaged ``catch.toml``).
     """
 
     servo_file: str | None = None
@@ -90,6 +92,8 @@ class ServoSettings:
     command_velocity: bool = True
     interface_overrides: tuple[tuple[str, float], ...] = ()
     servo_overrides: tuple[tuple[str, Any], ...] = ()
+    vision: Any = None  # jtservo.sensory.settings.VisionSettings for ball catching
+    catch_file: str | None = None
 
     def interface(self) -> Interface:
         """The K-1607 interface data with this config's overrides."""
@@ -466,10 +470,11 @@ assert tuple(sorted(FACTORIES)) == tuple(sorted(bufs.PROCESSES))
 
 
 def factories() -> dict[str, type[CyclicProcess]]:
-    """Every process the system can run: the Servo Level's and the Primitive Level's."""
+    """Every process the system can run: the Servo, Primitive and Sensory levels'."""
     from jtservo.primitive.processes import FACTORIES as PRIMITIVE
+    from jtservo.sensory.processes import FACTORIES as SENSORY
 
-    return {**FACTORIES, **PRIMITIVE}
+    return {**FACTORIES, **PRIMITIVE, **SENSORY}
 
 
 def build(names: tuple[str, ...] | list[str], settings: ServoSettings) -> dict[str, CyclicProcess]:

@@ -29,17 +29,21 @@ from jtservo.rcs.store import LocalStore
 from jtservo.rcs.trace import APPLY, WRITE, Trace
 from jtservo.robot import k1607
 from jtservo.robot.exceptions import ArmDataError
+from jtservo.sensory import buffers as vision_buffers
+from jtservo.sensory.exceptions import InvalidVisionError
+from jtservo.sensory.settings import VisionSettings
 from jtservo.servo import buffers as bufs
 from jtservo.servo.command import ServoCommand
 from jtservo.servo.processes import ServoSettings, build, factories
 from jtservo.sim.controller import ControllerDevice, K1607Controller
+from jtservo.sim.framegrabber import FrameGrabber, Grab
 from jtservo.sim.link import SerialLink
 from jtservo.sim.plant import Plant
 
 Array = NDArray[np.float64]
 #: Every common-memory record of the system: the Servo Level's, the link's, the Primitive's.
 SCHEMAS = (*bufs.SCHEMAS, *primitive_buffers.SCHEMAS)
-BUFFERS = frozenset(s.name for s in SCHEMAS)
+BUFFERS = frozenset(s.name for s in SCHEMAS) | frozenset(vision_buffers.NAMES)
 PRESETS = ("seed", "measured", "fast", "realtime")
 _SETTINGS_KEYS = {
     "max_feedback_age_s",
@@ -51,6 +55,7 @@ _SETTINGS_KEYS = {
     "reply_timeout_s",
     "servo_file",
 }
+_FILE_KEYS = ("servo_file", "gains_file", "planning_file", "catch_file", "command_velocity")
 _INTERFACE_KEYS = {"tick_s", "watchdog_s", "command_transfer_s", "feedback_transfer_s"}
 
 
@@ -65,6 +70,7 @@ class SystemConfig:
         settings: what the processes need (ages, blend time, interface timing).
         measure: True if execution times are to be measured on this host first.
         source: where it came from.
+        table: the parsed table it was built from (to derive variants).
     """
 
     name: str
@@ -73,6 +79,24 @@ class SystemConfig:
     settings: ServoSettings
     measure: bool = False
     source: str = ""
+    table: Mapping[str, Any] = field(default_factory=dict, compare=False, repr=False)
+
+    @property
+    def vision(self) -> VisionSettings | None:
+        """The ball-catching vision, if this config runs it."""
+        return self.settings.vision
+
+    def schemas(self) -> tuple[Any, ...]:
+        """Every common-memory record of this config (the vision's if it has one)."""
+        v = self.settings.vision
+        return SCHEMAS if v is None else (*SCHEMAS, *vision_buffers.schemas(v.width, v.height))
+
+    def with_vision(self, vision: VisionSettings) -> SystemConfig:
+        """A copy that also runs the vision processes with these settings."""
+        from dataclasses import asdict
+
+        table = {**self.table, "vision": asdict(vision)}
+        return replace(SystemConfig.from_table(table, self.source), measure=self.measure)
 
     @property
     def period_s(self) -> float:
@@ -124,6 +148,7 @@ class SystemConfig:
             "execution",
             "interface",
             "primitive",
+            "vision",
         }
         extra = set(table) - known_top
         if extra:
@@ -131,6 +156,26 @@ class SystemConfig:
         step = table.get("physics_step_s", 0.0005)
         if not isinstance(step, (int, float)) or not (1e-5 <= step <= 0.005):
             raise ConfigError("physics_step_s", repr(step), "1e-5 to 5e-3 s")
+        vision = None
+        if "vision" in table:
+            vt = table["vision"]
+            if not isinstance(vt, Mapping):
+                raise ConfigError("vision", repr(vt), "a table of vision settings")
+            try:
+                vision = VisionSettings.load(None, **dict(vt))
+            except InvalidVisionError as exc:
+                raise ConfigError(f"vision.{exc.field}", exc.problem, exc.allowed) from None
+            extra_rcs = vision.rcs_table()
+            clash = set(extra_rcs["processes"]) & set(table.get("processes", {}))
+            if clash:
+                raise ConfigError(
+                    "processes", f"{sorted(clash)} set twice", "vision processes from [vision]"
+                )
+            table = {
+                **table,
+                "processes": {**table.get("processes", {}), **extra_rcs["processes"]},
+                "processors": [*table.get("processors", []), *extra_rcs["processors"]],
+            }
         rc = rcs_config.parse(table, tuple(factories()), BUFFERS, float(step))
         missing = sorted(set(bufs.PROCESSES) - set(rc.processes))
         if missing:
@@ -147,14 +192,14 @@ class SystemConfig:
                 "execution", f"unknown keys {sorted(bad)}", str(sorted(_SETTINGS_KEYS))
             )
         prim = dict(table.get("primitive", {}))
-        bad = set(prim) - {"gains_file", "planning_file", "command_velocity"}
+        bad = set(prim) - {"gains_file", "planning_file", "catch_file", "command_velocity"}
         if bad:
             raise ConfigError(
                 "primitive",
                 f"unknown keys {sorted(bad)}",
-                "gains_file, planning_file, command_velocity",
+                "gains_file, planning_file, catch_file, command_velocity",
             )
-        for key in ("gains_file", "planning_file", "servo_file"):
+        for key in ("gains_file", "planning_file", "catch_file", "servo_file"):
             value = {**ex, **prim}.get(key)
             if value is not None and not isinstance(value, str):
                 raise ConfigError(key, repr(value), "a file path (a string)")
@@ -170,7 +215,7 @@ class SystemConfig:
                 "interface", f"unknown keys {sorted(bad)}", str(sorted(_INTERFACE_KEYS))
             )
         for k, v in {**ex, **itf}.items():
-            if k not in ("servo_file", "gains_file", "planning_file", "command_velocity") and (
+            if k not in _FILE_KEYS and (
                 isinstance(v, bool)
                 or not isinstance(v, (int, float))
                 or not math.isfinite(v)
@@ -186,7 +231,7 @@ class SystemConfig:
         ):
             raise ConfigError("servo_period_s", repr(period), "a positive number of seconds")
         settings = ServoSettings(
-            period_s=float(period), interface_overrides=tuple(itf.items()), **ex
+            period_s=float(period), interface_overrides=tuple(itf.items()), vision=vision, **ex
         )
         try:
             iface = settings.interface()
@@ -221,6 +266,14 @@ class SystemConfig:
                 f"{settings.reply_timeout_s} s",
                 f"more than the link's round trip {round_trip} s",
             )
+        base = {k: v for k, v in table.items() if k != "vision"}
+        if vision is not None:  # the table without the vision's generated entries
+            base["processes"] = {
+                k: v for k, v in table["processes"].items() if k not in vision_buffers.PROCESSES
+            }
+            base["processors"] = [
+                b for b in table["processors"] if b.get("name") not in vision_settings_boards()
+            ]
         return cls(
             str(table.get("name", "custom")),
             str(table.get("description", "")),
@@ -228,6 +281,7 @@ class SystemConfig:
             settings,
             measure,
             source,
+            base,
         )
 
     def with_exec_times(self, exec_s: Mapping[str, float]) -> SystemConfig:
@@ -256,6 +310,13 @@ class SystemConfig:
                 "feedback_transfer_ms": i.feedback_transfer_s * 1e3,
             },
         }
+
+
+def vision_settings_boards() -> frozenset[str]:
+    """The processors the vision adds to a config."""
+    from jtservo.sensory.settings import PROCESSORS
+
+    return frozenset(PROCESSORS)
 
 
 @dataclass
@@ -290,9 +351,17 @@ class ServoSystem:
             with :func:`measure_exec_times` for ``exec_s = "measured"`` configs).
         plant: the simulated arm (default: the nominal K-1607 at its ready pose).
         log_plant: record the plant's truth every tick.
+        grab: the camera (takes an image of the plant's scene now); required when the
+            config runs the vision.
     """
 
-    def __init__(self, config: SystemConfig, plant: Plant | None = None, log_plant: bool = True):
+    def __init__(
+        self,
+        config: SystemConfig,
+        plant: Plant | None = None,
+        log_plant: bool = True,
+        grab: Grab | None = None,
+    ):
         if config.measure:
             config = config.with_exec_times(measure_exec_times(config))
         self.config = config
@@ -304,7 +373,7 @@ class ServoSystem:
                 f"the plant's timestep, {self.plant.timestep} s",
             )
         iface = config.settings.interface()
-        self.store = LocalStore(SCHEMAS)
+        self.store = LocalStore(config.schemas())
         self.trace = Trace()
         self.link = SerialLink(
             self.store, iface.command_transfer_s, iface.feedback_transfer_s, self.trace.recorder()
@@ -314,12 +383,23 @@ class ServoSystem:
         #: Called with (t s, plant) at every controller tick, before the physics step.
         self.recorders: list[Callable[[float, Plant], None]] = []
         self.processes = build(list(config.rcs.processes), config.settings)
+        devices: dict[str, Any] = {}
+        self.framegrabber: FrameGrabber | None = None
+        if config.vision is not None:
+            if grab is None:
+                raise ConfigError("vision", "the config runs the vision", "a camera (grab)")
+            self.framegrabber = FrameGrabber(
+                self.store, config.vision, grab, self._grabbed, start_s=0.0
+            )
+            # First at an instant: an exposure sees the plant before that tick's step.
+            devices["camera"] = self.framegrabber
+        devices["controller"] = ControllerDevice(self.controller, self._record)
         self.executor = LockstepExecutor(
             config.rcs,
             self.processes,
             self.store,
             bufs.ActivationTable(self.store),
-            devices={"controller": ControllerDevice(self.controller, self._record)},
+            devices=devices,
             endpoints={"serial_link": self.link},
             wake_hint=self.link.next_arrival_ns,
         )
@@ -331,6 +411,9 @@ class ServoSystem:
             self.log.record(t, self.plant)
         for r in self.recorders:
             r(t, self.plant)
+
+    def _grabbed(self, name: str, seq: int, t_ns: int, t_sample: float) -> None:
+        self.trace.add(t_ns, WRITE, name, seq, t_sample)
 
     def _applied(self, t_apply: float, t_sample: float) -> None:
         self.trace.add(rcs_config.to_ns(t_apply), APPLY, "k1607", 0, t_sample)

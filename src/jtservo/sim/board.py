@@ -87,9 +87,10 @@ DEFAULT_TILT_DEG = 11.6
 #: Gravity of the bare spec, m/s² (the K-1607 data file's).
 GRAVITY = 9.80665
 #: An 8 oz measuring cup, 3 in inner diameter. 8 US fl oz (236.6 mL) fills 51.9 mm of a
-#: 76.2 mm bore; measuring cups leave headroom above the mark, so the bore is 60 mm deep.
+#: 76.2 mm bore; a common 1-cup measuring cup has its 1-cup line about two-thirds of the
+#: way up (about 3.5 in tall outside), so the bore is taken 75 mm deep (assumed).
 CUP_INNER_DIAMETER = 0.0762
-CUP_DEPTH = 0.060
+CUP_DEPTH = 0.075
 CUP_WALL = 0.003
 CUP_MASS = 0.05
 
@@ -524,10 +525,13 @@ class BoardScene:
       :meth:`place_ball` puts it anywhere on the board.
     * The chute (approximate: the seed's is "not shown in the figures") is a straight
       open channel, 70 mm wide with 40 mm walls and a stop at its upper end, from
-      :attr:`chute_inlet`, beside the bottom-left corner (as seen from the arm) and high
-      enough for the cup to tip into, to :attr:`chute_outlet`, just above the top-left
-      corner of the board; a ball dropped in rolls down it (about 1 s), drops onto the
-      board, meets the top rail and rolls down the board.
+      :attr:`chute_inlet`, outside the left rail (as seen from the arm), 0.2 m in front
+      of the bottom edge and as high as the upright cup can reach over it (about
+      0.73 m: higher, the arm has no joint solution with the cup upright there), to
+      :attr:`chute_outlet`, over the board's left column below the release strip; a
+      ball tipped in rolls down it and drops onto the board. It hides the left 4 cm of
+      the board from the camera between about v = 0.2 and 0.35 m; its floor stays more
+      than a ball above the board, so a ball rolling under it passes.
     * The camera (:data:`BOARD_CAMERA`) is fixed at :attr:`camera_distance` along the
       board normal above the board's centre, with the board frame's axes: it looks along
       −n, image right is +u and image up is +v. Its pose is :meth:`camera_pose`.
@@ -565,8 +569,8 @@ class BoardScene:
     pin_height: float = DEFAULT_PIN_HEIGHT
     rails: bool = True
     chute: bool = True
-    chute_inlet: tuple[float, float, float] = (-0.45, 0.0, 0.30)
-    chute_outlet: tuple[float, float, float] = (-0.27, 0.55, 0.06)
+    chute_inlet: tuple[float, float, float] = (-0.36, -0.20, 0.21)
+    chute_outlet: tuple[float, float, float] = (-0.27, 0.35, 0.05)
     floor_z: float | None = -0.77
     air: bool = True
     ball_friction: float = BALL_FRICTION

@@ -1,0 +1,518 @@
+"""Sensory-interactive ball catching at the Primitive Level (seed §4.2).
+
+The goal is on a line just off the board's bottom edge. Three strategies turn the ball
+estimate into a Servo command every cycle:
+
+* ``gain-schedule`` (the seed's method): the goal is the projection of the predicted
+  ball position P_est = P_n + w(P_n − P_{n−1}) onto the line, sent directly to Servo;
+  the gains rise linearly with the ball's travel down the board, from a minimum to a
+  maximum; the position error is capped so that no more than a maximum Cartesian force
+  and torque is asked for.
+* ``accel-limit`` (the seed's first attempt): constant maximum gains, and the error
+  scaled so that the motion stays within acceleration and velocity limits. The seed
+  found that it stalls on stiction: from rest, the scaled error is too small to move.
+* ``replan`` (the seed's future work, its ref. [27]): a quintic from the current
+  reference state to the predicted catch state (where and when the ball will cross the
+  cup's rim plane), replanned every cycle, at constant maximum gains.
+
+In every strategy the orientation is the nominal one plus a pivot about the board normal,
+proportional (up to a limit) to the lateral error; and the cup waits where the ball's
+flight off the edge will cross its rim plane, further out for a faster ball (the seed's
+pull-back, "a crude velocity matching").
+
+Frames: world (w), the taught board frame (u across, v up the slope, n out of the
+surface, origin at the bottom edge's centre), the tool frame.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from jtservo.primitive.exceptions import PlanningFileError
+from jtservo.rcs.schema import Field, RecordSchema
+from jtservo.sensory.world_model import predict
+from jtservo.spatial import quat_from_matrix, quat_from_rotvec, quat_to_matrix, quat_to_rotvec
+
+Array = NDArray[np.float64]
+
+STRATEGIES = ("gain-schedule", "accel-limit", "replan")
+GRAVITY = 9.80665
+#: A thin spherical shell rolling: a = g sin θ / (1 + I/(m r²)), I = 2/3 m r².
+ROLLING_FACTOR = 1.0 / (1.0 + 2.0 / 3.0)
+#: Where a released ball starts: the top of the board (v, m) (jtservo.sim.board.RELEASE_V).
+TOP_V = 0.6096 - 0.020 - 0.005
+BALL_RADIUS = 0.020
+
+_SECTIONS: dict[str, tuple[str, ...]] = {
+    "cup": ("mouth_in_tool",),
+    "line": ("drop_m", "back_m", "u_limit_m", "cup_tilt_deg", "aim_out_m"),
+    "gains": ("Kp_min", "Kp_max", "Kv_min", "Kv_max"),
+    "limits": ("force_max_n", "torque_max_nm"),
+    "pivot": ("gain_rad_per_m", "max_deg"),
+    "prediction": ("w", "pullback", "feedforward"),
+    "match": ("fraction", "time_s"),
+    "accel_limit": ("accel_max", "speed_max"),
+    "replan": ("min_time_s",),
+    "end": ("done_after_s",),
+}
+_KEY_SECTION = {
+    "pivot_gain_rad_per_m": "pivot",
+    "pivot_max_deg": "pivot",
+    "replan_min_time_s": "replan",
+}
+
+
+def _num(file: str, key: str, value: Any, lo: float, hi: float) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise PlanningFileError.at(file, key, f"{value!r}", f"a number, {lo} to {hi}")
+    if not lo <= value <= hi:
+        raise PlanningFileError.at(file, key, f"{value}", f"{lo} to {hi}")
+    return float(value)
+
+
+def _vec(file: str, key: str, value: Any, n: int, lo: float, hi: float) -> tuple[float, ...]:
+    if not isinstance(value, (list, tuple)) or len(value) != n:
+        raise PlanningFileError.at(file, key, f"{value!r}", f"a list of {n} numbers")
+    return tuple(_num(file, f"{key}[{i}]", v, lo, hi) for i, v in enumerate(value))
+
+
+@dataclass(frozen=True)
+class CatchPlan:
+    """The catch's parameters (the packaged ``catch.toml`` documents each).
+
+    Gains are diagonals, translation first. Lengths m, angles deg, times s.
+    """
+
+    mouth_in_tool: tuple[float, float, float] = (-0.0851, 0.0, -0.075)
+    drop_m: float = 0.06
+    back_m: float = 0.08
+    u_limit_m: float = 0.27
+    cup_tilt_deg: float = 10.0
+    aim_out_m: float = 0.0
+    Kp_min: tuple[float, ...] = (1500.0, 1500.0, 1500.0, 300.0, 300.0, 300.0)
+    Kp_max: tuple[float, ...] = (4000.0, 4000.0, 4000.0, 700.0, 700.0, 700.0)
+    Kv_min: tuple[float, ...] = (100.0, 100.0, 100.0, 20.0, 20.0, 20.0)
+    Kv_max: tuple[float, ...] = (200.0, 200.0, 200.0, 30.0, 30.0, 30.0)
+    force_max_n: float = 250.0
+    torque_max_nm: float = 40.0
+    gain_rad_per_m: float = 1.5
+    max_deg: float = 20.0
+    w: float = 1.0
+    pullback: bool = True
+    feedforward: bool = True
+    fraction: float = 0.0
+    time_s: float = 0.2
+    accel_max: float = 4.0
+    speed_max: float = 1.0
+    min_time_s: float = 0.08
+    done_after_s: float = 0.6
+    source: str = field(default="", compare=False)
+
+    def __post_init__(self) -> None:
+        f, put = self.source or "catch plan", object.__setattr__
+        put(self, "mouth_in_tool", _vec(f, "cup.mouth_in_tool", self.mouth_in_tool, 3, -0.5, 0.5))
+        put(self, "drop_m", _num(f, "line.drop_m", self.drop_m, 0.0, 0.3))
+        put(self, "back_m", _num(f, "line.back_m", self.back_m, 0.0, 0.3))
+        put(self, "u_limit_m", _num(f, "line.u_limit_m", self.u_limit_m, 0.0, 0.6))
+        put(self, "cup_tilt_deg", _num(f, "line.cup_tilt_deg", self.cup_tilt_deg, -45.0, 45.0))
+        put(self, "aim_out_m", _num(f, "line.aim_out_m", self.aim_out_m, -0.1, 0.1))
+        for k in ("Kp_min", "Kp_max", "Kv_min", "Kv_max"):
+            put(self, k, _vec(f, f"gains.{k}", getattr(self, k), 6, 0.0, 1e5))
+        for lo, hi in (("Kp_min", "Kp_max"), ("Kv_min", "Kv_max")):
+            if any(a > b for a, b in zip(getattr(self, lo), getattr(self, hi), strict=True)):
+                raise PlanningFileError.at(f, f"gains.{lo}", "above the maximum", f"≤ gains.{hi}")
+        if min(self.Kp_min) <= 0.0:
+            raise PlanningFileError.at(f, "gains.Kp_min", "not positive", "> 0 (definite)")
+        put(self, "force_max_n", _num(f, "limits.force_max_n", self.force_max_n, 1.0, 5000.0))
+        put(self, "torque_max_nm", _num(f, "limits.torque_max_nm", self.torque_max_nm, 0.1, 500))
+        put(self, "gain_rad_per_m", _num(f, "pivot.gain_rad_per_m", self.gain_rad_per_m, 0, 50))
+        put(self, "max_deg", _num(f, "pivot.max_deg", self.max_deg, 0.0, 60.0))
+        put(self, "w", _num(f, "prediction.w", self.w, 0.0, 5.0))
+        for key in ("pullback", "feedforward"):
+            if not isinstance(getattr(self, key), bool):
+                raise PlanningFileError.at(
+                    f, f"prediction.{key}", repr(getattr(self, key)), "true or false"
+                )
+        put(self, "fraction", _num(f, "match.fraction", self.fraction, 0.0, 1.5))
+        put(self, "time_s", _num(f, "match.time_s", self.time_s, 0.0, 1.0))
+        put(self, "accel_max", _num(f, "accel_limit.accel_max", self.accel_max, 0.01, 100.0))
+        put(self, "speed_max", _num(f, "accel_limit.speed_max", self.speed_max, 0.01, 10.0))
+        put(self, "min_time_s", _num(f, "replan.min_time_s", self.min_time_s, 0.005, 2.0))
+        put(self, "done_after_s", _num(f, "end.done_after_s", self.done_after_s, 0.05, 10.0))
+
+    @classmethod
+    def load(cls, path: str | Path | None = None) -> CatchPlan:
+        """The packaged ``catch.toml``, or ``path``.
+
+        Raises:
+            PlanningFileError: unreadable, not TOML, an unknown section or key, a bad value.
+        """
+        from jtservo.primitive.planning import read_data_file
+
+        name, table = read_data_file(path, "catch.toml")
+        values: dict[str, Any] = {}
+        for sec, body in table.items():
+            if sec not in _SECTIONS or not isinstance(body, dict):
+                raise PlanningFileError.at(name, sec, "unknown section", ", ".join(_SECTIONS))
+            for key, value in body.items():
+                if key not in _SECTIONS[sec]:
+                    raise PlanningFileError.at(
+                        name, f"{sec}.{key}", "unknown key", ", ".join(_SECTIONS[sec])
+                    )
+                values[key] = value
+        return cls(**values, source=name)
+
+    # -- common memory: Primitive Planning sends the plan to Execution (seed §4.2) -----
+    def record(self) -> dict[str, Any]:
+        """The plan as ``catch_plan`` record values."""
+        return {
+            f.name: np.asarray(getattr(self, f.name), dtype=np.float64)
+            for f in fields(self)
+            if f.name != "source"
+        }
+
+    @classmethod
+    def from_record(cls, rec: Any) -> CatchPlan:
+        """The plan from a ``catch_plan`` record (checked again)."""
+        out: dict[str, Any] = {}
+        for f in fields(cls):
+            if f.name == "source":
+                continue
+            v = np.asarray(rec[f.name])
+            if f.name in ("pullback", "feedforward"):
+                out[f.name] = bool(v > 0.5)
+            elif v.shape == ():
+                out[f.name] = float(v)
+            else:
+                out[f.name] = tuple(float(x) for x in v)
+        return cls(**out, source="catch_plan record")
+
+
+def _schema() -> RecordSchema:
+    plan = CatchPlan()
+    fs = [
+        Field("motion_id", (), "i8", "the catch motion"),
+        Field("strategy", (), "i8", "index into STRATEGIES"),
+        Field("duration_s", (), "f8", "the longest the catch may run, s"),
+    ]
+    for f in fields(CatchPlan):
+        if f.name == "source":
+            continue
+        shape = np.shape(getattr(plan, f.name))
+        fs.append(Field(f.name, shape, "f8", "see catch.toml"))
+    return RecordSchema("catch_plan", tuple(fs), "Primitive Planning → Primitive Execution")
+
+
+CATCH_PLAN = _schema()
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def _rot(axis: Array, angle: float) -> Array:
+    return quat_to_matrix(quat_from_rotvec(np.asarray(axis, float) * angle))
+
+
+def quintic_coeffs(
+    p0: Array, v0: Array, a0: Array, p1: Array, v1: Array, a1: Array, T: float
+) -> Array:
+    """Per-axis quintic coefficients (6, n) of x(t) = Σ c_k t^k meeting position, velocity
+    and acceleration at t = 0 and t = T (s)."""
+    h = p1 - p0
+    c3 = (20 * h - (8 * v1 + 12 * v0) * T - (3 * a0 - a1) * T**2) / (2 * T**3)
+    c4 = (-30 * h + (14 * v1 + 16 * v0) * T + (3 * a0 - 2 * a1) * T**2) / (2 * T**4)
+    c5 = (12 * h - 6 * (v1 + v0) * T + (a1 - a0) * T**2) / (2 * T**5)
+    return np.stack([p0, v0, 0.5 * a0, c3, c4, c5])
+
+
+def quintic_eval(c: Array, t: float) -> tuple[Array, Array, Array]:
+    """Position, velocity and acceleration of :func:`quintic_coeffs` at ``t`` s."""
+    k = np.arange(6)
+    pos = (c * (t**k)[:, None]).sum(axis=0)
+    vel = (c[1:] * (k[1:] * t ** (k[1:] - 1))[:, None]).sum(axis=0)
+    acc = (c[2:] * (k[2:] * (k[2:] - 1) * t ** (k[2:] - 2))[:, None]).sum(axis=0)
+    return pos, vel, acc
+
+
+def flight_time(speed: float, tilt_rad: float, drop_m: float) -> float:
+    """How long a ball leaving the edge at ``speed`` (m/s, along the slope) takes to fall
+    ``drop_m`` (m) below its centre's height there, s."""
+    vz = speed * math.sin(tilt_rad)
+    return (-vz + math.sqrt(vz * vz + 2.0 * GRAVITY * drop_m)) / GRAVITY
+
+
+def gain_fraction(v_board: float, top_v: float = TOP_V) -> float:
+    """The ball's travel down the board as a fraction, 0 at the top, 1 at the edge."""
+    return float(min(1.0, max(0.0, (top_v - v_board) / top_v)))
+
+
+def scheduled_gains(plan: CatchPlan, fraction: float) -> tuple[Array, Array]:
+    """The seed's linear gain schedule (6, 6) Kp and Kv at a travel ``fraction``."""
+    lam = min(1.0, max(0.0, float(fraction)))
+    kp = np.add(plan.Kp_min, lam * np.subtract(plan.Kp_max, plan.Kp_min))
+    kv = np.add(plan.Kv_min, lam * np.subtract(plan.Kv_max, plan.Kv_min))
+    return np.diag(kp), np.diag(kv)
+
+
+@dataclass(frozen=True)
+class BallObservation:
+    """What the Ball World Model last wrote (board frame of the taught pose).
+
+    Attributes:
+        t: sample time of P_n, s.
+        p: P_n (u, v, n) m.
+        p_prev: P_{n−1} (u, v, n) m.
+        dt: between them, s (0: only one sample yet).
+        count: consecutive accepted samples.
+    """
+
+    t: float
+    p: Array
+    p_prev: Array
+    dt: float
+    count: int
+
+
+@dataclass
+class CatchCommand:
+    """One cycle's Servo command from the catch: tool goal and gains (world)."""
+
+    p: Array
+    R: Array
+    v: Array
+    Kp: Array
+    Kv: Array
+    mouth_goal: Array
+    phase: str
+
+
+class CatchController:
+    """Turns the ball estimate into a Servo command every cycle (see the module).
+
+    Args:
+        plan: the catch parameters.
+        strategy: one of :data:`STRATEGIES`.
+        origin: the taught board origin, world (3,) m.
+        R_world_board: the taught board orientation (3, 3).
+        t0: start time, s; p0, R0: the tool pose then (world).
+    """
+
+    def __init__(
+        self,
+        plan: CatchPlan,
+        strategy: str,
+        origin: ArrayLike,
+        R_world_board: ArrayLike,
+        t0: float,
+        p0: ArrayLike,
+        R0: ArrayLike,
+    ) -> None:
+        if strategy not in STRATEGIES:
+            raise PlanningFileError.at("catch", "strategy", repr(strategy), ", ".join(STRATEGIES))
+        self.plan, self.strategy = plan, strategy
+        self.o = np.asarray(origin, float)
+        self.B = np.asarray(R_world_board, float)
+        u, v, n = self.B[:, 0], self.B[:, 1], self.B[:, 2]
+        z = np.array([0.0, 0.0, 1.0])
+        h = -(v - (v @ z) * z)
+        self.e_h = h / np.linalg.norm(h)  # horizontal, from the edge toward the arm
+        self.tilt = math.atan2(float(v @ z), float(np.linalg.norm(v - (v @ z) * z)))
+        self.u_dir, self.n_dir = u, n
+        a = math.radians(plan.cup_tilt_deg)
+        mouth_dir = math.cos(a) * z - math.sin(a) * self.e_h
+        x_t = math.cos(a) * self.e_h + math.sin(a) * z
+        z_t = -mouth_dir
+        self.R_nom = np.column_stack((x_t, np.cross(z_t, x_t), z_t))
+        self.mouth = np.asarray(plan.mouth_in_tool, float)
+        # Which way a positive pivot moves the mouth along u: the pivot leads the cup.
+        swing = np.cross(n, self.R_nom @ self.mouth)
+        self.pivot_sign = 1.0 if float(swing @ u) >= 0.0 else -1.0
+        self.t0 = t0
+        p0, R0 = np.asarray(p0, float), np.asarray(R0, float)
+        self.start_mouth = p0 + R0 @ self.mouth
+        self.mouth_goal = self.start_goal()
+        self.passed_t: float | None = None
+        self.match: tuple[float, Array, Array, float] | None = None
+        self.speed = math.nan
+        # The replanned reference (replan) and the last command (accel-limit).
+        self.ref = (p0.copy(), np.zeros(3), np.zeros(3))
+        self._coef: tuple[Array, float, float] | None = None
+        self.p_fb_prev: tuple[float, Array] | None = None
+
+    # -- geometry ----------------------------------------------------------------------
+    def edge_point(self, u: float) -> Array:
+        """The ball centre's position as it leaves the edge at ``u``, world (3,) m."""
+        return self.o + u * self.u_dir + BALL_RADIUS * self.n_dir
+
+    def mouth_at(self, u: float, out_m: float) -> Array:
+        """The mouth centre goal for a ball leaving at ``u``, ``out_m`` out from the
+        edge (horizontally), on the rim plane, world (3,) m."""
+        lim = self.plan.u_limit_m
+        e = self.edge_point(min(lim, max(-lim, u)))
+        out = out_m + self.plan.aim_out_m
+        return e + out * self.e_h - np.array([0.0, 0.0, self.plan.drop_m])
+
+    def start_goal(self) -> Array:
+        """Where the cup waits: the middle of the line, back_m out (world (3,) m)."""
+        return self.mouth_at(0.0, self.plan.back_m)
+
+    def tool_goal(self, mouth: Array) -> Array:
+        """The tool position that puts the mouth at ``mouth`` at the nominal orientation."""
+        return mouth - self.R_nom @ self.mouth
+
+    def out_distance(self, speed: float) -> float:
+        """How far out the ball's flight crosses the rim plane, m (the pull-back)."""
+        if not self.plan.pullback or not math.isfinite(speed):
+            return self.plan.back_m
+        t = flight_time(speed, self.tilt, self.plan.drop_m)
+        return speed * math.cos(self.tilt) * t
+
+    # -- the ball ----------------------------------------------------------------------
+    def _estimate(self, ball: BallObservation, now: float) -> tuple[Array, Array, float]:
+        """(P_est board, velocity board m/s, speed at the edge m/s)."""
+        vel = (ball.p - ball.p_prev) / ball.dt if ball.dt > 0 and ball.count >= 2 else None
+        if vel is None:
+            return ball.p.copy(), np.zeros(3), math.nan
+        p_est = predict(ball.p, ball.p_prev, self.plan.w)  # seed §4.2
+        # The mean velocity is the ball's at the midpoint of the two samples; from there
+        # to the edge the slope speeds it up (rolling, a = 3/5 g sin θ).
+        a = ROLLING_FACTOR * GRAVITY * math.sin(self.tilt)
+        down = max(0.0, -float(vel[1]))
+        v_mid = 0.5 * (float(ball.p[1]) + float(ball.p_prev[1]))
+        speed = math.sqrt(down * down + 2.0 * a * max(0.0, v_mid))
+        return p_est, vel, speed
+
+    def _catch_time(self, ball: BallObservation, vel: Array, speed: float) -> float:
+        """When the ball will cross the rim plane (replan's prediction), s."""
+        a = ROLLING_FACTOR * GRAVITY * math.sin(self.tilt)
+        down = max(0.0, -float(vel[1]))
+        v_n = max(0.0, float(ball.p[1]))
+        tau = (-down + math.sqrt(down * down + 2.0 * a * v_n)) / a
+        return ball.t + tau + flight_time(speed, self.tilt, self.plan.drop_m)
+
+    # -- the command -------------------------------------------------------------------
+    def _cap(self, e: Array, Kp: Array, limit: float) -> Array:
+        """The error scaled so that Kp e stays within ``limit`` (N or N·m)."""
+        f = Kp @ e
+        m = float(np.max(np.abs(f))) if f.size else 0.0
+        return e * (limit / m) if m > limit else e
+
+    def step(
+        self, now: float, ball: BallObservation | None, p_fb: Array, R_fb: Array
+    ) -> CatchCommand:
+        """The command for this cycle from the latest ball state and tool feedback."""
+        plan = self.plan
+        Kp_max, Kv_max = np.diag(plan.Kp_max), np.diag(plan.Kv_max)
+        Kp, Kv = np.diag(plan.Kp_min), np.diag(plan.Kv_min)
+        phase = "waiting"
+        t_catch = math.nan
+        v_match = np.zeros(3)
+        if ball is not None and ball.t < self.t0:
+            ball = None  # seen before this catch began: not this roll
+        if ball is not None and ball.count >= 1 and self.match is None:
+            p_est, vel, speed = self._estimate(ball, now)
+            if math.isfinite(speed):
+                self.speed = speed
+            if self.strategy == "replan" and ball.count >= 2:
+                t_catch = self._catch_time(ball, vel, speed)
+                u_goal = float(ball.p[0] + vel[0] * (t_catch - ball.t))
+            else:
+                u_goal = float(p_est[0])  # the projection of P_est onto the line
+            s = self.speed if math.isfinite(self.speed) else 0.0
+            tf = flight_time(s, self.tilt, plan.drop_m)
+            if self.strategy != "replan":
+                # The line is where the flight crosses the rim plane: the ball drifts
+                # across on the way (replan's catch time already includes the flight).
+                u_goal += float(vel[0]) * tf
+            v_h = plan.fraction * (s * math.cos(self.tilt) * self.e_h + float(vel[0]) * self.u_dir)
+            # Wait short of the crossing by the pull-back to come (seed: "a start
+            # position and a goal pose line that were close to the board").
+            g_cross = self.mouth_at(u_goal, self.out_distance(self.speed))
+            self.mouth_goal = g_cross - v_h * tf
+            Kp, Kv = scheduled_gains(plan, gain_fraction(float(p_est[1])))
+            phase = "tracking"
+            if plan.feedforward and self.strategy == "gain-schedule":
+                # The goal moves with the ball across the board: ẋ_d is its rate.
+                v_match = float(vel[0]) * self.u_dir
+            lost = ball.count >= 2 and now - ball.t > 0.1 and float(ball.p[1]) < 0.08
+            if float(p_est[1]) <= 0.0 or lost:
+                # The predicted ball is at the edge: pull back, passing the crossing
+                # point with the ball.
+                self.match = (now, g_cross, v_h, tf)
+                self.passed_t = now
+        if self.match is not None:
+            t_m, g_cross, v_h, tf = self.match
+            tau = now - t_m
+            self.mouth_goal = g_cross + v_h * (min(tau, plan.time_s) - tf)
+            moving = tau < plan.time_s
+            v_match = v_h if moving else np.zeros(3)
+            Kp, Kv, phase = Kp_max, Kv_max, "matching" if moving else "holding"
+        if self.strategy != "gain-schedule":
+            Kp, Kv = Kp_max, Kv_max
+        goal = self.tool_goal(self.mouth_goal)
+        mouth_now = p_fb + R_fb @ self.mouth
+        e_u = float((self.mouth_goal - mouth_now) @ self.u_dir)
+        phi = max(
+            -math.radians(plan.max_deg), min(math.radians(plan.max_deg), plan.gain_rad_per_m * e_u)
+        )
+        R_goal = _rot(self.n_dir, self.pivot_sign * phi) @ self.R_nom
+        v_d = v_match
+        if self.strategy == "gain-schedule":
+            p_d = p_fb + self._cap(goal - p_fb, Kp[:3, :3], plan.force_max_n)
+        elif self.strategy == "accel-limit":
+            p_d = self._accel_limited(now, goal, p_fb)
+        elif self.match is None:
+            p_d, v_d = self._replanned(now, goal, t_catch)
+            p_d = p_fb + self._cap(p_d - p_fb, Kp[:3, :3], plan.force_max_n)
+        else:  # the pull-back is a motion of its own
+            p_d = p_fb + self._cap(goal - p_fb, Kp[:3, :3], plan.force_max_n)
+        # The orientation error is capped the same way (the torque limit).
+        r = quat_to_rotvec(quat_from_matrix(R_goal @ R_fb.T))
+        r = self._cap(r, Kp[3:, 3:], plan.torque_max_nm)
+        R_d = quat_to_matrix(quat_from_rotvec(r)) @ R_fb
+        self.p_fb_prev = (now, p_fb.copy())
+        return CatchCommand(
+            p_d, R_d, np.concatenate((v_d, np.zeros(3))), Kp, Kv, self.mouth_goal.copy(), phase
+        )
+
+    def _accel_limited(self, now: float, goal: Array, p_fb: Array) -> Array:
+        """The seed's first approach: the error scaled to what the acceleration and
+        velocity limits allow in one cycle from the measured motion."""
+        plan = self.plan
+        e = goal - p_fb
+        dist = float(np.linalg.norm(e))
+        if dist < 1e-9:
+            return p_fb.copy()
+        v_fb = np.zeros(3)
+        dt = 0.005
+        if self.p_fb_prev is not None and now > self.p_fb_prev[0]:
+            dt = now - self.p_fb_prev[0]
+            v_fb = (p_fb - self.p_fb_prev[1]) / dt
+        along = float(v_fb @ (e / dist))
+        v_next = min(plan.speed_max, max(0.0, along) + plan.accel_max * dt)
+        step = min(dist, v_next * dt + 0.5 * plan.accel_max * dt * dt)
+        return p_fb + e * (step / dist)
+
+    def _replanned(self, now: float, goal: Array, t_catch: float) -> tuple[Array, Array]:
+        """A quintic from the reference state now to the goal at the predicted catch
+        (replanned every cycle: x_d, ẋ_d and ẍ_d stay continuous)."""
+        if self._coef is None:
+            p, v, a = self.ref
+        else:
+            c, t0, T0 = self._coef
+            tau = now - t0
+            if tau >= T0:
+                p, v, a = quintic_eval(c, T0)
+                v, a = np.zeros(3), np.zeros(3)
+            else:
+                p, v, a = quintic_eval(c, tau)
+        T = max(self.plan.min_time_s, (t_catch - now) if math.isfinite(t_catch) else 0.5)
+        self._coef = (quintic_coeffs(p, v, a, goal, np.zeros(3), np.zeros(3), T), now, T)
+        self.ref = (p, v, a)
+        return p, v

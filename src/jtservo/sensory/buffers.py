@@ -1,0 +1,54 @@
+"""The vision's common memory (seed Figure 8): image pairs, the centroid, the ball.
+
+Same schema machinery as the Servo Level (:mod:`jtservo.servo.buffers`). The image size
+is the camera's, so the layouts are generated for it (:func:`schemas`).
+"""
+
+from __future__ import annotations
+
+from jtservo.rcs.schema import Field, RecordSchema
+
+NAMES = ("camera_pair", "ball_image", "ball_state")
+PROCESSES = ("image_processing", "ball_world_model")
+
+
+def schemas(width: int, height: int) -> tuple[RecordSchema, ...]:
+    """The vision's records for a ``width`` × ``height`` camera (pixels)."""
+    pair = RecordSchema(
+        "camera_pair",
+        (
+            Field("image_a", (height, width), "u1", "first image of the field, grey, row 0 top"),
+            Field("image_b", (height, width), "u1", "second image, one frame later"),
+            Field("t_a", (), "f8", "exposure of image_a, s"),
+            Field("t_b", (), "f8", "exposure of image_b, s"),
+            Field("index", (), "i8", "pair number since the start"),
+        ),
+        "frame grabber → Image Processing; t_sample is the mid time of the two exposures",
+    )
+    image = RecordSchema(
+        "ball_image",
+        (
+            Field("x_px", (), "f8", "centroid, pixels to the right of the left edge"),
+            Field("y_px", (), "f8", "centroid, pixels down from the top edge"),
+            Field("pixels", (), "i8", "thresholded pixels in the region of interest"),
+            Field("valid", (), "u1", "1: a ball-sized blob was found"),
+            Field("index", (), "i8", "the image pair's number"),
+        ),
+        "Image Processing → Ball World Model; t_sample is the pair's mid time",
+    )
+    state = RecordSchema(
+        "ball_state",
+        (
+            Field("valid", (), "u1", "1: p_world is this update's ball position"),
+            Field("count", (), "i8", "consecutive valid samples (this roll)"),
+            Field("p_world", (3,), "f8", "ball centre P_n, world, m"),
+            Field("p_prev_world", (3,), "f8", "previous sample P_{n-1}, world, m"),
+            Field("dt_s", (), "f8", "time between P_{n-1} and P_n, s"),
+            Field("v_world", (3,), "f8", "(P_n − P_{n-1}) / dt, world, m/s"),
+            Field("p_board", (3,), "f8", "P_n in the taught board frame (u, v, n), m"),
+            Field("v_board", (3,), "f8", "velocity in the board frame, m/s"),
+            Field("index", (), "i8", "the image pair's number"),
+        ),
+        "Ball World Model → Primitive Execution; t_sample is P_n's time",
+    )
+    return pair, image, state

@@ -1,0 +1,274 @@
+"""The ball-catching image processing (seed §4.2): difference, threshold, histograms.
+
+"Two images of the same field" are differenced, the absolute difference thresholded,
+and the cumulative x and y histograms of the thresholded image give the pixel count
+and the centroid of the moving ball. Images are uint8 grey (H, W), row 0 = top; image
+coordinates follow :mod:`jtservo.sensory.pinhole` (pixel ``[r, c]`` has its centre at
+(c + 0.5, r + 0.5)).
+
+Why the *absolute* difference: between two images of a ball of uniform look on a still
+background, |a − b| is non-zero on the symmetric difference of the two discs (plus, for
+a shaded ball, where the discs overlap and the shading differs). The point reflection
+about the midpoint m of the two centres swaps the discs (p ↦ 2m − p takes disc A onto
+disc B, and a radially symmetric shading with it), so the thresholded set is point-
+symmetric about m and its centroid is m: the ball's position at the mid time of the two
+exposures, even when the discs overlap. A signed difference would need the sign to tell
+the two apart, and a one-sided threshold would give one crescent, not the ball.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from jtservo.sensory.exceptions import InvalidVisionError
+
+Gray = NDArray[np.uint8]
+Mask = NDArray[np.bool_]
+Counts = NDArray[np.int64]
+
+#: Threshold on the absolute difference, grey levels: above the renderer's own
+#: variations (none: it is deterministic) and well below the ball's contrast with the
+#: board (60–140 levels), so the mask is the whole silhouette including the ball's dark
+#: limb; higher levels cut the limb unevenly (the ball is lit from one side) and bias
+#: the centroid by up to 0.8 px at 50.
+DEFAULT_LEVEL = 15
+#: Fewest pixels accepted as the ball (a 13 px ball moving 1 px gives about 26).
+DEFAULT_MIN_PIXELS = 12
+#: Largest distance between the centroid and the median accepted, px (a second blob,
+#: such as the cup entering the image, pulls the mean much more than the median).
+DEFAULT_MAX_SKEW_PX = 3.0
+
+
+def _gray(field: str, image: object) -> Gray:
+    if not isinstance(image, np.ndarray) or image.dtype != np.uint8 or image.ndim != 2:
+        desc = (
+            f"{image.dtype} array of shape {image.shape}"
+            if isinstance(image, np.ndarray)
+            else type(image).__name__
+        )
+        raise InvalidVisionError(field, desc, "a uint8 grey image (H, W)")
+    return image
+
+
+def _mask(field: str, mask: object, shape: tuple[int, ...] | None = None) -> Mask:
+    if not isinstance(mask, np.ndarray) or mask.dtype != np.bool_ or mask.ndim != 2:
+        desc = (
+            f"{mask.dtype} array of shape {mask.shape}"
+            if isinstance(mask, np.ndarray)
+            else type(mask).__name__
+        )
+        raise InvalidVisionError(field, desc, "a bool mask (H, W)")
+    if shape is not None and mask.shape != shape:
+        raise InvalidVisionError(field, f"shape {mask.shape}", f"the image's shape {shape}")
+    return mask
+
+
+def _counts(field: str, h: ArrayLike) -> Counts:
+    a = np.asarray(h)
+    if a.ndim != 1 or a.size == 0 or not np.issubdtype(a.dtype, np.integer) or (a < 0).any():
+        raise InvalidVisionError(field, f"{a.dtype} array of shape {a.shape}", "counts ≥ 0 (n,)")
+    return a.astype(np.int64, copy=False)
+
+
+def to_gray(rgb: NDArray[np.uint8]) -> Gray:
+    """The luma of an RGB (or RGBA) uint8 image (H, W, 3|4): uint8 (H, W).
+
+    Rec. 601 weights in 8-bit fixed point, (77 R + 150 G + 29 B + 128) >> 8, so white
+    stays 255.
+    """
+    if (
+        not isinstance(rgb, np.ndarray)
+        or rgb.dtype != np.uint8
+        or rgb.ndim != 3
+        or rgb.shape[2] not in (3, 4)
+    ):
+        desc = f"{rgb.dtype} {rgb.shape}" if isinstance(rgb, np.ndarray) else type(rgb).__name__
+        raise InvalidVisionError("rgb", desc, "a uint8 RGB image (H, W, 3) or RGBA (H, W, 4)")
+    c = rgb.astype(np.uint16)
+    y = (77 * c[..., 0] + 150 * c[..., 1] + 29 * c[..., 2] + 128) >> 8
+    return y.astype(np.uint8)
+
+
+def difference(a: Gray, b: Gray) -> Gray:
+    """|a − b| of two grey images of the same size, uint8 (H, W)."""
+    a, b = _gray("a", a), _gray("b", b)
+    if a.shape != b.shape:
+        raise InvalidVisionError("b", f"shape {b.shape}", f"the shape of a, {a.shape}")
+    # max − min never wraps around in uint8, unlike a − b.
+    return np.maximum(a, b) - np.minimum(a, b)
+
+
+def _level(level: object) -> int:
+    if isinstance(level, bool) or not isinstance(level, int | np.integer) or not 0 <= level <= 254:
+        raise InvalidVisionError("level", f"{level!r}", "an integer grey level, 0 to 254")
+    return int(level)
+
+
+def threshold(diff: Gray, level: int) -> Mask:
+    """The pixels whose difference is above ``level`` (0 to 254): bool (H, W)."""
+    return _gray("diff", diff) > _level(level)
+
+
+def histograms(mask: Mask) -> tuple[Counts, Counts]:
+    """The x and y histograms of a mask: set pixels per column hx (W,) and per row hy (H,)."""
+    m = _mask("mask", mask)
+    return m.sum(axis=0, dtype=np.int64), m.sum(axis=1, dtype=np.int64)
+
+
+def cumulative(h: ArrayLike) -> Counts:
+    """The cumulative histogram (n,): entry i counts bins 0..i; the last is the total."""
+    return np.cumsum(_counts("h", h))
+
+
+def median(h: ArrayLike) -> float:
+    """The median of a histogram from its cumulative histogram, px (image coordinates).
+
+    Each bin i covers [i, i + 1) with its count spread evenly, so the cumulative count
+    is piecewise linear; the median is where it reaches half the total (the middle of
+    the run where it equals half, as between two separate blobs).
+
+    Raises:
+        InvalidVisionError: the histogram is empty (no pixels).
+    """
+    counts = _counts("h", h)
+    F = np.concatenate(([0], np.cumsum(counts)))  # F[k]: pixels left of x = k
+    total = int(F[-1])
+    if total == 0:
+        raise InvalidVisionError("h", "no pixels", "a histogram with at least one count")
+    half = 0.5 * total
+    lo = int(np.searchsorted(F, half, side="left"))  # first edge with F ≥ half
+    if F[lo] == half:
+        hi = int(np.searchsorted(F, half, side="right")) - 1  # last edge with F == half
+        return 0.5 * (lo + hi)
+    k = lo - 1  # F[k] < half < F[k + 1]: inside bin k
+    return k + (half - float(F[k])) / float(counts[k])
+
+
+def centroid(hx: ArrayLike, hy: ArrayLike) -> tuple[float, float]:
+    """The centroid (x, y) px of a mask from its x and y histograms (first moments).
+
+    Raises:
+        InvalidVisionError: empty histograms, or two that count different totals.
+    """
+    cx, cy = _counts("hx", hx), _counts("hy", hy)
+    n = int(cx.sum())
+    if n == 0:
+        raise InvalidVisionError("hx", "no pixels", "histograms with at least one count")
+    if int(cy.sum()) != n:
+        raise InvalidVisionError("hy", f"{int(cy.sum())} pixels", f"the {n} pixels of hx")
+    # Pixel i's centre is at i + 0.5.
+    x = float(cx @ (np.arange(cx.size) + 0.5)) / n
+    y = float(cy @ (np.arange(cy.size) + 0.5)) / n
+    return x, y
+
+
+def polygon_mask(width: int, height: int, polygon_px: ArrayLike) -> Mask:
+    """The pixels whose centres lie inside a polygon: bool (height, width).
+
+    Args:
+        width, height: the image size, pixels.
+        polygon_px: the vertices (N, 2) px, N ≥ 3, in order (either way round); the
+            even–odd rule decides the inside of a self-crossing polygon.
+    """
+    for name, n in (("width", width), ("height", height)):
+        if isinstance(n, bool) or not isinstance(n, int | np.integer) or not 1 <= n <= 8192:
+            raise InvalidVisionError(name, f"{n!r}", "an integer, 1 to 8192 px")
+    try:
+        P = np.asarray(polygon_px, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InvalidVisionError("polygon_px", f"{polygon_px!r}", "an (N, 2) array, px") from None
+    if P.ndim != 2 or P.shape[1] != 2 or P.shape[0] < 3:
+        raise InvalidVisionError("polygon_px", f"shape {P.shape}", "(N, 2) vertices, N ≥ 3")
+    if not np.isfinite(P).all():
+        raise InvalidVisionError("polygon_px", "contains NaN or Inf", "finite vertices, px")
+    x = np.arange(int(width)) + 0.5
+    y = (np.arange(int(height)) + 0.5)[:, None]
+    inside = np.zeros((int(height), int(width)), dtype=bool)
+    for (x0, y0), (x1, y1) in zip(P, np.roll(P, -1, axis=0), strict=True):
+        if y0 == y1:
+            continue  # a horizontal edge is never crossed by a horizontal ray
+        crosses = (y0 > y) != (y1 > y)  # (H, 1): rows whose centre line meets the edge
+        x_cut = x0 + (y - y0) * (x1 - x0) / (y1 - y0)
+        inside ^= crosses & (x < x_cut)  # the ray to the right of the pixel crosses it
+    return inside
+
+
+@dataclass(frozen=True)
+class Centroid:
+    """Where the moving ball is in an image pair.
+
+    Attributes:
+        x_px, y_px: the centroid of the thresholded difference, image coordinates px
+            (NaN when no pixel is set).
+        pixels: set pixels in the region of interest.
+        valid: at least ``min_pixels`` pixels, and the centroid within ``max_skew_px``
+            of the median on both axes.
+        median_x_px, median_y_px: the medians from the cumulative histograms, px (NaN
+            when no pixel is set).
+    """
+
+    x_px: float
+    y_px: float
+    pixels: int
+    valid: bool
+    median_x_px: float = math.nan
+    median_y_px: float = math.nan
+
+
+def locate(
+    a: Gray,
+    b: Gray,
+    level: int = DEFAULT_LEVEL,
+    roi: Mask | None = None,
+    min_pixels: int = DEFAULT_MIN_PIXELS,
+    max_skew_px: float | None = DEFAULT_MAX_SKEW_PX,
+) -> Centroid:
+    """The moving ball's centroid in two images of the same field (seed §4.2).
+
+    Differences, thresholds at ``level``, keeps the region of interest, takes the x and
+    y histograms and their first moments; the cumulative histograms give the pixel
+    count and the medians, a check on the centroid. The centroid is the ball's image at
+    the mid time of the two exposures (see the module docstring).
+
+    Args:
+        a, b: the two images, uint8 (H, W).
+        level: threshold on |a − b|, 0 to 254.
+        roi: pixels that may count, bool (H, W) (e.g. :func:`polygon_mask` of the
+            board's playing area); None: all.
+        min_pixels: fewest pixels for a valid centroid, ≥ 1.
+        max_skew_px: largest |centroid − median| on either axis for a valid centroid,
+            px; None: no check.
+
+    Raises:
+        InvalidVisionError: malformed images, mask or settings (``field`` names it).
+    """
+    diff = difference(a, b)
+    mask = threshold(diff, level)
+    if roi is not None:
+        mask &= _mask("roi", roi, diff.shape)
+    if (
+        isinstance(min_pixels, bool)
+        or not isinstance(min_pixels, int | np.integer)
+        or min_pixels < 1
+    ):
+        raise InvalidVisionError("min_pixels", f"{min_pixels!r}", "an integer ≥ 1")
+    if max_skew_px is not None and not (
+        isinstance(max_skew_px, int | float) and 0.0 <= max_skew_px < math.inf
+    ):
+        raise InvalidVisionError(
+            "max_skew_px", f"{max_skew_px!r}", "a finite number ≥ 0 px, or None"
+        )
+    hx, hy = histograms(mask)
+    n = int(cumulative(hx)[-1])
+    if n == 0:
+        return Centroid(math.nan, math.nan, 0, False)
+    x, y = centroid(hx, hy)
+    mx, my = median(hx), median(hy)
+    valid = n >= min_pixels
+    if max_skew_px is not None:
+        valid = valid and max(abs(x - mx), abs(y - my)) <= max_skew_px
+    return Centroid(x, y, n, bool(valid), mx, my)

@@ -1,0 +1,144 @@
+"""Image Processing and the Ball World Model as processes on the runtime (seed Figure 8).
+
+The frame grabber (:class:`jtservo.sim.framegrabber.FrameGrabber`, a device) writes a
+pair of images of the same field every update period. Image Processing differences
+them, thresholds, takes the cumulative x and y histograms and the centroid, inside the
+board's playing area. The Ball World Model gates the centroid, maps it to the board and
+the world, and writes P_n and P_{n−1} for Primitive Execution.
+"""
+
+from __future__ import annotations
+
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from jtservo.rcs.process import CyclicProcess, Io
+from jtservo.sensory.settings import VisionSettings
+from jtservo.sensory.world_model import BallSample, BallTracker
+
+
+def calibration_path(settings: VisionSettings) -> Path:
+    """The camera calibration file the settings name (or the packaged one)."""
+    if settings.calibration_file is not None:
+        return Path(settings.calibration_file)
+    return Path(str(resources.files("jtservo.sensory").joinpath("data/camera_calibration.toml")))
+
+
+def board_pose_path(settings: VisionSettings) -> Path:
+    """The taught board pose file the settings name (or the packaged one)."""
+    if settings.board_file is not None:
+        return Path(settings.board_file)
+    from jtservo.primitive.board_pose import BoardPose
+
+    return Path(BoardPose.default_path())
+
+
+def _vision(settings: object) -> VisionSettings:
+    vision = getattr(settings, "vision", None)
+    return vision if isinstance(vision, VisionSettings) else VisionSettings()
+
+
+class ImageProcessing(CyclicProcess):
+    """The centroid of the moving ball in each image pair (seed §4.2)."""
+
+    name = "image_processing"
+    reads = ("camera_pair",)
+    writes = ("ball_image",)
+
+    def __init__(self, settings: object) -> None:
+        self.vision = _vision(settings)
+
+    def setup(self) -> None:
+        from jtservo.sensory.calibration import CameraCalibration
+        from jtservo.sensory.image import polygon_mask
+        from jtservo.sim.board import BOARD_SIZE
+
+        v = self.vision
+        calib = CameraCalibration.load(calibration_path(v))
+        h, m, b = 0.5 * BOARD_SIZE - v.roi_margin_m, v.roi_margin_m, v.roi_bottom_m
+        corners = np.array([(-h, b), (h, b), (h, BOARD_SIZE - m), (-h, BOARD_SIZE - m)])
+        self.roi = polygon_mask(v.width, v.height, calib.board_to_image(corners))
+
+    def run(self, io: Io) -> None:
+        from jtservo.sensory.image import locate
+
+        rec = io.read("camera_pair")
+        if rec.empty:
+            return
+        v = self.vision
+        c = locate(rec["image_a"], rec["image_b"], v.threshold, self.roi, v.min_pixels)
+        valid = c.valid and c.pixels <= v.max_pixels
+        io.write(
+            "ball_image",
+            t_sample=rec.t_sample,
+            x_px=c.x_px if valid else np.nan,
+            y_px=c.y_px if valid else np.nan,
+            pixels=c.pixels,
+            valid=int(valid),
+            index=int(rec["index"]),
+        )
+
+
+class BallWorldModel(CyclicProcess):
+    """The ball's position in the board and world frames, P_n and P_{n−1} (seed §4.2)."""
+
+    name = "ball_world_model"
+    reads = ("ball_image",)
+    writes = ("ball_state",)
+
+    def __init__(self, settings: object) -> None:
+        self.vision = _vision(settings)
+
+    def setup(self) -> None:
+        from jtservo.primitive.board_pose import BoardPose
+        from jtservo.sensory.calibration import CameraCalibration
+
+        self.calib = CameraCalibration.load(calibration_path(self.vision))
+        self.pose = BoardPose.load(board_pose_path(self.vision))
+        self.tracker = BallTracker(self.vision.max_speed_m_s)
+
+    def _world(self, uv: tuple[float, float]) -> np.ndarray:
+        from jtservo.sim.board import BALL_RADIUS
+
+        return np.asarray(self.pose.to_world((uv[0], uv[1], BALL_RADIUS)), dtype=np.float64)
+
+    def run(self, io: Io) -> None:
+        rec = io.read("ball_image")
+        if rec.empty:
+            return
+        sample = None
+        if int(rec["valid"]):
+            uv = self.calib.image_to_board(np.array([rec["x_px"], rec["y_px"]]))
+            sample = BallSample(rec.t_sample, (float(uv[0]), float(uv[1])), int(rec["index"]))
+        accepted = self.tracker.update(sample)
+        tr = self.tracker
+        if tr.last is None:
+            return  # nothing seen yet: no ball state at all
+        last = tr.last
+        prev = tr.prev if tr.prev is not None else last
+        p = self._world(last.uv)
+        p_prev = self._world(prev.uv)
+        dt = last.t - prev.t
+        vel = (p - p_prev) / dt if dt > 0.0 else np.zeros(3)
+        R = np.asarray(self.pose.R_world_board)
+        io.write(
+            "ball_state",
+            t_sample=last.t,
+            valid=int(accepted),
+            count=tr.count,
+            p_world=p,
+            p_prev_world=p_prev,
+            dt_s=dt,
+            v_world=vel,
+            p_board=np.asarray(self.pose.to_board(p), dtype=np.float64),
+            v_board=R.T @ vel,
+            index=last.index,
+        )
+
+
+FACTORIES: dict[str, type[CyclicProcess]] = {
+    ImageProcessing.name: ImageProcessing,
+    BallWorldModel.name: BallWorldModel,
+}
