@@ -313,3 +313,44 @@ def test_a_trial_is_deterministic_and_the_vision_keeps_the_seeds_timing() -> Non
 def test_the_scene_needs_a_plant_step_the_vision_can_live_with() -> None:
     with pytest.raises(SimulationError):
         Plant(k1607.spec(), 0.5, scene=CatchScene())
+
+
+def test_a_pair_must_be_read_out_within_its_period() -> None:
+    with pytest.raises(InvalidVisionError) as err:
+        VisionSettings.load(None, update_period_s=0.04, latency_s=0.09)
+    assert err.value.field == "readout_s"
+
+
+def test_the_calibration_must_match_the_image_size() -> None:
+    from jtservo.sensory.processes import load_calibration
+
+    load_calibration(VisionSettings.load())
+    with pytest.raises(InvalidVisionError) as err:
+        load_calibration(VisionSettings.load(None, width=320))
+    assert err.value.field == "calibration_file"
+
+
+def test_a_flat_board_is_refused() -> None:
+    plan = CatchPlan.load()
+    reach = reach_check(k1607.nominal(with_gripper=True))
+    B = np.column_stack(((0.0, -1.0, 0.0), (1.0, 0.0, 0.0), (0.0, 0.0, 1.0)))  # level
+    with pytest.raises(InvalidInputError) as err:
+        catch_reach(reach, plan, np.array([0.95, 0.0, 0.55]), B)
+    assert err.value.field == "board" and "slope" in str(err.value)
+
+
+def test_prediction_reaches_one_update_period_after_a_missed_update() -> None:
+    """w = 1 extrapolates one period; with P_{n−1} two periods old it reaches half the
+    two-sample difference, the same distance at the same speed."""
+    from jtservo.primitive.catch import BallObservation
+
+    plan = CatchPlan.load()
+    pose = BoardPose.load(BoardPose.default_path())
+    ctl = CatchController(
+        plan, "gain-schedule", pose.origin, pose.R_world_board, 0.0, np.zeros(3), np.eye(3)
+    )
+    p_n, p_prev = np.array([0.0, 0.30, BALL_RADIUS]), np.array([0.02, 0.38, BALL_RADIUS])
+    one = BallObservation(1.0, p_n, p_prev, 0.0667, 5, True, 0.0667)
+    two = BallObservation(1.0, p_n, p_prev, 0.1334, 5, True, 0.0667)
+    np.testing.assert_allclose(ctl._estimate(one, 1.1)[0], p_n + (p_n - p_prev))
+    np.testing.assert_allclose(ctl._estimate(two, 1.1)[0], p_n + 0.5 * (p_n - p_prev))

@@ -362,8 +362,9 @@ def build_parser() -> argparse.ArgumentParser:
     catch.add_argument(
         "--camera",
         choices=["raster", "rendered"],
-        default="raster",
-        help="raster: the fast mode (no GL); rendered: MuJoCo's offscreen renderer",
+        default=None,
+        help="raster: the fast mode (no GL); rendered: MuJoCo's offscreen renderer "
+        "(default: the vision file's, raster)",
     )
     catch.add_argument(
         "--vision-period-ms",
@@ -403,6 +404,8 @@ def run_catch_cmd(args: argparse.Namespace) -> dict[str, Any]:
 
     if not 1 <= args.trials <= 10000:
         raise JtservoError("--trials: must be 1 to 10000")
+    if args.seed < 0:
+        raise JtservoError("--seed: must be ≥ 0")
     if args.workers is not None and not 1 <= args.workers <= 64:
         raise JtservoError("--workers: must be 1 to 64")
     for opt in ("plot_trial", "video"):
@@ -480,9 +483,10 @@ def _print_catch(s: dict[str, Any]) -> None:
     for r in reports:
         lo, hi = r["ci95"]
         miss = ", ".join(f"{k} {v}" for k, v in r["misses"].items() if v) or "none"
+        rate = "-" if r["catch_rate"] is None else f"{100 * r['catch_rate']:.1f}%"
         print(
             f"  {r['strategy']:15s} {r['caught']:4d}/{r['trials']:<3d} "
-            f"{100 * r['catch_rate']:6.1f}%   {100 * lo:5.1f}–{100 * hi:5.1f} %   {miss}"
+            f"{rate:>7s}   {100 * lo:5.1f}–{100 * hi:5.1f} %   {miss}"
         )
     for r in reports:
         if "dumped" in r:
@@ -492,9 +496,10 @@ def _print_catch(s: dict[str, Any]) -> None:
             )
         if r.get("no_exit"):
             print(f"  ({r['strategy']}: {r['no_exit']} balls stuck on the board, not counted)")
+    rtf = first["real_time_factor"]
     print(
-        f"  real-time factor {first['real_time_factor']:.2f} (simulated / wall time per trial), "
-        f"{first['workers']} worker(s), {first['wall_s']:.0f} s in all"
+        f"  real-time factor {'-' if rtf is None else f'{rtf:.2f}'} (simulated / wall time "
+        f"per trial), {first['workers']} worker(s), {first['wall_s']:.0f} s in all"
     )
     for f in s.get("figures", []):
         print(f"  figure: {f}")

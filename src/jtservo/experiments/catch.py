@@ -14,7 +14,8 @@ first touches the cup):
 * ``late``: the ball passed the rim plane beside the cup while the cup was still moving
   toward it;
 * ``overshoot``: the cup had gone past the ball (moving away from it);
-* ``other``: anything else (the cup still but in the wrong place: a bad prediction).
+* ``other``: anything else: the cup still, in the wrong place (a bad prediction), or
+  stalled where it started (the seed's acceleration-limiting failure; the detail says).
 
 A ball that never leaves the board (stuck between pins) is not a trial of the arm: it is
 counted as ``no exit`` and left out of the rate.
@@ -36,6 +37,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from jtservo.primitive.board_pose import BoardPose
+from jtservo.primitive.buffers import REASONS, STATES
 from jtservo.primitive.catch import STRATEGIES, CatchController, CatchPlan
 from jtservo.primitive.motion import CatchMotion, JointMotion
 from jtservo.primitive.processes import reach_check
@@ -74,7 +76,8 @@ class CatchSettings:
     Attributes:
         strategy: one of :data:`~jtservo.primitive.catch.STRATEGIES`.
         config: the process config (preset or file).
-        camera: "raster" (fast, no GL) or "rendered" (MuJoCo's offscreen renderer).
+        camera: "raster" (fast, no GL) or "rendered" (MuJoCo's offscreen renderer);
+            None: the vision file's (the packaged one: raster).
         vision_period_s, vision_latency_s: the vision's update period and latency, s
             (None: the vision file's; the packaged one has the seed's 66.7 and 103 ms).
         vision_file: the vision's settings (None: the packaged ``vision.toml``).
@@ -93,7 +96,7 @@ class CatchSettings:
 
     strategy: str = "gain-schedule"
     config: str = "seed"
-    camera: str = "raster"
+    camera: str | None = None
     vision_period_s: float | None = None
     vision_latency_s: float | None = None
     vision_file: str | None = None
@@ -116,7 +119,8 @@ class CatchSettings:
 
     def vision(self) -> VisionSettings:
         """The vision's settings for this experiment."""
-        return VisionSettings.load(self.vision_file, camera=self.camera).with_timing(
+        extra = {} if self.camera is None else {"camera": self.camera}
+        return VisionSettings.load(self.vision_file, **extra).with_timing(
             self.vision_period_s, self.vision_latency_s
         )
 
@@ -209,6 +213,35 @@ def trial_rng(seed: int, index: int) -> np.random.Generator:
     return np.random.default_rng([int(seed), int(index)])
 
 
+def check_settings(settings: CatchSettings) -> tuple[SystemConfig, CatchPlan, BoardPose]:
+    """Everything a trial reads, loaded and checked before anything moves.
+
+    Raises:
+        JtservoError: a bad config, vision, calibration, catch plan or board pose file,
+            a board tilt other than the taught one, or a board out of the cup's reach.
+    """
+    from jtservo.exceptions import InvalidInputError
+    from jtservo.primitive.processes import catch_reach
+    from jtservo.sensory.processes import load_calibration
+
+    config = settings.system_config()
+    vision = config.vision
+    assert vision is not None
+    load_calibration(vision)
+    plan = CatchPlan.load(config.settings.catch_file)
+    pose = BoardPose.load(board_pose_path(vision))
+    if abs(pose.tilt_deg - settings.tilt_deg) > 0.5:
+        raise InvalidInputError(
+            "tilt_deg",
+            f"{settings.tilt_deg}° but the taught board pose is {pose.tilt_deg:.2f}°",
+            "the tilt the board pose was taught at (teach it again for another tilt)",
+        )
+    catch_reach(
+        reach_check(k1607.nominal(with_gripper=True)), plan, pose.origin, pose.R_world_board
+    )
+    return config, plan, pose
+
+
 def trial_layout(settings: CatchSettings, seed: int, index: int) -> PinLayout:
     """The pin layout of trial ``index`` (the settings' file, or a random one)."""
     layout_seed = int(trial_rng(seed, index).integers(0, 2**31, size=2)[0])
@@ -231,7 +264,7 @@ def start_pose(plan: CatchPlan, pose: BoardPose) -> tuple[Array, Array, Array]:
 def _camera(settings: CatchSettings, model: mujoco.MjModel, data: mujoco.MjData) -> Any:
     """The trial's camera: rendered, or the fast raster mode (no GL)."""
     vision = settings.vision()
-    if settings.camera == "rendered":
+    if settings.vision().camera == "rendered":
         from jtservo.sim.camera import RenderedCamera
 
         return RenderedCamera(model, width=vision.width, height=vision.height)
@@ -268,6 +301,8 @@ class CatchMonitor:
         self.settled_since: float | None = None
         self.settled = False
         self.released = False
+        self.start_mouth: Array | None = None
+        self.moved_m = 0.0  # the farthest the mouth got from where it was at the release
 
     def ball(self) -> tuple[Array, Array]:
         return self.d.qpos[self.qa : self.qa + 3].copy(), self.d.qvel[self.da : self.da + 3].copy()
@@ -283,6 +318,9 @@ class CatchMonitor:
             return
         p, v = self.ball()
         mouth, axis = self.mouth()
+        if self.start_mouth is None:
+            self.start_mouth = mouth.copy()
+        self.moved_m = max(self.moved_m, float(np.linalg.norm(mouth - self.start_mouth)))
         vm = np.zeros(3)
         if self.prev_mouth is not None and t > self.prev_mouth[0]:
             vm = (mouth - self.prev_mouth[1]) / (t - self.prev_mouth[0])
@@ -354,6 +392,8 @@ def _classify(mon: CatchMonitor, caught: bool) -> tuple[str, str, float]:
     d = (ball - mouth)[:2]
     speed = float(np.hypot(*vm[:2]))
     if speed < 0.05:
+        if mon.moved_m < 0.005:
+            return "other", f"the cup stalled where it started, {1e3 * miss:.0f} mm off", miss
         return "other", f"the cup was still, {1e3 * miss:.0f} mm off (a bad goal)", miss
     if float(vm[:2] @ d) > 0.0:
         return "late", f"the cup was still moving toward the ball, {1e3 * miss:.0f} mm off", miss
@@ -368,11 +408,7 @@ def run_trial(settings: CatchSettings, seed: int, index: int) -> TrialResult:
     layout = trial_layout(settings, seed, index)
     board = BoardScene(tilt_deg=settings.tilt_deg, pins=layout)
     scene = CatchScene(board)
-    config = settings.system_config()
-    vision = config.vision
-    assert vision is not None
-    plan = CatchPlan.load(config.settings.catch_file)
-    pose = BoardPose.load(board_pose_path(vision))
+    config, plan, pose = check_settings(settings)  # before anything moves
     p0, R0, q0 = start_pose(plan, pose)
     plant = Plant(real_arm(arm_seed), config.rcs.step_s, scene=scene)
     plant.reset(q0)
@@ -403,8 +439,14 @@ def run_trial(settings: CatchSettings, seed: int, index: int) -> TrialResult:
     operator = Operator(system)
     motion = CatchMotion(settings.strategy, settings.roll_timeout_s + 2.0)
     operator.check([motion])
-    operator.send(motion)
+    mid = operator.send(motion)
     system.run(0.02)
+    status = system.read("primitive_status")
+    if status.empty or int(status["motion_id"]) != mid or STATES[int(status["state"])] != "running":
+        from jtservo.primitive.exceptions import PrimitiveError
+
+        why = "" if status.empty else REASONS[int(status["reason"])]
+        raise PrimitiveError(f"the catch motion did not start ({why or 'no status'})")
     held["on"] = False
     board.place_ball(plant.model, plant.data, release.u, release.v, release.velocity)
     mon.released = True
@@ -481,27 +523,51 @@ def _dump_and_return(
     R_tip = quat_to_matrix(quat_from_rotvec(R_level[:, 0] * math.radians(110.0))) @ R_level
     over = board.chute_mouth + np.array([0.0, 0.0, 0.03])
     q_now = np.asarray(system.read("joint_feedback")["q"], dtype=np.float64)
-    q_over = reach.pose(over - R_level @ mouth, R_level, q_now)
-    q_tip = reach.pose(over - R_tip @ mouth, R_tip, q_over)
-    t0 = system.now
-    operator.execute(JointMotion(q_over, _joint_time(q_now, q_over)))
-    operator.execute(JointMotion(q_tip, _joint_time(q_over, q_tip)))
-    system.run(0.3)
-    operator.execute(JointMotion(q_start, _joint_time(q_tip, q_start)))
-    t_home = system.now
-    # Back in play: the ball rolling on the board again (it left the chute's outlet).
-    while system.now - t0 < 8.0:
-        p, _ = mon.ball()
-        uvn = board.to_board(p)
+    from jtservo.exceptions import InvalidInputError
+    from jtservo.primitive.exceptions import PrimitiveError
+
+    try:
+        q_over = reach.pose(over - R_level @ mouth, R_level, q_now)
+        q_tip = reach.pose(over - R_tip @ mouth, R_tip, q_over)
+    except InvalidInputError:
+        return False, False  # the chute is out of the upright cup's reach
+    back: dict[str, float] = {}
+
+    def watch(t: float, plant: Plant) -> None:
+        # The first tick the ball rolls on the board again, below the chute's outlet.
+        if "t" in back:
+            return
+        uvn = board.to_board(mon.ball()[0])
         on_board = abs(float(uvn[2]) - BALL_RADIUS) < 0.005 and abs(float(uvn[0])) < 0.3
         if on_board and 0.0 < float(uvn[1]) < board.chute_outlet[1]:
-            return True, t_home <= system.now
+            back["t"] = t
+
+    system.recorders.append(watch)
+    t0 = system.now
+    try:
+        operator.execute(JointMotion(q_over, _joint_time(q_now, q_over)))
+        operator.execute(JointMotion(q_tip, _joint_time(q_over, q_tip)))
+        system.run(0.3)
+        operator.execute(JointMotion(q_start, _joint_time(q_tip, q_start)))
+    except PrimitiveError:
+        return False, False
+    t_home = system.now
+    while "t" not in back and system.now - t0 < 8.0:
         system.run(0.02)
-    return False, False
+    if "t" not in back:
+        return False, False
+    return True, t_home <= back["t"]
 
 
-def _run_one(args: tuple[CatchSettings, int, int]) -> TrialResult:
-    return run_trial(*args)
+def _run_one(args: tuple[CatchSettings, int, int]) -> TrialResult | str:
+    # The project's exceptions do not survive pickling (they take several arguments):
+    # a worker sends the message back instead, and the parent raises it.
+    from jtservo.exceptions import JtservoError
+
+    try:
+        return run_trial(*args)
+    except JtservoError as exc:
+        return f"trial {args[2]}: {exc}"
 
 
 def run_catch(
@@ -517,29 +583,40 @@ def run_catch(
 
     if isinstance(trials, bool) or not isinstance(trials, int) or trials < 1:
         raise InvalidInputError("trials", repr(trials), "an integer ≥ 1")
-    config = settings.system_config()  # bad settings fail here, before any trial
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise InvalidInputError("seed", repr(seed), "an integer ≥ 0")
+    check_settings(settings)  # bad settings fail here, before any trial
     if settings.layout_file is not None:
         trial_layout(settings, seed, 0)  # and so does a bad layout file
-    vision = config.vision
-    assert vision is not None
     n_workers = workers if workers is not None else min(2, os.cpu_count() or 1)
     n_workers = max(1, min(n_workers, trials))
     wall0 = time.perf_counter()
     jobs = [(settings, seed, i) for i in range(trials)]
     results: list[TrialResult] = []
+    from jtservo.exceptions import JtservoError
+
+    def take(r: TrialResult | str) -> None:
+        if isinstance(r, str):
+            raise JtservoError(r)
+        results.append(r)
+        if progress is not None:
+            progress(len(results), trials)
+
     if n_workers == 1:
         for j in jobs:
-            results.append(_run_one(j))
-            if progress is not None:
-                progress(len(results), trials)
+            take(_run_one(j))
     else:
         import multiprocessing as mp
+        from concurrent.futures.process import BrokenProcessPool
 
-        with ProcessPoolExecutor(n_workers, mp_context=mp.get_context("spawn")) as pool:
-            for r in pool.map(_run_one, jobs):
-                results.append(r)
-                if progress is not None:
-                    progress(len(results), trials)
+        from jtservo.rcs.exceptions import ProcessFailedError
+
+        try:
+            with ProcessPoolExecutor(n_workers, mp_context=mp.get_context("spawn")) as pool:
+                for r in pool.map(_run_one, jobs):
+                    take(r)
+        except BrokenProcessPool as exc:
+            raise ProcessFailedError("a catch trial worker", str(exc)) from None
     wall = time.perf_counter() - wall0
     return summarize(settings, results, wall, n_workers)
 
@@ -558,8 +635,12 @@ def json_safe(x: Any) -> Any:
 def summarize(
     settings: CatchSettings, results: list[TrialResult], wall_s: float, workers: int
 ) -> dict[str, Any]:
-    """The experiment's JSON-ready report (non-finite values are None)."""
-    vision = settings.vision()
+    """The experiment's JSON-ready report (non-finite values are None). ``trials`` counts
+    the balls that left the board (the rate's denominator); ``requested`` all of them."""
+    config = settings.system_config()
+    vision = config.vision
+    assert vision is not None
+    plan = CatchPlan.load(config.settings.catch_file)
     rolled = [r for r in results if r.outcome != "no exit"]
     caught = sum(r.outcome == "caught" for r in rolled)
     n = len(rolled)
@@ -570,6 +651,8 @@ def summarize(
     out: dict[str, Any] = {
         "strategy": settings.strategy,
         "trials": n,
+        "requested": len(results),
+        "seed": results[0].seed if results else None,
         "caught": caught,
         "catch_rate": caught / n if n else math.nan,
         "ci95": list(wilson(caught, n)),
@@ -577,8 +660,15 @@ def summarize(
         "no_exit": len(results) - n,
         "vision_period_ms": vision.update_period_s * 1e3,
         "vision_latency_ms": vision.latency_s * 1e3,
-        "camera": settings.camera,
+        "camera": vision.camera,
         "config": settings.config,
+        "layout_file": settings.layout_file,
+        "vision_file": settings.vision_file,
+        "catch_file": settings.catch_file,
+        "pins": settings.pins,
+        "tilt_deg": settings.tilt_deg,
+        "prediction_w": plan.w,
+        "cup_tilt_deg": plan.cup_tilt_deg,
         "real_time_factor": sim / trial_wall if trial_wall > 0 else math.nan,
         "simulated_s": sim,
         "wall_s": wall_s,

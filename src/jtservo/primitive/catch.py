@@ -269,7 +269,9 @@ class BallObservation:
         p: P_n (u, v, n) m.
         p_prev: P_{n−1} (u, v, n) m.
         dt: between them, s (0: only one sample yet).
-        count: consecutive accepted samples.
+        count: samples accepted in this track.
+        seen: whether the latest update saw the ball (False: none, or rejected).
+        period_s: the vision's update period, s (P_est extrapolates one period).
     """
 
     t: float
@@ -277,6 +279,8 @@ class BallObservation:
     p_prev: Array
     dt: float
     count: int
+    seen: bool = True
+    period_s: float = 0.0667
 
 
 @dataclass
@@ -339,11 +343,13 @@ class CatchController:
         self.mouth_goal = self.start_goal()
         self.passed_t: float | None = None
         self.match: tuple[float, Array, Array, float] | None = None
+        self.t_catch = math.nan
         self.speed = math.nan
         # The replanned reference (replan) and the last command (accel-limit).
         self.ref = (p0.copy(), np.zeros(3), np.zeros(3))
         self._coef: tuple[Array, float, float] | None = None
         self.p_fb_prev: tuple[float, Array] | None = None
+        self._last_accel: Array | None = None
 
     # -- geometry ----------------------------------------------------------------------
     def edge_point(self, u: float) -> Array:
@@ -379,7 +385,10 @@ class CatchController:
         vel = (ball.p - ball.p_prev) / ball.dt if ball.dt > 0 and ball.count >= 2 else None
         if vel is None:
             return ball.p.copy(), np.zeros(3), math.nan
-        p_est = predict(ball.p, ball.p_prev, self.plan.w)  # seed §4.2
+        # seed §4.2: w = 1 extrapolates one update period; after a missed update P_{n−1}
+        # is two periods old, so w is scaled to keep the reach one period.
+        w = self.plan.w * min(1.0, ball.period_s / ball.dt)
+        p_est = predict(ball.p, ball.p_prev, w)
         # The mean velocity is the ball's at the midpoint of the two samples; from there
         # to the edge the slope speeds it up (rolling, a = 3/5 g sin θ).
         a = ROLLING_FACTOR * GRAVITY * math.sin(self.tilt)
@@ -404,9 +413,15 @@ class CatchController:
         return e * (limit / m) if m > limit else e
 
     def step(
-        self, now: float, ball: BallObservation | None, p_fb: Array, R_fb: Array
+        self,
+        now: float,
+        ball: BallObservation | None,
+        p_fb: Array,
+        R_fb: Array,
+        t_fb: float | None = None,
     ) -> CatchCommand:
-        """The command for this cycle from the latest ball state and tool feedback."""
+        """The command for this cycle from the latest ball state and tool feedback
+        (sampled at ``t_fb``, s; default now)."""
         plan = self.plan
         Kp_max, Kv_max = np.diag(plan.Kp_max), np.diag(plan.Kv_max)
         Kp, Kv = np.diag(plan.Kp_min), np.diag(plan.Kv_min)
@@ -440,19 +455,22 @@ class CatchController:
             if plan.feedforward and self.strategy == "gain-schedule":
                 # The goal moves with the ball across the board: ẋ_d is its rate.
                 v_match = float(vel[0]) * self.u_dir
-            lost = ball.count >= 2 and now - ball.t > 0.1 and float(ball.p[1]) < 0.08
+            # Lost: an update without the ball when it was last seen near the edge (the
+            # region of interest ends 3 cm above it).
+            lost = ball.count >= 2 and not ball.seen and float(ball.p[1]) < 0.08
             if float(p_est[1]) <= 0.0 or lost:
-                # The predicted ball is at the edge: pull back, passing the crossing
-                # point with the ball.
+                # The predicted ball is at the edge: the goal is final (and, with a
+                # match fraction, the cup moves with the ball through it).
                 self.match = (now, g_cross, v_h, tf)
                 self.passed_t = now
+                self.t_catch = t_catch
         if self.match is not None:
             t_m, g_cross, v_h, tf = self.match
             tau = now - t_m
             self.mouth_goal = g_cross + v_h * (min(tau, plan.time_s) - tf)
             moving = tau < plan.time_s
             v_match = v_h if moving else np.zeros(3)
-            Kp, Kv, phase = Kp_max, Kv_max, "matching" if moving else "holding"
+            Kp, Kv, phase = Kp_max, Kv_max, "at the edge"
         if self.strategy != "gain-schedule":
             Kp, Kv = Kp_max, Kv_max
         goal = self.tool_goal(self.mouth_goal)
@@ -466,17 +484,16 @@ class CatchController:
         if self.strategy == "gain-schedule":
             p_d = p_fb + self._cap(goal - p_fb, Kp[:3, :3], plan.force_max_n)
         elif self.strategy == "accel-limit":
-            p_d = self._accel_limited(now, goal, p_fb)
-        elif self.match is None:
-            p_d, v_d = self._replanned(now, goal, t_catch)
+            p_d = self._accel_limited(now if t_fb is None else t_fb, goal, p_fb)
+        else:  # replan: to the final goal at the predicted catch time, once frozen
+            t_x = t_catch if self.match is None else self.t_catch
+            p_d, v_d = self._replanned(now, goal, t_x)
             p_d = p_fb + self._cap(p_d - p_fb, Kp[:3, :3], plan.force_max_n)
-        else:  # the pull-back is a motion of its own
-            p_d = p_fb + self._cap(goal - p_fb, Kp[:3, :3], plan.force_max_n)
         # The orientation error is capped the same way (the torque limit).
         r = quat_to_rotvec(quat_from_matrix(R_goal @ R_fb.T))
         r = self._cap(r, Kp[3:, 3:], plan.torque_max_nm)
         R_d = quat_to_matrix(quat_from_rotvec(r)) @ R_fb
-        self.p_fb_prev = (now, p_fb.copy())
+        self.p_fb_prev = (now if t_fb is None else t_fb, p_fb.copy())
         return CatchCommand(
             p_d, R_d, np.concatenate((v_d, np.zeros(3))), Kp, Kv, self.mouth_goal.copy(), phase
         )
@@ -494,10 +511,13 @@ class CatchController:
         if self.p_fb_prev is not None and now > self.p_fb_prev[0]:
             dt = now - self.p_fb_prev[0]
             v_fb = (p_fb - self.p_fb_prev[1]) / dt
+        elif self.p_fb_prev is not None:
+            return self._last_accel if self._last_accel is not None else p_fb.copy()
         along = float(v_fb @ (e / dist))
         v_next = min(plan.speed_max, max(0.0, along) + plan.accel_max * dt)
         step = min(dist, v_next * dt + 0.5 * plan.accel_max * dt * dt)
-        return p_fb + e * (step / dist)
+        self._last_accel = p_fb + e * (step / dist)
+        return self._last_accel
 
     def _replanned(self, now: float, goal: Array, t_catch: float) -> tuple[Array, Array]:
         """A quintic from the reference state now to the goal at the predicted catch

@@ -151,6 +151,12 @@ def catch_reach(reach: ReachCheck, plan: CatchPlan, origin: Array, R_world_board
     Raises:
         InvalidInputError: a point is outside the arm's reach (``field`` says which).
     """
+    v_up = float(np.asarray(R_world_board)[2, 1])  # the slope's rise: v · z
+    tilt = float(np.degrees(np.arcsin(np.clip(v_up, -1.0, 1.0))))
+    if not 2.0 <= tilt <= 60.0:
+        raise InvalidInputError(
+            "board", f"its slope is {tilt:.1f}°", "a board rising 2° to 60° away from its edge"
+        )
     ctl = CatchController(plan, "gain-schedule", origin, R_world_board, 0.0, np.zeros(3), np.eye(3))
     q = k1607.spec().ready_q
     far = ctl.out_distance(2.0)
@@ -305,11 +311,15 @@ class PrimitiveExecution(CyclicProcess):
             ball = BallObservation(
                 bs.t_sample,
                 bs["p_board"].copy(),
-                _prev_board(bs),
+                bs["p_prev_board"].copy(),
                 float(bs["dt_s"]),
                 int(bs["count"]),
+                bool(bs["valid"]),
+                float(bs["period_s"]),
             )
-        c = ctl.step(io.now, ball, fk["p"].copy(), fk["R"].copy())
+        c = ctl.step(io.now, ball, fk["p"].copy(), fk["R"].copy(), fk.t_sample)
+        if not self.settings.command_velocity:
+            c.v = np.zeros(6)  # position only, as the seed sent
         self.catch_log.append((io.now, c.phase, c.mouth_goal))
         if self._state == "running" and (
             (ctl.passed_t is not None and io.now - ctl.passed_t >= ctl.plan.done_after_s)
@@ -362,13 +372,6 @@ class PrimitiveExecution(CyclicProcess):
             rejected=self._rejected,
             reason=self._reason,
         )
-
-
-def _prev_board(bs: Record) -> Array:
-    """P_{n−1} in the board frame, from the world value and the state's frame pair."""
-    # p_board − R^T (p_world − p_prev_world): the same rigid map as P_n's.
-    v_b = np.asarray(bs["v_board"]) * float(bs["dt_s"])
-    return np.asarray(bs["p_board"]) - v_b
 
 
 FACTORIES: dict[str, type[CyclicProcess]] = {

@@ -39,15 +39,17 @@ def schemas(width: int, height: int) -> tuple[RecordSchema, ...]:
     state = RecordSchema(
         "ball_state",
         (
-            Field("valid", (), "u1", "1: p_world is this update's ball position"),
-            Field("count", (), "i8", "consecutive valid samples (this roll)"),
+            Field("valid", (), "u1", "1: this update saw the ball (p_world is new)"),
+            Field("count", (), "i8", "samples accepted in this track (this roll)"),
             Field("p_world", (3,), "f8", "ball centre P_n, world, m"),
             Field("p_prev_world", (3,), "f8", "previous sample P_{n-1}, world, m"),
             Field("dt_s", (), "f8", "time between P_{n-1} and P_n, s"),
             Field("v_world", (3,), "f8", "(P_n − P_{n-1}) / dt, world, m/s"),
             Field("p_board", (3,), "f8", "P_n in the taught board frame (u, v, n), m"),
+            Field("p_prev_board", (3,), "f8", "P_{n-1} in the taught board frame, m"),
             Field("v_board", (3,), "f8", "velocity in the board frame, m/s"),
             Field("index", (), "i8", "the image pair's number"),
+            Field("period_s", (), "f8", "the vision's update period, s"),
         ),
         "Ball World Model → Primitive Execution; t_sample is P_n's time",
     )

@@ -15,6 +15,8 @@ from pathlib import Path
 import numpy as np
 
 from jtservo.rcs.process import CyclicProcess, Io
+from jtservo.sensory.calibration import CameraCalibration
+from jtservo.sensory.exceptions import InvalidVisionError
 from jtservo.sensory.settings import VisionSettings
 from jtservo.sensory.world_model import BallSample, BallTracker
 
@@ -35,6 +37,24 @@ def board_pose_path(settings: VisionSettings) -> Path:
     return Path(BoardPose.default_path())
 
 
+def load_calibration(settings: VisionSettings) -> CameraCalibration:
+    """The camera calibration, which must be for the vision's image size.
+
+    Raises:
+        InvalidVisionError: unreadable or malformed, or made for another image size.
+    """
+    from jtservo.sensory.calibration import CameraCalibration
+
+    calib = CameraCalibration.load(calibration_path(settings))
+    if (calib.width, calib.height) != (settings.width, settings.height):
+        raise InvalidVisionError(
+            "calibration_file",
+            f"made for {calib.width} × {calib.height} images",
+            f"a calibration of the vision's {settings.width} × {settings.height} images",
+        )
+    return calib
+
+
 def _vision(settings: object) -> VisionSettings:
     vision = getattr(settings, "vision", None)
     return vision if isinstance(vision, VisionSettings) else VisionSettings()
@@ -51,12 +71,11 @@ class ImageProcessing(CyclicProcess):
         self.vision = _vision(settings)
 
     def setup(self) -> None:
-        from jtservo.sensory.calibration import CameraCalibration
         from jtservo.sensory.image import polygon_mask
         from jtservo.sim.board import BOARD_SIZE
 
         v = self.vision
-        calib = CameraCalibration.load(calibration_path(v))
+        calib = load_calibration(v)
         h, m, b = 0.5 * BOARD_SIZE - v.roi_margin_m, v.roi_margin_m, v.roi_bottom_m
         corners = np.array([(-h, b), (h, b), (h, BOARD_SIZE - m), (-h, BOARD_SIZE - m)])
         self.roi = polygon_mask(v.width, v.height, calib.board_to_image(corners))
@@ -93,9 +112,8 @@ class BallWorldModel(CyclicProcess):
 
     def setup(self) -> None:
         from jtservo.primitive.board_pose import BoardPose
-        from jtservo.sensory.calibration import CameraCalibration
 
-        self.calib = CameraCalibration.load(calibration_path(self.vision))
+        self.calib = load_calibration(self.vision)
         self.pose = BoardPose.load(board_pose_path(self.vision))
         self.tracker = BallTracker(self.vision.max_speed_m_s)
 
@@ -133,8 +151,10 @@ class BallWorldModel(CyclicProcess):
             dt_s=dt,
             v_world=vel,
             p_board=np.asarray(self.pose.to_board(p), dtype=np.float64),
+            p_prev_board=np.asarray(self.pose.to_board(p_prev), dtype=np.float64),
             v_board=R.T @ vel,
             index=last.index,
+            period_s=self.vision.update_period_s,
         )
 
 

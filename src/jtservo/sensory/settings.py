@@ -114,6 +114,13 @@ class VisionSettings:
                 f"less than update_period_s ({self.update_period_s} s): both images of "
                 "an update are taken within its period",
             )
+        if self.frame_interval_s + self.readout_s > self.update_period_s:
+            raise InvalidVisionError(
+                "readout_s",
+                f"frame_interval_s + readout_s = {self.frame_interval_s + self.readout_s} s",
+                f"at most update_period_s ({self.update_period_s} s): a pair is in the frame "
+                "grabber before the next one starts",
+            )
         if self.image_exec_s <= 0.0:
             raise InvalidVisionError(
                 "latency_s",

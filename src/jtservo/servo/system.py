@@ -363,7 +363,10 @@ class ServoSystem:
         grab: Grab | None = None,
     ):
         if config.measure:
-            config = config.with_exec_times(measure_exec_times(config))
+            # Measured on the Servo and Primitive processes alone: the vision's times stay
+            # modelled (they are its latency).
+            probe = config if config.vision is None else SystemConfig.from_table(config.table)
+            config = config.with_exec_times(measure_exec_times(probe))
         self.config = config
         self.plant = plant if plant is not None else Plant(k1607.spec(), config.rcs.step_s)
         if abs(self.plant.timestep - config.rcs.step_s) > 1e-12:
