@@ -56,9 +56,15 @@ def symmetric_psd(
             raise
         raise error(field, exc.problem, exc.allowed) from None
     scale = max(1.0, float(np.abs(K).max()))
-    if not np.allclose(K, K.T, rtol=0.0, atol=rtol * scale):
+    # (Plain max-abs tests: np.allclose costs more than the rest; gains are checked on
+    # every servo command.)
+    if float(np.abs(K - K.T).max()) > rtol * scale:
         raise error(field, "not symmetric", "symmetric positive semi-definite matrix")
-    eig_min = float(np.linalg.eigvalsh(K).min())
+    d = np.diagonal(K)
+    if not np.any(K - np.diag(d)):
+        eig_min = float(d.min())  # diagonal, as most gains are: the eigenvalues are d
+    else:
+        eig_min = float(np.linalg.eigvalsh(K).min())
     if eig_min < -rtol * scale:
         raise error(
             field,

@@ -295,18 +295,20 @@ class BoardPose:
                 f"(nearly) collinear: {1e3 * spread:.2f} mm RMS from their best-fit line",
                 f"marks spanning the board, at least {1e3 * MIN_SPREAD:.0f} mm RMS off a line",
             )
-        spread = _spread(p)
+        marks = np.column_stack((uv, np.zeros(len(uv))))
+        # With the tip's geometry, fit the hemisphere centres c = p − r d: they lie on a
+        # plane r above the surface, so the fit's rotation is the board's and its origin
+        # is r along n above the board's (s = c − r n, a common translation).
+        c = p if d is None else p - r * d
+        # The centres, not the raw tool points, must span the plane: tilted tool axes
+        # can bring the tool points nearer a line than the touches are.
+        spread = _spread(c)
         if spread < MIN_SPREAD:
             raise BoardPoseError(
                 "points_world",
                 f"(nearly) collinear: {1e3 * spread:.2f} mm RMS from their best-fit line",
                 f"points spanning a plane, at least {1e3 * MIN_SPREAD:.0f} mm RMS off a line",
             )
-        marks = np.column_stack((uv, np.zeros(len(uv))))
-        # With the tip's geometry, fit the hemisphere centres c = p − r d: they lie on a
-        # plane r above the surface, so the fit's rotation is the board's and its origin
-        # is r along n above the board's (s = c − r n, a common translation).
-        c = p if d is None else p - r * d
         # Each pair's spacing, marks vs centres (the surface points but for a common
         # shift): a wrong mark or a swapped pair shows here, where the fit's residual
         # would spread it over all the points.
