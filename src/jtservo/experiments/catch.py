@@ -493,6 +493,13 @@ def run_trial(settings: CatchSettings, seed: int, index: int) -> TrialResult:
     )
 
 
+#: The carry over the chute: waypoints, and its and the tip's fractions of the joint
+#: speed limits.
+CARRY_STEPS = 4
+CARRY_MARGIN = 0.4
+TIP_MARGIN = 0.4
+
+
 def _joint_time(q0: Array, q1: Array, margin: float = 0.8) -> float:
     """The shortest quintic from q0 to q1 within ``margin`` of the joint speed limits, s
     (a quintic's peak speed is 15/8 of its mean)."""
@@ -527,7 +534,16 @@ def _dump_and_return(
     from jtservo.primitive.exceptions import PrimitiveError
 
     try:
-        q_over = reach.pose(over - R_level @ mouth, R_level, q_now)
+        # Upright along the straight line from the cup to over the chute, in joint space
+        # through waypoints: one joint quintic swings the cup wide and flings the ball.
+        p_now, _ = model.pose(q_now)
+        start = p_now + model.pose(q_now)[1] @ mouth
+        carry, q = [], q_now
+        for k in range(1, CARRY_STEPS + 1):
+            m = start + (over - start) * k / CARRY_STEPS
+            q = reach.pose(m - R_level @ mouth, R_level, q)
+            carry.append(q)
+        q_over = q
         q_tip = reach.pose(over - R_tip @ mouth, R_tip, q_over)
     except InvalidInputError:
         return False, False  # the chute is out of the upright cup's reach
@@ -544,12 +560,15 @@ def _dump_and_return(
 
     system.recorders.append(watch)
     t0 = system.now
+    q_prev = q_now
     try:
-        operator.execute(JointMotion(q_over, _joint_time(q_now, q_over)))
-        operator.execute(JointMotion(q_tip, _joint_time(q_over, q_tip)))
+        for q in carry:
+            operator.execute(JointMotion(q, _joint_time(q_prev, q, CARRY_MARGIN)))
+            q_prev = q
+        operator.execute(JointMotion(q_tip, _joint_time(q_over, q_tip, TIP_MARGIN)))
         system.run(0.3)
         operator.execute(JointMotion(q_start, _joint_time(q_tip, q_start)))
-    except PrimitiveError:
+    except (PrimitiveError, InvalidInputError):
         return False, False
     t_home = system.now
     while "t" not in back and system.now - t0 < 8.0:
