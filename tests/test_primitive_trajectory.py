@@ -115,9 +115,7 @@ def test_velocities_are_the_derivatives_of_the_pose(
     t, h = u * traj.duration_s, 1e-6
     x, xm, xp = traj.at(t), traj.at(t - h), traj.at(t + h)
     # A central difference straddling a profile's corner is off by about |Δa| h / 4.
-    np.testing.assert_allclose(
-        x.v_world, (xp.p_world - xm.p_world) / (2 * h), rtol=1e-5, atol=1e-5
-    )
+    np.testing.assert_allclose(x.v_world, (xp.p_world - xm.p_world) / (2 * h), rtol=1e-5, atol=1e-5)
     # Ṙ Rᵀ = [ω]×, in world axes
     Rdot = (xp.R_world - xm.R_world) / (2 * h)
     np.testing.assert_allclose(x.w_world, _skew_to_vec(Rdot @ x.R_world.T), atol=1e-5)
