@@ -65,6 +65,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from jtservo._json import json_safe
 from jtservo.exceptions import JtservoError
 from jtservo.robot import k1607
 from jtservo.servo.command import ServoCommand
@@ -294,16 +295,6 @@ def largest_stable(kvs: Sequence[float], stable: Sequence[bool]) -> float | None
     return best
 
 
-def _clean(x: Any) -> Any:
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    if isinstance(x, dict):
-        return {k: _clean(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_clean(v) for v in x]
-    return x
-
-
 def sweep(
     kvs: Sequence[float], duration: float, configs: Sequence[str] = tuple(CONFIGS)
 ) -> dict[str, Any]:
@@ -330,7 +321,7 @@ def sweep(
                 }
             )
         largest[name] = largest_stable(kvs, verdicts)
-    return _clean(
+    return json_safe(
         {
             "benchmark": "gain_margin",
             "host": {"python": platform.python_version(), "machine": platform.machine()},

@@ -263,9 +263,7 @@ def test_wilson_interval() -> None:
 def test_controller_waits_in_the_middle_of_the_line_facing_the_board() -> None:
     plan = CatchPlan.load()
     pose = BoardPose.load(BoardPose.default_path())
-    ctl = CatchController(
-        plan, "gain-schedule", pose.origin, pose.R_world_board, 0.0, np.zeros(3), np.eye(3)
-    )
+    ctl = CatchController(plan, "gain-schedule", pose.origin, pose.R_world_board, 0.0, np.zeros(3))
     g = ctl.start_goal()
     assert abs(float((g - pose.origin) @ pose.R_world_board[:, 0])) < 1e-4  # u = 0
     assert g[2] < pose.origin[2]  # below the edge
@@ -346,9 +344,7 @@ def test_prediction_reaches_one_update_period_after_a_missed_update() -> None:
 
     plan = CatchPlan.load()
     pose = BoardPose.load(BoardPose.default_path())
-    ctl = CatchController(
-        plan, "gain-schedule", pose.origin, pose.R_world_board, 0.0, np.zeros(3), np.eye(3)
-    )
+    ctl = CatchController(plan, "gain-schedule", pose.origin, pose.R_world_board, 0.0, np.zeros(3))
     p_n, p_prev = np.array([0.0, 0.30, BALL_RADIUS]), np.array([0.02, 0.38, BALL_RADIUS])
     one = BallObservation(1.0, p_n, p_prev, 0.0667, 5, True, 0.0667)
     two = BallObservation(1.0, p_n, p_prev, 0.1334, 5, True, 0.0667)

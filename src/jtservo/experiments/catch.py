@@ -28,14 +28,14 @@ import os
 import time
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import asdict, dataclass, field, replace
-from pathlib import Path
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
+from jtservo._json import json_safe
 from jtservo.primitive.board_pose import BoardPose
 from jtservo.primitive.buffers import REASONS, STATES
 from jtservo.primitive.catch import STRATEGIES, CatchController, CatchPlan
@@ -252,9 +252,7 @@ def trial_layout(settings: CatchSettings, seed: int, index: int) -> PinLayout:
 
 def start_pose(plan: CatchPlan, pose: BoardPose) -> tuple[Array, Array, Array]:
     """The start: the cup at the middle of the goal line (tool p, R, and joint q)."""
-    ctl = CatchController(
-        plan, STRATEGIES[0], pose.origin, pose.R_world_board, 0.0, np.zeros(3), np.eye(3)
-    )
+    ctl = CatchController(plan, STRATEGIES[0], pose.origin, pose.R_world_board, 0.0, np.zeros(3))
     p = ctl.tool_goal(ctl.start_goal())
     model = k1607.nominal(with_gripper=True)
     q = reach_check(model).pose(p, ctl.R_nom, k1607.spec().ready_q)
@@ -640,17 +638,6 @@ def run_catch(
     return summarize(settings, results, wall, n_workers)
 
 
-def json_safe(x: Any) -> Any:
-    """``x`` with every non-finite float replaced by None (strict JSON)."""
-    if isinstance(x, float):
-        return x if math.isfinite(x) else None
-    if isinstance(x, dict):
-        return {k: json_safe(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [json_safe(v) for v in x]
-    return x
-
-
 def summarize(
     settings: CatchSettings, results: list[TrialResult], wall_s: float, workers: int
 ) -> dict[str, Any]:
@@ -701,16 +688,3 @@ def summarize(
         out["dumped"] = sum(bool(r.dumped) for r in dumps)
         out["back_before_ball"] = sum(bool(r.back_before_ball) for r in dumps)
     return json_safe(out)
-
-
-def with_strategy(settings: CatchSettings, strategy: str) -> CatchSettings:
-    """The same experiment with another strategy."""
-    return replace(settings, strategy=strategy)
-
-
-def write_summary(path: Path, report: dict[str, Any]) -> Path:
-    """Writes the report as JSON."""
-    import json
-
-    path.write_text(json.dumps(report, indent=2, default=float))
-    return path

@@ -304,7 +304,8 @@ class CatchController:
         strategy: one of :data:`STRATEGIES`.
         origin: the taught board origin, world (3,) m.
         R_world_board: the taught board orientation (3, 3).
-        t0: start time, s; p0, R0: the tool pose then (world).
+        t0: start time, s; p0: the tool position then (world, m): the replanned
+            reference starts there.
     """
 
     def __init__(
@@ -315,7 +316,6 @@ class CatchController:
         R_world_board: ArrayLike,
         t0: float,
         p0: ArrayLike,
-        R0: ArrayLike,
     ) -> None:
         if strategy not in STRATEGIES:
             raise PlanningFileError.at("catch", "strategy", repr(strategy), ", ".join(STRATEGIES))
@@ -338,8 +338,7 @@ class CatchController:
         swing = np.cross(n, self.R_nom @ self.mouth)
         self.pivot_sign = 1.0 if float(swing @ u) >= 0.0 else -1.0
         self.t0 = t0
-        p0, R0 = np.asarray(p0, float), np.asarray(R0, float)
-        self.start_mouth = p0 + R0 @ self.mouth
+        p0 = np.asarray(p0, float)
         self.mouth_goal = self.start_goal()
         self.passed_t: float | None = None
         self.match: tuple[float, Array, Array, float] | None = None

@@ -157,7 +157,7 @@ def catch_reach(reach: ReachCheck, plan: CatchPlan, origin: Array, R_world_board
         raise InvalidInputError(
             "board", f"its slope is {tilt:.1f}°", "a board rising 2° to 60° away from its edge"
         )
-    ctl = CatchController(plan, "gain-schedule", origin, R_world_board, 0.0, np.zeros(3), np.eye(3))
+    ctl = CatchController(plan, "gain-schedule", origin, R_world_board, 0.0, np.zeros(3))
     q = k1607.spec().ready_q
     far = ctl.out_distance(2.0)
     for u in (0.0, -plan.u_limit_m, plan.u_limit_m):
@@ -239,7 +239,7 @@ class PrimitiveExecution(CyclicProcess):
         Kp, Kv = rec["Kp"][:n, :n], rec["Kv"][:n, :n]
         gains = Gains(Kp, Kv)
         if kind == "catch":
-            return self._begin_catch(io, rec, gains, p0, R0)
+            return self._begin_catch(io, rec, gains, p0)
         # A motion that follows another with the same gains starts from the x_d being
         # sent now, not from the feedback: x_d does not jump (even when it preempts a
         # running motion), and a motion that starts in contact (a slide) keeps its
@@ -279,7 +279,7 @@ class PrimitiveExecution(CyclicProcess):
         self._gains, self._kind, self._T, self._t0 = gains, kind, T, io.now
         self._state = "running"
 
-    def _begin_catch(self, io: Io, rec: Record, gains: Gains, p0: Array, R0: Array) -> None:
+    def _begin_catch(self, io: Io, rec: Record, gains: Gains, p0: Array) -> None:
         cp = io.read("catch_plan")
         if cp.empty or int(cp["motion_id"]) != int(rec["motion_id"]):
             return self._reject("malformed command")
@@ -288,9 +288,7 @@ class PrimitiveExecution(CyclicProcess):
         except InvalidInputError:
             return self._reject("malformed command")
         strategy = STRATEGIES[int(cp["strategy"])]
-        self._catch = CatchController(
-            plan, strategy, cp["board_origin"], cp["board_R"], io.now, p0, R0
-        )
+        self._catch = CatchController(plan, strategy, cp["board_origin"], cp["board_R"], io.now, p0)
         self._gains, self._kind, self._T, self._t0 = (
             gains,
             "catch",
