@@ -248,8 +248,10 @@ def test_pair_centroid_with_whole_pixel_steps_property(
     assert got.valid
     assert got.x_px == pytest.approx(one.x_px + 0.5 * step[0], abs=1e-9)
     assert got.y_px == pytest.approx(one.y_px + 0.5 * step[1], abs=1e-9)
-    assert got.x_px == pytest.approx(0.5 * (a[0] + b[0]), abs=0.1)
-    assert got.y_px == pytest.approx(0.5 * (a[1] + b[1]), abs=0.1)
+    # A thresholded 10 px disc's centroid is off its true centre by up to 0.116 px (the
+    # worst of 3000 random centres): the digitization error, not the method's.
+    assert got.x_px == pytest.approx(0.5 * (a[0] + b[0]), abs=0.2)
+    assert got.y_px == pytest.approx(0.5 * (a[1] + b[1]), abs=0.2)
 
 
 # ----------------------------------------------------------------------------- polygons
