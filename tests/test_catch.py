@@ -348,5 +348,5 @@ def test_prediction_reaches_one_update_period_after_a_missed_update() -> None:
     p_n, p_prev = np.array([0.0, 0.30, BALL_RADIUS]), np.array([0.02, 0.38, BALL_RADIUS])
     one = BallObservation(1.0, p_n, p_prev, 0.0667, 5, True, 0.0667)
     two = BallObservation(1.0, p_n, p_prev, 0.1334, 5, True, 0.0667)
-    np.testing.assert_allclose(ctl._estimate(one, 1.1)[0], p_n + (p_n - p_prev))
-    np.testing.assert_allclose(ctl._estimate(two, 1.1)[0], p_n + 0.5 * (p_n - p_prev))
+    np.testing.assert_allclose(ctl._estimate(one)[0], p_n + (p_n - p_prev))
+    np.testing.assert_allclose(ctl._estimate(two)[0], p_n + 0.5 * (p_n - p_prev))

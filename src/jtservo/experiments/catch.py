@@ -602,7 +602,7 @@ def run_catch(
         raise InvalidInputError("trials", repr(trials), "an integer ≥ 1")
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise InvalidInputError("seed", repr(seed), "an integer ≥ 0")
-    check_settings(settings)  # bad settings fail here, before any trial
+    config, plan, _ = check_settings(settings)  # bad settings fail here, before any trial
     if settings.layout_file is not None:
         trial_layout(settings, seed, 0)  # and so does a bad layout file
     n_workers = workers if workers is not None else min(2, os.cpu_count() or 1)
@@ -635,18 +635,22 @@ def run_catch(
         except BrokenProcessPool as exc:
             raise ProcessFailedError("a catch trial worker", str(exc)) from None
     wall = time.perf_counter() - wall0
-    return summarize(settings, results, wall, n_workers)
+    return summarize(settings, results, wall, n_workers, config, plan)
 
 
 def summarize(
-    settings: CatchSettings, results: list[TrialResult], wall_s: float, workers: int
+    settings: CatchSettings,
+    results: list[TrialResult],
+    wall_s: float,
+    workers: int,
+    config: SystemConfig,
+    plan: CatchPlan,
 ) -> dict[str, Any]:
     """The experiment's JSON-ready report (non-finite values are None). ``trials`` counts
-    the balls that left the board (the rate's denominator); ``requested`` all of them."""
-    config = settings.system_config()
+    the balls that left the board (the rate's denominator); ``requested`` all of them.
+    ``config`` and ``plan`` are the ones :func:`check_settings` gave for ``settings``."""
     vision = config.vision
     assert vision is not None
-    plan = CatchPlan.load(config.settings.catch_file)
     rolled = [r for r in results if r.outcome != "no exit"]
     caught = sum(r.outcome == "caught" for r in rolled)
     n = len(rolled)

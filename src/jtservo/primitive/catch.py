@@ -61,11 +61,6 @@ _SECTIONS: dict[str, tuple[str, ...]] = {
     "replan": ("min_time_s",),
     "end": ("done_after_s",),
 }
-_KEY_SECTION = {
-    "pivot_gain_rad_per_m": "pivot",
-    "pivot_max_deg": "pivot",
-    "replan_min_time_s": "replan",
-}
 
 
 def _num(file: str, key: str, value: Any, lo: float, hi: float) -> float:
@@ -340,7 +335,6 @@ class CatchController:
         self.t0 = t0
         p0 = np.asarray(p0, float)
         self.mouth_goal = self.start_goal()
-        self.passed_t: float | None = None
         self.match: tuple[float, Array, Array, float] | None = None
         self.t_catch = math.nan
         self.speed = math.nan
@@ -349,6 +343,11 @@ class CatchController:
         self._coef: tuple[Array, float, float] | None = None
         self.p_fb_prev: tuple[float, Array] | None = None
         self._last_accel: Array | None = None
+
+    @property
+    def passed_t(self) -> float | None:
+        """When the goal became final (the predicted ball at the edge), s, or None."""
+        return None if self.match is None else self.match[0]
 
     # -- geometry ----------------------------------------------------------------------
     def edge_point(self, u: float) -> Array:
@@ -379,7 +378,7 @@ class CatchController:
         return speed * math.cos(self.tilt) * t
 
     # -- the ball ----------------------------------------------------------------------
-    def _estimate(self, ball: BallObservation, now: float) -> tuple[Array, Array, float]:
+    def _estimate(self, ball: BallObservation) -> tuple[Array, Array, float]:
         """(P_est board, velocity board m/s, speed at the edge m/s)."""
         vel = (ball.p - ball.p_prev) / ball.dt if ball.dt > 0 and ball.count >= 2 else None
         if vel is None:
@@ -426,11 +425,11 @@ class CatchController:
         Kp, Kv = np.diag(plan.Kp_min), np.diag(plan.Kv_min)
         phase = "waiting"
         t_catch = math.nan
-        v_match = np.zeros(3)
+        v_ff = np.zeros(3)
         if ball is not None and ball.t < self.t0:
             ball = None  # seen before this catch began: not this roll
         if ball is not None and ball.count >= 1 and self.match is None:
-            p_est, vel, speed = self._estimate(ball, now)
+            p_est, vel, speed = self._estimate(ball)
             if math.isfinite(speed):
                 self.speed = speed
             if self.strategy == "replan" and ball.count >= 2:
@@ -453,7 +452,7 @@ class CatchController:
             phase = "tracking"
             if plan.feedforward and self.strategy == "gain-schedule":
                 # The goal moves with the ball across the board: ẋ_d is its rate.
-                v_match = float(vel[0]) * self.u_dir
+                v_ff = float(vel[0]) * self.u_dir
             # Lost: an update without the ball when it was last seen near the edge (the
             # region of interest ends 3 cm above it).
             lost = ball.count >= 2 and not ball.seen and float(ball.p[1]) < 0.08
@@ -461,14 +460,13 @@ class CatchController:
                 # The predicted ball is at the edge: the goal is final (and, with a
                 # match fraction, the cup moves with the ball through it).
                 self.match = (now, g_cross, v_h, tf)
-                self.passed_t = now
                 self.t_catch = t_catch
         if self.match is not None:
             t_m, g_cross, v_h, tf = self.match
             tau = now - t_m
             self.mouth_goal = g_cross + v_h * (min(tau, plan.time_s) - tf)
             moving = tau < plan.time_s
-            v_match = v_h if moving else np.zeros(3)
+            v_ff = v_h if moving else np.zeros(3)
             Kp, Kv, phase = Kp_max, Kv_max, "at the edge"
         if self.strategy != "gain-schedule":
             Kp, Kv = Kp_max, Kv_max
@@ -479,7 +477,7 @@ class CatchController:
             -math.radians(plan.max_deg), min(math.radians(plan.max_deg), plan.gain_rad_per_m * e_u)
         )
         R_goal = _rot(self.n_dir, self.pivot_sign * phi) @ self.R_nom
-        v_d = v_match
+        v_d = v_ff
         if self.strategy == "gain-schedule":
             p_d = p_fb + self._cap(goal - p_fb, Kp[:3, :3], plan.force_max_n)
         elif self.strategy == "accel-limit":

@@ -52,7 +52,6 @@ class FrameGrabber:
         self._a: tuple[NDArray[np.uint8], float] | None = None
         self._b: tuple[NDArray[np.uint8], float] | None = None
         self.pairs = 0
-        self.exposure_times: list[float] = []
 
     def _times(self) -> tuple[int, int, int]:
         t_a = self._t0 + self._k * self.period_ns
@@ -71,10 +70,8 @@ class FrameGrabber:
             t_a, t_b, t_w = self._times()
             if self._a is None and t_a <= t_ns:
                 self._a = self.grab()
-                self.exposure_times.append(self._a[1])
             elif self._a is not None and self._b is None and t_b <= t_ns:
                 self._b = self.grab()
-                self.exposure_times.append(self._b[1])
             elif self._a is not None and self._b is not None and t_w <= t_ns:
                 (img_a, ta), (img_b, tb) = self._a, self._b
                 now = t_w / NS
