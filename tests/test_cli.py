@@ -1,59 +1,119 @@
-"""The command line: the demo runs, bad input exits 2 with a one-line error and no traceback."""
+"""The command line: bad input exits 2 with a one-line error naming what is wrong, no
+traceback and no record; the commands' summaries; `demo --quick` end to end and the
+figures `jtservo plot` draws again from its record alone."""
 
 from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
+from PIL import Image
 
 from jtservo.cli import EXIT_BAD_INPUT, main
 
 
-@pytest.mark.slow
-def test_demo_json_sets_the_paper_beside_this_run(capsys, tmp_path):
-    assert main(["demo", "--json", "--out", str(tmp_path)]) == 0
-    out = json.loads(capsys.readouterr().out)
-    rows = {r["quantity"]: r for r in out["comparison"]}
-    assert rows["around-the-loop time (ms)"]["this_run"] == 15.0
-    assert abs(rows["steady contact force (N)"]["this_run"] - 41.1) < 0.05 * 41.1
-    assert rows["around the loop, 1 ms period (ms)"]["this_run"] <= 2.0
-    for f in out["figures"]:
-        assert (tmp_path / f.split("/")[-1]).read_bytes()[:4] == b"\x89PNG"
+def _one_line_error(capsys, *needles: str) -> str:
+    err = capsys.readouterr().err
+    assert err.startswith("jtservo: error:"), err
+    assert "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1, err
+    for n in needles:
+        assert n in err, (n, err)
+    return err
 
 
 @pytest.mark.parametrize(
-    "argv",
+    ("argv", "needles"),
     [
-        ["demo", "--out", "/dev/null/x"],
-        ["timing", "--duration", "1000"],
-        ["run", "--duration", "-1"],
+        (["demo", "--out", "/dev/null/x"], ["--out"]),
+        (["timing", "--duration", "1000"], ["--duration", "600"]),
+        (["run", "--duration", "-1"], ["--duration"]),
+        (["timing", "--duration", "nan"], ["--duration", "finite"]),
+        (["run", "--duration", "abc"], ["--duration"]),
+        (["nope"], ["nope"]),
+        (["contact", "--slide", "2"], ["--slide", "0.25"]),
+        (["demo", "--catches", "0"], ["catches", "1 to 1000"]),
     ],
 )
-def test_bad_input_exits_2_without_traceback(argv, capsys):
+def test_bad_options_exit_2_with_one_line(argv, needles, capsys):
     assert main(argv) == EXIT_BAD_INPUT
-    err = capsys.readouterr().err
-    assert err.startswith("jtservo: error:")
-    assert "Traceback" not in err
-    assert len(err.strip().splitlines()) == 1
+    _one_line_error(capsys, *needles)
+
+
+# -- the issue's four cases: a bad pose, an unknown object, a bad task file, a missing file
 
 
 @pytest.mark.parametrize(
-    "argv", [["timing", "--duration", "nan"], ["run", "--duration", "abc"], ["nope"]]
+    ("argv", "needles"),
+    [
+        (["move", "--to", "nan", "0", "1"], ["step[0].position", "finite"]),
+        (["move", "--to", "3", "0", "1"], ["reach"]),
+        (["move", "--offset", "0", "0", "0.05", "--quat", "2", "0", "0", "0"], ["quaternion"]),
+        (
+            ["move", "--joints-deg", "0", "0", "0", "0", "0", "0", "400", "--duration", "30"],
+            ["q_goal[6]", "168"],
+        ),
+        (["move", "--offset", "0", "0", "0.05", "--duration", "-1"], ["duration_s"]),
+        (["move"], ["exactly one of --to, --offset, --joints-deg"]),
+    ],
 )
-def test_unparseable_input_exits_2(argv, capsys):
-    with pytest.raises(SystemExit) as exc:
-        main(argv)
-    assert exc.value.code == EXIT_BAD_INPUT
-    assert "Traceback" not in capsys.readouterr().err
+def test_a_bad_pose_exits_2_naming_it_and_records_nothing(argv, needles, capsys, tmp_path):
+    out = tmp_path / "run"
+    assert main([*argv, "--out", str(out)]) == EXIT_BAD_INPUT
+    _one_line_error(capsys, *needles)
+    assert not (out / "run.mcap").exists()
 
 
-def test_timing_json_reports_the_seed_loop_from_the_trace(capsys, tmp_path):
-    assert main(["timing", "--json", "--duration", "0.3", "--out", str(tmp_path)]) == 0
-    out = json.loads(capsys.readouterr().out)
-    assert out["around_the_loop_ms"] == 15.0
-    assert out["processes"]["nullspace"] == pytest.approx(17.6)
-    assert out["config"]["processors"]["board2"] == ["joint_feedback", "execution"]
-    assert all((tmp_path / f.split("/")[-1]).is_file() for f in out["figures"])
+def test_an_unknown_object_exits_2_naming_it(capsys, tmp_path):
+    out = tmp_path / "run"
+    code = main(["move", "--offset", "0", "0", "-0.05", "--gains", "glass_vase", "--out", str(out)])
+    assert code == EXIT_BAD_INPUT
+    _one_line_error(capsys, "glass_vase")
+    assert not (out / "run.mcap").exists()
+
+
+@pytest.mark.parametrize(
+    ("text", "needles"),
+    [
+        ("[[step]\n", ["TOML"]),
+        ('[[step]]\ntype = "move"\noffset = [0, 0, 0.1]\nspeed = 3\n', ["step[0]", "speed"]),
+        ('[[step]]\ntype = "teleport"\n', ["step[0].type", "move, joint or dwell"]),
+        ('[[step]]\ntype = "move"\noffset = [0, 0]\nduration_s = 1\n', ["step[0].offset"]),
+        (
+            '[[step]]\ntype = "move"\noffset = [0,0,-0.1]\ncontact = "jelly"\nduration_s = 1\n',
+            ["jelly"],
+        ),
+    ],
+)
+def test_a_bad_task_file_exits_2_naming_the_step_and_key(text, needles, capsys, tmp_path):
+    task = tmp_path / "task.toml"
+    task.write_text(text)
+    out = tmp_path / "run"
+    assert main(["run", str(task), "--out", str(out)]) == EXIT_BAD_INPUT
+    _one_line_error(capsys, *needles)
+    assert not (out / "run.mcap").exists()
+
+
+@pytest.mark.parametrize(
+    ("argv", "needles"),
+    [
+        (["run", "/no/such/task.toml"], ["task file", "/no/such/task.toml", "does not exist"]),
+        (["plot", "/no/such/run.mcap"], ["/no/such/run.mcap"]),
+        (["catch", "--layout", "/no/such/pins.toml"], ["--layout"]),
+        (["timing", "--config", "/no/such/config.toml"], ["config"]),
+    ],
+)
+def test_a_missing_file_exits_2_naming_it(argv, needles, capsys, tmp_path):
+    assert main([*argv, "--out", str(tmp_path / "o")]) == EXIT_BAD_INPUT
+    _one_line_error(capsys, *needles)
+
+
+def test_plot_of_a_file_that_is_not_a_record_exits_2(capsys, tmp_path):
+    bad = tmp_path / "run.mcap"
+    bad.write_bytes(b"not an mcap file at all")
+    assert main(["plot", str(bad), "--out", str(tmp_path / "o")]) == EXIT_BAD_INPUT
+    _one_line_error(capsys, "run.mcap")
 
 
 def _bad_config(tmp_path, text):
@@ -78,41 +138,90 @@ def _bad_config(tmp_path, text):
     ],
 )
 def test_timing_with_a_bad_config_exits_2_and_names_it(make_config, names, capsys, tmp_path):
-    assert main(["timing", "--config", make_config(tmp_path), "--no-figures"]) == EXIT_BAD_INPUT
-    err = capsys.readouterr().err
-    assert err.startswith("jtservo: error:") and names in err
-    assert "Traceback" not in err
-    assert len(err.strip().splitlines()) == 1
+    code = main(["timing", "--config", make_config(tmp_path), "--out", str(tmp_path / "o")])
+    assert code == EXIT_BAD_INPUT
+    _one_line_error(capsys, names)
 
 
-def test_run_rejects_a_duration_out_of_range(capsys):
-    assert main(["run", "--duration", "0"]) == EXIT_BAD_INPUT
-    assert "--duration" in capsys.readouterr().err
+def test_every_command_has_help_with_an_example(capsys):
+    for cmd in ("demo", "move", "run", "contact", "catch", "teach", "timing", "plot", "bench"):
+        assert main([cmd, "--help"]) == 0
+        text = capsys.readouterr().out
+        assert "Examples" in text and f"jtservo {cmd}" in text, cmd
+        assert "--json" in text, cmd
+
+
+def test_timing_json_reports_the_seed_loop_and_records_it(capsys, tmp_path):
+    assert main(["timing", "--json", "--duration", "0.3", "--out", str(tmp_path)]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["around_the_loop_ms"] == 15.0
+    assert out["processes"]["nullspace"] == pytest.approx(17.6)
+    assert out["config"]["processors"]["board2"] == ["joint_feedback", "execution"]
+    names = {f.split("/")[-1] for f in out["figures"]}
+    assert {"fig3_timing_seed.png", "around_the_loop_seed.png"} <= names
+    assert (tmp_path / "run.mcap").is_file() and out["record"].endswith("run.mcap")
+
+
+def test_move_reports_its_error_at_the_end(capsys, tmp_path):
+    argv = ["move", "--offset", "0", "0.05", "0", "--duration", "1", "--json"]
+    assert main([*argv, "--out", str(tmp_path)]) == 0
+    out = json.loads(capsys.readouterr().out)
+    (step,) = out["steps"]
+    assert step["type"] == "move" and step["error_at_end_mm"] < 5.0
+    names = {f.split("/")[-1] for f in out["figures"]}
+    assert {"tracking_move.png", "torques_move.png"} <= names
+
+
+# -- the main job, small -------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def quick_demo(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demo")
+    import contextlib
+    import io
+
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        code = main(["demo", "--quick", "--json", "--out", str(out)])
+    assert code == 0
+    return out, json.loads(buf.getvalue())
 
 
 @pytest.mark.slow
-def test_contact_json_reports_the_seed_experiment(capsys, tmp_path):
-    assert main(["contact", "--json", "--out", str(tmp_path)]) == 0
-    out = json.loads(capsys.readouterr().out)
-    for key in (
-        "steady_force_n",
-        "expected_force_n",
-        "ratio",
-        "peak_impact_force_n",
-        "impact_speed_m_s",
-        "contact_delay_s",
-        "figure",
+def test_demo_quick_sets_the_paper_beside_this_run(quick_demo):
+    out, s = quick_demo
+    rows = {r["quantity"]: r for r in s["comparison"]}
+    assert rows["around-the-loop time (ms)"]["this_run"] == 15.0
+    assert abs(rows["steady contact force (N)"]["this_run"] - 41.1) < 0.05 * 41.1
+    assert rows["around the loop, 1 ms period (ms)"]["this_run"] <= 2.0
+    assert "/3" in rows["catch rate"]["this_run"]
+    assert s["catch"]["requested"] == 3
+    assert rows["vision update / latency (ms)"]["this_run"] == "66.7 / 103"
+    names = {f.split("/")[-1] for f in s["figures"]}
+    for want in (
+        "fig3_timing_seed.png",
+        "fig5_contact_forces.png",
+        "tracking_contact.png",
+        "torques_contact.png",
+        "catch_paths_catch_gain-schedule_000.png",
+        "catch_outcomes.png",
     ):
-        assert key in out
-    assert abs(out["ratio"] - 1.0) < 0.05  # seed: "very close to the theoretical value"
-    assert out["expected_force_n"] == pytest.approx(300.0 * out["final_error_m"])
-    assert out["final_error_m"] == pytest.approx(0.137, abs=0.002)
-    assert out["peak_impact_force_n"] > out["steady_force_n"]  # the impact spike
-    assert 0.0 < out["impact_speed_m_s"] < 0.1
-    png = tmp_path / "fig5_contact_forces.png"
-    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        assert want in names
+    assert list(out.glob("*.mcap")) == [out / "run.mcap"]
 
 
-def test_contact_rejects_a_slide_out_of_range(capsys):
-    assert main(["contact", "--slide", "2"]) == EXIT_BAD_INPUT
-    assert "--slide" in capsys.readouterr().err
+@pytest.mark.slow
+def test_plot_draws_the_same_figures_from_the_record_alone(quick_demo, tmp_path, capsys):
+    out, s = quick_demo
+    again = tmp_path / "again"
+    assert main(["plot", str(out / "run.mcap"), "--out", str(again), "--json"]) == 0
+    redrawn = json.loads(capsys.readouterr().out)["figures"]
+    assert sorted(f.split("/")[-1] for f in redrawn) == sorted(
+        f.split("/")[-1] for f in s["figures"]
+    )
+    for f in s["figures"]:
+        name = f.split("/")[-1]
+        a = np.asarray(Image.open(out / name))
+        b = np.asarray(Image.open(again / name))
+        assert a.shape == b.shape and np.array_equal(a, b), name

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
 import json
 
 import pytest
@@ -49,9 +48,7 @@ def test_catch_json_holds_the_report(capsys, tmp_path) -> None:
     ],
 )
 def test_catch_bad_input_exits_2_with_one_line(argv, needle, capsys) -> None:
-    with pytest.raises(SystemExit) if "nan" in argv else contextlib.nullcontext():
-        code = main(argv)
-        assert code == EXIT_BAD_INPUT
+    assert main(argv) == EXIT_BAD_INPUT
     err = capsys.readouterr().err
     assert needle in err
     assert "Traceback" not in err

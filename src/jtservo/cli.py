@@ -1,103 +1,344 @@
-"""The jtservo command line.
+"""The jtservo command line (Typer).
+
+Every command prints a readable summary, or JSON with ``--json``; shows its progress on
+stderr; writes a run record (``run.mcap`` in its ``--out`` folder) and draws its
+figures from that record, as ``jtservo plot`` would. Bad input exits 2 with one line
+naming what is wrong; a run that fails exits 1; Ctrl-C brings the arm to a safe hold,
+writes the record and exits 130.
 
 Example:
     jtservo demo                      # the main job: the paper's results beside its numbers
     jtservo timing --json             # Table 1 and the around-the-loop time
-    jtservo contact                   # Figures 4 and 5
+    jtservo plot runs/demo/run.mcap --out figs
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
-import signal
 import sys
-import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from enum import StrEnum
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
-from jtservo.exceptions import JtservoError
-from jtservo.rcs.exceptions import ConfigError, RcsError
+import typer
+
+from jtservo.exceptions import InvalidInputError, JtservoError
+from jtservo.rcs.exceptions import RcsError
 
 EXIT_BAD_INPUT = 2
 EXIT_FAILURE = 1  # the run itself failed (a child process died, a start timed out)
+EXIT_INTERRUPTED = 130
+
+app = typer.Typer(
+    name="jtservo",
+    help="The NIST Jacobian-transpose servo on a simulated Robotics Research K-1607.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+    rich_markup_mode="markdown",
+    context_settings={"help_option_names": ["-h", "--help"]},
+)
+
+#: The argv of the command being run (kept in its record).
+_ARGV: list[str] = []
+
+JsonOpt = Annotated[bool, typer.Option("--json", help="print JSON only (no progress)")]
 
 
-def _finite(name: str) -> Callable[[str], float]:
-    """An argparse type that accepts only finite numbers and names the option otherwise."""
+class Strategy(StrEnum):
+    """The catch strategies (jtservo.primitive.catch.STRATEGIES)."""
 
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name}: '{text}' is not a number") from None
-        if not math.isfinite(value):
-            raise argparse.ArgumentTypeError(f"{name}: must be finite, got {text}")
-        return value
-
-    return parse
+    GAIN_SCHEDULE = "gain-schedule"
+    ACCEL_LIMIT = "accel-limit"
+    REPLAN = "replan"
 
 
-def _out_dir(path: str) -> Path:
+class Camera(StrEnum):
+    """The catch camera: raster (no GL) or MuJoCo's renderer."""
+
+    RASTER = "raster"
+    RENDERED = "rendered"
+
+
+class SceneName(StrEnum):
+    """What is around the arm."""
+
+    NONE = "none"
+    TABLE = "table"
+
+
+class StartMethod(StrEnum):
+    """How real-time processes start."""
+
+    SPAWN = "spawn"
+    FORK = "fork"
+    FORKSERVER = "forkserver"
+
+
+class Trajectory(StrEnum):
+    """The Primitive Level's trajectory shapes."""
+
+    TRAPEZOID = "trapezoid"
+    QUINTIC = "quintic"
+
+
+# -- shared pieces ---------------------------------------------------------------------
+
+
+def _examples(*lines: str) -> str:
+    """A command's examples, one per line, for its ``--help``."""
+    return "**Examples**\n\n" + "\n\n".join(f"`{line}`" for line in lines)
+
+
+def _finite(name: str, value: float | None) -> float | None:
+    if value is not None and not math.isfinite(value):
+        raise JtservoError(f"{name}: must be a finite number, got {value}")
+    return value
+
+
+def _out_dir(path: Path) -> Path:
     """The ``--out`` folder, created now: an unwritable one fails before any simulation."""
-    out = Path(path)
     try:
-        out.mkdir(parents=True, exist_ok=True)
+        path.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise JtservoError(f"--out: cannot create {out} ({exc.strerror})") from None
-    return out
+        raise JtservoError(f"--out: cannot create {path} ({exc.strerror})") from None
+    return path
 
 
-def run_demo(args: argparse.Namespace) -> dict[str, Any]:
-    """The paper's results on the simulated K-1607, through every process."""
-    from jtservo.experiments.demo import run_demo as demo
+class _Progress:
+    """Rich progress bars on stderr, one per stage (nothing with --json). A stage's bar
+    appears at its first update, so input refused before anything ran prints none."""
 
-    def say(msg: str) -> None:
-        if not args.json:
-            print(f"  running: {msg} ...", file=sys.stderr, flush=True)
+    def __init__(self, enabled: bool) -> None:
+        self.bar: Any = None
+        self.started = False
+        if enabled:
+            from rich.console import Console
+            from rich.progress import (
+                BarColumn,
+                MofNCompleteColumn,
+                Progress,
+                TextColumn,
+                TimeElapsedColumn,
+            )
 
-    out = _out_dir(args.out)
+            self.bar = Progress(
+                TextColumn("{task.description:38s}"),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TimeElapsedColumn(),
+                console=Console(stderr=True),
+                transient=False,
+            )
+
+    def __enter__(self) -> _Progress:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self.started:
+            self.bar.stop()
+
+    def stage(self, label: str, unit_scale: float = 1.0) -> Callable[[float, float], None] | None:
+        """A (done, total) callback for one stage (``unit_scale``: e.g. 100 for 0.01 s)."""
+        if self.bar is None:
+            return None
+        task: list[Any] = []
+
+        def show(done: float, total: float) -> None:
+            if not self.started:
+                self.bar.start()
+                self.started = True
+            if not task:
+                task.append(self.bar.add_task(label, total=None))
+            self.bar.update(
+                task[0], completed=round(done * unit_scale), total=round(total * unit_scale)
+            )
+
+        return show
+
+
+@contextmanager
+def _recorded(command: str, out: Path, record_path: Path | None) -> Iterator[Any]:
+    """The command's run record: written whatever happens (Ctrl-C, a failure), except
+    when bad input stopped the command before anything moved."""
+    from jtservo.record.system import RunRecord
+
+    rec = RunRecord(record_path or out / "run.mcap", command, _ARGV)
+    try:
+        yield rec
+    except KeyboardInterrupt:
+        rec.result({"interrupted": True})
+        rec.close()
+        print(f"jtservo: interrupted; the arm held, record written to {rec.path}", file=sys.stderr)
+        raise
+    except InvalidInputError:
+        rec.close()  # refused before anything moved: no record
+        rec.path.unlink(missing_ok=True)
+        raise
+    except BaseException:
+        rec.close()
+        raise
+    else:
+        rec.close()
+
+
+def _finish(
+    rec: Any,
+    summary: dict[str, Any],
+    out: Path,
+    progress: _Progress,
+    figures: bool = True,
+    **plot: Any,
+) -> dict[str, Any]:
+    """Closes the record with the summary, and draws the figures from it."""
+    from jtservo.figures.replay import plot_record
+
+    rec.result(summary)
+    rec.close()
+    drawn = (
+        plot_record(rec.path, out, progress.stage("figures from the record"), **plot)
+        if figures
+        else []
+    )
+    summary["record"] = str(rec.path)
+    summary["figures"] = [str(f) for f in drawn]
+    return summary
+
+
+def _emit(summary: dict[str, Any], as_json: bool, show: Callable[[dict[str, Any]], None]) -> None:
+    if as_json:
+        from jtservo._json import json_safe
+
+        print(json.dumps(json_safe(summary), indent=2))
+    else:
+        show(summary)
+
+
+def _print_outputs(s: dict[str, Any]) -> None:
+    if s.get("figures"):
+        print(
+            f"  figures             {len(s['figures'])} PNG files in {Path(s['figures'][0]).parent}"
+        )
+    if "record" in s:
+        print(f"  record              {s['record']}")
+
+
+# -- demo --------------------------------------------------------------------------------
+
+
+@app.command(
+    epilog=_examples(
+        "jtservo demo",
+        "jtservo demo --quick --json",
+        "jtservo demo --catches 50 --out runs/demo50",
+    )
+)
+def demo(
+    quick: Annotated[bool, typer.Option(help="a small version (three catches), for CI")] = False,
+    catches: Annotated[
+        int | None, typer.Option(help="ball-catching trials (default 20; 3 with --quick)")
+    ] = None,
+    seed: Annotated[int, typer.Option(help="seed of the catch trials")] = 0,
+    workers: Annotated[int | None, typer.Option(help="parallel catch trials")] = None,
+    out: Annotated[Path, typer.Option(help="run folder: figures and run.mcap")] = Path("runs/demo"),
+    as_json: JsonOpt = False,
+) -> None:
+    """The main job: the paper's two demonstrations beside the paper's numbers.
+
+    On the simulated K-1607, through the eight Servo processes, the two Primitive
+    processes and the two vision processes with the seed's timing: the Servo timing
+    (Table 1, Figure 3), the table contact (Figures 4 and 5) and a series of ball catches
+    (§4.2). Prints the comparison table; writes the figures and one MCAP record.
+    """
+    from jtservo.experiments.demo import DemoSettings, run_demo
+
+    base = DemoSettings.quick() if quick else DemoSettings()
+    if seed < 0:
+        raise JtservoError("--seed: must be ≥ 0")
+    if workers is not None and not 1 <= workers <= 64:
+        raise JtservoError("--workers: must be 1 to 64")
+    settings = DemoSettings(
+        catches=base.catches if catches is None else catches,
+        seed=seed,
+        timing_s=base.timing_s,
+        workers=workers,
+    )
+    out = _out_dir(out)
     wall0 = time.perf_counter()
-    result = demo(out, say)
-    result["wall_time_s"] = time.perf_counter() - wall0
-    return result
+    with _Progress(not as_json) as pr, _recorded("demo", out, None) as rec:
+        scale = {"catch": 1.0}
+
+        def stage(key: str, label: str) -> Callable[[float, float], None] | None:
+            return pr.stage(label, scale.get(key, 100.0))
+
+        result = run_demo(settings, rec, stage)
+        summary = _finish(rec, result, out, pr)
+    summary["wall_time_s"] = time.perf_counter() - wall0
+    _emit(summary, as_json, _print_demo)
 
 
 def _print_demo(s: dict[str, Any]) -> None:
     print()
     print("jtservo demo: the NIST Jacobian-transpose servo on the simulated K-1607")
-    print("(eight Servo processes and two Primitive processes, seed timing, lockstep)")
+    print("(eight Servo, two Primitive and two vision processes, seed timing, lockstep)")
     print()
-    print(f"  {'':44s} {'paper':>20s}   {'this run':>12s}")
+    print(f"  {'':44s} {'paper':>20s}   this run")
     for row in s["comparison"]:
-        print(f"  {row['quantity']:44s} {row['paper']!s:>20s}   {row['this_run']!s:>12s}")
-    print()
-    for f in s["figures"]:
-        print(f"  figure: {f}")
-    print(f"  wall time {s['wall_time_s']:.1f} s")
+        print(f"  {row['quantity']:44s} {row['paper']!s:>20s}   {row['this_run']!s}")
+    c = s["catch"]
+    miss = ", ".join(f"{k} {v}" for k, v in c["misses"].items() if v) or "none"
+    print(f"\n  catch misses        {miss}")
+    _print_outputs(s)
+    print(f"  wall time           {s['wall_time_s']:.0f} s")
 
 
-def _progress(args: argparse.Namespace, label: str) -> Callable[[float, float], None] | None:
-    if args.json:
-        return None
-
-    def show(done: float, total: float) -> None:
-        print(f"  {label}: {done:5.2f} / {total:.2f} s", file=sys.stderr, flush=True)
-
-    return show
+# -- timing -------------------------------------------------------------------------------
 
 
-def run_timing(args: argparse.Namespace) -> dict[str, Any]:
-    """Lockstep run of the Servo processes: Table 1, around-the-loop time, Figure 3."""
+@app.command(
+    epilog=_examples(
+        "jtservo timing --json",
+        "jtservo timing --config fast",
+        "jtservo timing --config my_allocation.toml --out runs/timing",
+    )
+)
+def timing(
+    config: Annotated[
+        str, typer.Option(help="preset (seed, measured, fast, realtime) or a TOML file")
+    ] = "seed",
+    duration: Annotated[float, typer.Option(help="simulated seconds, 0.1 to 600")] = 1.0,
+    out: Annotated[Path, typer.Option(help="run folder: figures and run.mcap")] = Path(
+        "runs/timing"
+    ),
+    no_figures: Annotated[bool, typer.Option(help="record only, no PNG figures")] = False,
+    as_json: JsonOpt = False,
+) -> None:
+    """The Servo processes' execution times and around-the-loop time (Table 1, Figure 3).
+
+    Runs the Servo Level's processes in lockstep holding the ready pose, and reports each
+    process's execution time and the around-the-loop time measured from the trace
+    (feedback sample to the torque computed from it reaching the plant).
+    """
     from jtservo.servo.scenarios import lockstep_timing
     from jtservo.servo.system import SystemConfig
 
-    config = SystemConfig.load(args.config)
-    out_dir = None if args.no_figures else _out_dir(args.out)
-    return lockstep_timing(config, args.duration, out_dir, progress=_progress(args, "simulated"))
+    _check_duration(duration)
+    cfg = SystemConfig.load(config)
+    out = _out_dir(out)
+    with _Progress(not as_json) as pr, _recorded("timing", out, None) as rec:
+        s = lockstep_timing(cfg, duration, None, progress=pr.stage("simulated s", 100), record=rec)
+        summary = _finish(rec, s, out, pr, figures=not no_figures)
+    _emit(summary, as_json, _print_timing)
+
+
+def _check_duration(duration: float) -> None:
+    _finite("--duration", duration)
+    if not 0.1 <= duration <= 600.0:
+        raise JtservoError("--duration: must be between 0.1 and 600 s")
 
 
 def _print_timing(s: dict[str, Any]) -> None:
@@ -120,34 +361,73 @@ def _print_timing(s: dict[str, Any]) -> None:
         mx = s["around_the_loop_max_ms"]
         print(f"  around the loop     {atl:.2f} ms (median; max {mx:.2f} ms)")
     print(f"  hold error          {s['hold_error_max_mm']:.3f} mm max after settling")
-    for f in s.get("figures", []):
-        print(f"  figure              {f}")
+    _print_outputs(s)
 
 
-def run_hold(args: argparse.Namespace) -> dict[str, Any]:
-    """Runs a task file, or holds the ready pose, through the processes."""
+# -- run ----------------------------------------------------------------------------------
+
+
+@app.command(
+    epilog=_examples(
+        "jtservo run configs/tasks/free_space.toml",
+        "jtservo run configs/tasks/table_contact.toml --scene table",
+        "jtservo run --realtime --duration 10 --json",
+    )
+)
+def run(
+    taskfile: Annotated[
+        Path | None, typer.Argument(help="a TOML task file of motions and dwells")
+    ] = None,
+    scene: Annotated[SceneName, typer.Option(help="what is around the arm")] = SceneName.NONE,
+    realtime: Annotated[bool, typer.Option(help="OS processes on the wall clock")] = False,
+    config: Annotated[
+        str | None, typer.Option(help="preset or TOML file (default: realtime, or seed)")
+    ] = None,
+    duration: Annotated[float, typer.Option(help="hold duration without a task, s")] = 10.0,
+    start_method: Annotated[StartMethod, typer.Option(help="real time")] = StartMethod.SPAWN,
+    out: Annotated[Path, typer.Option(help="run folder: figures and run.mcap")] = Path("runs/run"),
+    as_json: JsonOpt = False,
+) -> None:
+    """Runs a task file of Primitive motions, or holds the ready pose, through the processes.
+
+    A task file is checked whole before anything moves (reach, gains, objects). Without
+    one, the arm holds the ready pose in world mode with the seed's free-space gains. With
+    --realtime each processor and the plant are OS processes on shared memory.
+    """
     from jtservo.servo.scenarios import lockstep_timing, realtime_hold
     from jtservo.servo.system import SystemConfig
 
-    if args.taskfile is not None:
-        from jtservo.experiments.task import run_task
+    _check_duration(duration)
+    out = _out_dir(out)
+    with _Progress(not as_json) as pr, _recorded("run", out, None) as rec:
+        if taskfile is not None:
+            from jtservo.experiments.task import run_task
 
-        return run_task(
-            args.taskfile,
-            args.config or ("realtime" if args.realtime else "seed"),
-            args.scene,
-            args.realtime,
-            args.start_method,
-            progress=_progress(args, "task"),
-        )
-
-    if args.realtime:
-        config = SystemConfig.load(args.config or "realtime")
-        return realtime_hold(
-            config, args.duration, args.start_method, progress=_progress(args, "real time")
-        )
-    config = SystemConfig.load(args.config or "seed")
-    return lockstep_timing(config, args.duration, None, progress=_progress(args, "simulated"))
+            s = run_task(
+                taskfile,
+                config or ("realtime" if realtime else "seed"),
+                scene.value,
+                realtime,
+                start_method.value,
+                progress=pr.stage("task, simulated s", 100),
+                record=rec,
+            )
+        elif realtime:
+            cfg = SystemConfig.load(config or "realtime")
+            s = realtime_hold(
+                cfg,
+                duration,
+                start_method.value,
+                progress=pr.stage("real time, s", 100),
+                record=rec,
+            )
+        else:
+            cfg = SystemConfig.load(config or "seed")
+            s = lockstep_timing(
+                cfg, duration, None, progress=pr.stage("simulated s", 100), record=rec
+            )
+        summary = _finish(rec, s, out, pr)
+    _emit(summary, as_json, _print_run)
 
 
 def _print_task(s: dict[str, Any]) -> None:
@@ -160,23 +440,179 @@ def _print_task(s: dict[str, Any]) -> None:
         elif "error_at_end_deg" in st:
             err = f", {st['error_at_end_deg']:.2f}° from its joint goal at the end"
         print(f"  step {i}: {st['type']:5s} {st['t_start_s']:6.2f} → {st['t_end_s']:6.2f} s{err}")
+    _print_outputs(s)
 
 
-def run_contact_cmd(args: argparse.Namespace) -> dict[str, Any]:
-    """The table-contact experiment of seed Figures 4 and 5 (and the slide)."""
-    from jtservo.experiments.contact import ContactSettings, run_contact
-
-    settings = ContactSettings(
-        config=args.config, slide_m=args.slide, command_velocity=not args.position_only
+def _print_hold(s: dict[str, Any]) -> None:
+    print()
+    print(f"jtservo run: hold the ready pose, {s['executor']}, {s['duration_s']:.1f} s")
+    print(
+        f"  hold error          {s['hold_error_max_mm']:.3f} mm max after settling, "
+        f"{s['hold_error_final_mm']:.3f} mm at the end"
     )
-    out = run_contact(settings, Path(args.out), progress=_progress(args, "contact"))
-    if args.tracking:
-        from jtservo.experiments.tracking import run_tracking
+    print(
+        f"  from power-up       {s['hold_error_max_from_start_mm']:.3f} mm max (sag on the brakes)"
+    )
+    p50, p99 = s.get("around_the_loop_p50_ms"), s.get("around_the_loop_p99_ms")
+    if p50 is not None:
+        print(f"  around the loop     p50 {p50:.2f} ms, p99 {p99:.2f} ms")
+    over = {k: v for k, v in s.get("overruns", {}).items() if v}
+    print(f"  overruns            {over if over else 'none'}")
+    for name, j in s.get("jitter", {}).items():
+        print(f"  jitter {name:22s} p50 {j['p50_ms']:.3f} ms, p99 {j['p99_ms']:.3f} ms")
+    if "controller" in s:
+        c = s["controller"]
+        print(f"  controller          {c['state']} ({c['hold_reason']})")
+    if s.get("execution_fault", "none") != "none":
+        print(f"  execution fault     {s['execution_fault']}")
+    _print_outputs(s)
 
-        out["free_space_tracking"] = [
-            run_tracking(t, config=args.config) for t in ("trapezoid", "quintic")
-        ]
-    return out
+
+def _print_run(s: dict[str, Any]) -> None:
+    (_print_task if "steps" in s else _print_hold)(s)
+
+
+# -- move ---------------------------------------------------------------------------------
+
+
+@app.command(
+    epilog=_examples(
+        "jtservo move --offset 0 0.1 0 --duration 1.5",
+        "jtservo move --to 0.5 0.2 0.9 --quat 0 1 0 0 --trajectory quintic",
+        "jtservo move --joints-deg 10 -30 0 -50 0 -100 0 --gains joint_high",
+        "jtservo move --offset 0 0 -0.2 --gains table --scene table --duration 4",
+    )
+)
+def move(
+    to: Annotated[
+        tuple[float, float, float] | None,
+        typer.Option(help="goal tool position, world, m", metavar="X Y Z"),
+    ] = None,
+    offset: Annotated[
+        tuple[float, float, float] | None,
+        typer.Option(help="goal relative to the start, world, m", metavar="DX DY DZ"),
+    ] = None,
+    quat: Annotated[
+        tuple[float, float, float, float] | None,
+        typer.Option(
+            help="goal orientation, world, (w, x, y, z) (default: keep)", metavar="W X Y Z"
+        ),
+    ] = None,
+    joints_deg: Annotated[
+        tuple[float, float, float, float, float, float, float] | None,
+        typer.Option(help="a joint-space move to these angles, deg", metavar="Q1 .. Q7"),
+    ] = None,
+    duration: Annotated[float, typer.Option(help="execution time, s")] = 2.0,
+    trajectory: Annotated[
+        Trajectory | None, typer.Option(help="trajectory shape (default: the planning file's)")
+    ] = None,
+    gains: Annotated[
+        str | None,
+        typer.Option(
+            help="a gains object of the gains file: the contact object of a Cartesian move "
+            "(free_space, table), or the joint gains (joint_high)"
+        ),
+    ] = None,
+    scene: Annotated[SceneName, typer.Option(help="what is around the arm")] = SceneName.NONE,
+    config: Annotated[str, typer.Option(help="process preset or TOML file")] = "seed",
+    out: Annotated[Path, typer.Option(help="run folder: figures and run.mcap")] = Path("runs/move"),
+    as_json: JsonOpt = False,
+) -> None:
+    """One Cartesian or joint move from the ready pose, through every process.
+
+    Give exactly one of --to, --offset or --joints-deg. The move is checked (reach,
+    gains, the goal's numbers) before anything moves.
+    """
+    from jtservo.experiments.task import run_task
+    from jtservo.primitive.task import Task
+
+    given = [k for k, v in (("--to", to), ("--offset", offset), ("--joints-deg", joints_deg)) if v]
+    if len(given) != 1:
+        raise JtservoError("move: give exactly one of --to, --offset, --joints-deg")
+    if joints_deg is not None and quat is not None:
+        raise JtservoError("--quat: only with --to or --offset (a Cartesian move)")
+    step: dict[str, Any] = {"duration_s": duration}
+    if joints_deg is not None:
+        step.update(type="joint", q_deg=list(joints_deg))
+        if gains is not None:
+            step["gains"] = gains
+    else:
+        step["type"] = "move"
+        if to is not None:
+            step["position"] = list(to)
+        else:
+            step["offset"] = list(offset or ())
+        if quat is not None:
+            step["quaternion"] = list(quat)
+        if gains is not None and gains != "free_space":
+            step["contact"] = gains
+    if trajectory is not None:
+        step["trajectory"] = trajectory.value
+    task = Task.from_table({"name": "move", "step": [step]}, "command line")
+    out = _out_dir(out)
+    with _Progress(not as_json) as pr, _recorded("move", out, None) as rec:
+        s = run_task(
+            task,
+            config,
+            scene.value,
+            progress=pr.stage("move, simulated s", 100),
+            record=rec,
+            kind="move",
+        )
+        summary = _finish(rec, s, out, pr)
+    _emit(summary, as_json, _print_task)
+
+
+# -- contact ------------------------------------------------------------------------------
+
+
+@app.command(
+    epilog=_examples(
+        "jtservo contact",
+        "jtservo contact --json",
+        "jtservo contact --slide 0.2 --tracking",
+    )
+)
+def contact(
+    config: Annotated[str, typer.Option(help="process preset or TOML file")] = "seed",
+    slide: Annotated[float, typer.Option(help="also slide this far along y on the table, m")] = 0.0,
+    position_only: Annotated[
+        bool, typer.Option(help="send x_d only, no ẋ_d (as the seed did)")
+    ] = False,
+    tracking: Annotated[
+        bool, typer.Option(help="also report free-space tracking: 0.5 m in 2 s, both shapes")
+    ] = False,
+    seed: Annotated[int, typer.Option(help="seed of the simulated arm's mass errors")] = 0,
+    out: Annotated[Path, typer.Option(help="run folder: figures and run.mcap")] = Path(
+        "runs/contact"
+    ),
+    as_json: JsonOpt = False,
+) -> None:
+    """The table-contact experiment of seed Figures 4 and 5 (and the slide).
+
+    Moves the gripper straight down onto a six-axis force/torque sensor on a stiff table
+    with the seed's 'table' gains, to a goal 0.137 m past the surface, dwells and moves
+    back up; reports the steady force against Kp_z·d, the impact and the contact delay.
+    """
+    from jtservo.experiments.contact import MAX_SLIDE_M, ContactSettings, run_contact
+
+    _finite("--slide", slide)
+    if not 0.0 <= slide <= MAX_SLIDE_M:
+        raise JtservoError(f"--slide: must be between 0 and {MAX_SLIDE_M} m (the sensor plate)")
+    settings = ContactSettings(
+        config=config, slide_m=slide, command_velocity=not position_only, seed=seed
+    )
+    out = _out_dir(out)
+    with _Progress(not as_json) as pr, _recorded("contact", out, None) as rec:
+        s = run_contact(settings, None, progress=pr.stage("contact, simulated s", 100), record=rec)
+        if tracking:
+            from jtservo.experiments.tracking import run_tracking
+
+            s["free_space_tracking"] = [
+                run_tracking(t, config=config) for t in ("trapezoid", "quintic")
+            ]
+        summary = _finish(rec, s, out, pr)
+    _emit(summary, as_json, _print_contact)
 
 
 def _print_contact(s: dict[str, Any]) -> None:
@@ -215,259 +651,123 @@ def _print_contact(s: dict[str, Any]) -> None:
             f"  free space {tr['trajectory']:9s} {tr['distance_m']} m in {tr['duration_s']} s: "
             f"RMS {tr['rms_error_mm']:.2f} mm, max {tr['max_error_mm']:.2f} mm"
         )
-    print(f"  figure              {s['figure']}")
+    _print_outputs(s)
 
 
-def _print_hold(s: dict[str, Any]) -> None:
-    print()
-    print(f"jtservo run: hold the ready pose, {s['executor']}, {s['duration_s']:.1f} s")
-    print(
-        f"  hold error          {s['hold_error_max_mm']:.3f} mm max after settling, "
-        f"{s['hold_error_final_mm']:.3f} mm at the end"
-    )
-    print(
-        f"  from power-up       {s['hold_error_max_from_start_mm']:.3f} mm max (sag on the brakes)"
-    )
-    p50, p99 = s.get("around_the_loop_p50_ms"), s.get("around_the_loop_p99_ms")
-    if p50 is not None:
-        print(f"  around the loop     p50 {p50:.2f} ms, p99 {p99:.2f} ms")
-    over = {k: v for k, v in s.get("overruns", {}).items() if v}
-    print(f"  overruns            {over if over else 'none'}")
-    for name, j in s.get("jitter", {}).items():
-        print(f"  jitter {name:22s} p50 {j['p50_ms']:.3f} ms, p99 {j['p99_ms']:.3f} ms")
-    if "controller" in s:
-        c = s["controller"]
-        print(f"  controller          {c['state']} ({c['hold_reason']})")
-    if s.get("execution_fault", "none") != "none":
-        print(f"  execution fault     {s['execution_fault']}")
+# -- catch --------------------------------------------------------------------------------
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of the ``jtservo`` command."""
-    parser = argparse.ArgumentParser(
-        prog="jtservo",
-        description="The NIST Jacobian-transpose servo on a simulated K-1607.",
+@app.command(
+    epilog=_examples(
+        "jtservo catch --trials 100 --seed 0 --json",
+        "jtservo catch --trials 30 --compare",
+        "jtservo catch --trials 10 --camera rendered --video 3",
     )
-    sub = parser.add_subparsers(dest="command", required=True)
-    demo = sub.add_parser(
-        "demo",
-        help="the paper's results beside its numbers (the main job)",
-        description="Runs the Servo Level's processes with the seed's timing (Table 1, the "
-        "around-the-loop time, Figure 3) and the table-contact experiment (Figures 4 and 5) "
-        "on the simulated K-1607, and prints them beside the paper's numbers.",
-        epilog="example: jtservo demo --json --out runs/demo",
-    )
-    demo.add_argument("--out", default="runs/demo", help="folder for the figures")
-    demo.add_argument("--json", action="store_true", help="print JSON only")
+)
+def catch(
+    trials: Annotated[int, typer.Option(help="number of trials, 1 to 10000")] = 20,
+    seed: Annotated[int, typer.Option(help="seed of the layouts and releases")] = 0,
+    strategy: Annotated[
+        Strategy, typer.Option(help="the catch strategy (gain-schedule: the seed's)")
+    ] = Strategy.GAIN_SCHEDULE,
+    compare: Annotated[
+        bool, typer.Option(help="run all three strategies on the same trials")
+    ] = False,
+    camera: Annotated[
+        Camera | None,
+        typer.Option(
+            help="raster: no GL; rendered: MuJoCo's renderer (default: the vision file's)"
+        ),
+    ] = None,
+    vision_period_ms: Annotated[
+        float | None, typer.Option(help="new ball position every this, ms (seed 66.7)")
+    ] = None,
+    vision_latency_ms: Annotated[
+        float | None, typer.Option(help="first exposure to ball position, ms (seed 103)")
+    ] = None,
+    vision: Annotated[Path | None, typer.Option(help="a vision settings file (TOML)")] = None,
+    dump: Annotated[
+        bool, typer.Option(help="after each catch, tip the ball into the chute and return")
+    ] = False,
+    layout: Annotated[Path | None, typer.Option(help="a pin layout file")] = None,
+    catch_file: Annotated[
+        Path | None, typer.Option(help="a catch plan (default: catch.toml)")
+    ] = None,
+    config: Annotated[str, typer.Option(help="process preset or TOML file")] = "seed",
+    workers: Annotated[int | None, typer.Option(help="parallel trials (default 2)")] = None,
+    plot_trial: Annotated[
+        int | None, typer.Option(help="also draw this trial's paths (the first 10 always are)")
+    ] = None,
+    video: Annotated[int | None, typer.Option(help="write an MP4 of this trial")] = None,
+    out: Annotated[Path, typer.Option(help="run folder: figures, video and run.mcap")] = Path(
+        "runs/catch"
+    ),
+    as_json: JsonOpt = False,
+) -> None:
+    """Catch the rolling ping-pong ball (seed §4.2): trials and the catch rate.
 
-    timing = sub.add_parser(
-        "timing",
-        help="the Servo processes' execution times and around-the-loop time (Table 1, Fig. 3)",
-        description="Runs the Servo Level's processes in lockstep, holding the ready pose, and "
-        "reports each process's execution time and the around-the-loop time measured from "
-        "the trace (feedback sample to the torque computed from it reaching the plant). "
-        "Draws the Figure 3 timing diagram.",
-        epilog="examples: jtservo timing --json; jtservo timing --config fast; "
-        "jtservo timing --config my_allocation.toml --out runs/timing",
-    )
-    timing.add_argument(
-        "--config", default="seed", help="preset (seed, measured, fast, realtime) or a TOML file"
-    )
-    timing.add_argument("--duration", type=_finite("--duration"), default=1.0, help="seconds")
-    timing.add_argument("--out", default="runs/timing", help="folder for the figures")
-    timing.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
-    timing.add_argument("--json", action="store_true", help="print JSON only")
-
-    run = sub.add_parser(
-        "run",
-        help="run a task file, or hold the ready pose, through the processes",
-        description="Runs a TOML task file of Primitive motions and dwells (checked before "
-        "anything moves), or without one holds the ready pose in world mode with the seed's "
-        "free-space gains, on a simulated arm whose masses differ from the controller's "
-        "model. With --realtime, each processor and the plant are OS processes on shared "
-        "memory, on the wall clock.",
-        epilog="examples: jtservo run --realtime --duration 10 --json; "
-        "jtservo run configs/tasks/table_contact.toml --scene table",
-    )
-    run.add_argument("taskfile", nargs="?", default=None, help="a task file (TOML)")
-    run.add_argument(
-        "--scene",
-        choices=["none", "table"],
-        default="none",
-        help="what is around the arm (task files)",
-    )
-    run.add_argument("--realtime", action="store_true", help="OS processes on the wall clock")
-    run.add_argument(
-        "--config",
-        default=None,
-        help="preset or TOML file (default: realtime, or seed in lockstep)",
-    )
-    run.add_argument("--duration", type=_finite("--duration"), default=10.0, help="seconds")
-    run.add_argument("--start-method", choices=["spawn", "fork", "forkserver"], default="spawn")
-    run.add_argument("--json", action="store_true", help="print JSON only")
-
-    contact = sub.add_parser(
-        "contact",
-        help="the table-contact experiment of seed Figures 4 and 5",
-        description="Moves the gripper straight down onto a six-axis force/torque sensor on a "
-        "stiff table with the seed's 'table' gains, to a goal 0.137 m past the surface, "
-        "dwells and moves back up; reports the steady force against Kp_z·d, the impact, the "
-        "contact delay, and draws the Figure 5 look-alike.",
-        epilog="examples: jtservo contact --json; jtservo contact --slide 0.2 --tracking",
-    )
-    contact.add_argument("--config", default="seed", help="process preset or TOML file")
-    contact.add_argument(
-        "--slide",
-        type=_finite("--slide"),
-        default=0.0,
-        help="also slide this far along y on the table, m",
-    )
-    contact.add_argument(
-        "--position-only", action="store_true", help="send x_d only, no ẋ_d (as the seed did)"
-    )
-    contact.add_argument(
-        "--tracking",
-        action="store_true",
-        help="also report free-space tracking: 0.5 m in 2 s, both trajectories",
-    )
-    contact.add_argument("--out", default="runs/contact", help="folder for the figure")
-    contact.add_argument(
-        "--seed", type=int, default=0, help="seed of the simulated arm's mass errors"
-    )
-    contact.add_argument("--json", action="store_true", help="print JSON only")
-
-    catch = sub.add_parser(
-        "catch",
-        help="catch the rolling ping-pong ball (seed §4.2): trials and the catch rate",
-        description="Rolls the ball down a randomly pinned board (a new layout and release "
-        "per trial, from --seed) while the camera, Image Processing and the Ball World "
-        "Model run at the vision's update period and latency, and the arm catches it in "
-        "the cup with the chosen strategy, through every process. Reports the catch rate "
-        "with its Wilson 95 % interval and the misses by cause.",
-        epilog="examples: jtservo catch --trials 100 --seed 0 --json; "
-        "jtservo catch --trials 30 --compare; "
-        "jtservo catch --trials 10 --camera rendered --plot-trial 3 --video 3",
-    )
-    catch.add_argument("--trials", type=int, default=20, help="number of trials")
-    catch.add_argument("--seed", type=int, default=0, help="seed of the layouts and releases")
-    catch.add_argument(
-        "--strategy",
-        choices=["gain-schedule", "accel-limit", "replan"],
-        default="gain-schedule",
-        help="the catch strategy (gain-schedule: the seed's)",
-    )
-    catch.add_argument(
-        "--compare", action="store_true", help="run all three strategies on the same trials"
-    )
-    catch.add_argument(
-        "--camera",
-        choices=["raster", "rendered"],
-        default=None,
-        help="raster: the fast mode (no GL); rendered: MuJoCo's offscreen renderer "
-        "(default: the vision file's, raster)",
-    )
-    catch.add_argument(
-        "--vision-period-ms",
-        type=_finite("--vision-period-ms"),
-        default=None,
-        help="new ball position every this, ms (default: the vision file's; seed 66.7)",
-    )
-    catch.add_argument(
-        "--vision-latency-ms",
-        type=_finite("--vision-latency-ms"),
-        default=None,
-        help="first exposure to ball position, ms (default: the vision file's; seed 103)",
-    )
-    catch.add_argument("--vision", default=None, help="a vision settings file (TOML)")
-    catch.add_argument(
-        "--dump",
-        action="store_true",
-        help="after each catch, tip the ball into the chute and return to the start",
-    )
-    catch.add_argument("--layout", default=None, help="a pin layout file instead of random ones")
-    catch.add_argument("--catch-file", default=None, help="a catch plan (default: catch.toml)")
-    catch.add_argument("--config", default="seed", help="process preset or TOML file")
-    catch.add_argument("--workers", type=int, default=None, help="parallel trials (default 2)")
-    catch.add_argument("--plot-trial", type=int, default=None, help="draw this trial's paths")
-    catch.add_argument("--video", type=int, default=None, help="write an MP4 of this trial")
-    catch.add_argument("--out", default="runs/catch", help="folder for figures and video")
-    catch.add_argument("--json", action="store_true", help="print JSON only")
-    return parser
-
-
-def run_catch_cmd(args: argparse.Namespace) -> dict[str, Any]:
-    """Ball-catching trials (seed §4.2): the catch rate and the misses by cause."""
+    Rolls the ball down a randomly pinned board (a new layout and release per trial)
+    while the camera, Image Processing and the Ball World Model run at the vision's
+    update period and latency, and the arm catches it in the cup, through every process.
+    Reports the catch rate with its Wilson 95 % interval and the misses by cause.
+    """
     from dataclasses import replace
 
-    from jtservo.experiments.catch import CatchSettings, run_catch, run_trial, trial_layout
+    from jtservo.experiments.catch import CatchSettings, run_catch, run_trial
     from jtservo.primitive.catch import STRATEGIES
 
-    if not 1 <= args.trials <= 10000:
+    _finite("--vision-period-ms", vision_period_ms)
+    _finite("--vision-latency-ms", vision_latency_ms)
+    if not 1 <= trials <= 10000:
         raise JtservoError("--trials: must be 1 to 10000")
-    if args.seed < 0:
+    if seed < 0:
         raise JtservoError("--seed: must be ≥ 0")
-    if args.workers is not None and not 1 <= args.workers <= 64:
+    if workers is not None and not 1 <= workers <= 64:
         raise JtservoError("--workers: must be 1 to 64")
-    for opt in ("plot_trial", "video"):
-        k = getattr(args, opt)
-        if k is not None and not 0 <= k < args.trials:
-            raise JtservoError(
-                f"--{opt.replace('_', '-')}: must be a trial index, 0 to {args.trials - 1}"
-            )
-    for opt in ("layout", "vision", "catch_file"):
-        f = getattr(args, opt)
-        if f is not None and not Path(f).is_file():
-            raise JtservoError(f"--{opt.replace('_', '-')}: no file {f}")
+    for opt, k in (("--plot-trial", plot_trial), ("--video", video)):
+        if k is not None and not 0 <= k < trials:
+            raise JtservoError(f"{opt}: must be a trial index, 0 to {trials - 1}")
+    for opt, f in (("--layout", layout), ("--vision", vision), ("--catch-file", catch_file)):
+        if f is not None and not f.is_file():
+            raise JtservoError(f"{opt}: no file {f}")
     base = CatchSettings(
-        strategy=args.strategy,
-        config=args.config,
-        camera=args.camera,
-        vision_period_s=None if args.vision_period_ms is None else args.vision_period_ms * 1e-3,
-        vision_latency_s=None if args.vision_latency_ms is None else args.vision_latency_ms * 1e-3,
-        vision_file=args.vision,
-        dump=args.dump,
-        layout_file=args.layout,
-        catch_file=args.catch_file,
+        strategy=strategy.value,
+        config=config,
+        camera=None if camera is None else camera.value,
+        vision_period_s=None if vision_period_ms is None else vision_period_ms * 1e-3,
+        vision_latency_s=None if vision_latency_ms is None else vision_latency_ms * 1e-3,
+        vision_file=None if vision is None else str(vision),
+        dump=dump,
+        layout_file=None if layout is None else str(layout),
+        catch_file=None if catch_file is None else str(catch_file),
     )
     base.system_config()  # a bad config, vision or catch file fails here, before any trial
-    out = _out_dir(args.out)
-    strategies = list(STRATEGIES) if args.compare else [args.strategy]
-
-    def progress(label: str) -> Callable[[int, int], None] | None:
-        if args.json:
-            return None
-
-        def show(done: int, total: int) -> None:
-            print(f"  {label}: trial {done} / {total}", file=sys.stderr, flush=True)
-
-        return show
-
-    reports = []
-    for strategy in strategies:
-        settings = replace(base, strategy=strategy)
-        rep = run_catch(settings, args.trials, args.seed, args.workers, progress(strategy))
-        reports.append(rep)
-    result: dict[str, Any] = dict(reports[0]) if len(reports) == 1 else {"strategies": reports}
-    from jtservo.figures.catch import catch_paths, catch_summary
-    from jtservo.sim.board import BoardScene
-
-    figures = [str(catch_summary(reports, out / "catch_outcomes.png"))]
-    for k in sorted({args.plot_trial, args.video} - {None}):
-        # Run again with its paths (and its video): a trial is a function of its seed.
-        video = str(out / f"catch_trial{k}_{base.strategy}.mp4") if k == args.video else None
-        tr = run_trial(replace(base, record_paths=True, video_file=video), args.seed, k)
-        assert tr.paths is not None
-        fig = catch_paths(
-            tr.paths,
-            BoardScene(pins=trial_layout(base, args.seed, k)),
-            out / f"catch_trial{k}_{base.strategy}.png",
-            title=f"trial {k} (seed {args.seed}), {base.strategy}: {tr.outcome}",
-        )
-        figures.append(str(fig))
-        if video is not None:
-            figures.append(video)
-    result["figures"] = figures
-    return result
+    out = _out_dir(out)
+    strategies = list(STRATEGIES) if compare else [strategy.value]
+    with _Progress(not as_json) as pr, _recorded("catch", out, None) as rec:
+        for f in (vision, layout, catch_file):
+            if f is not None:
+                rec.add_file(f.name, f)
+        reports = []
+        for name in strategies:
+            rep = run_catch(
+                replace(base, strategy=name),
+                trials,
+                seed,
+                workers,
+                pr.stage(f"{name}, trials"),
+                record=rec,
+            )
+            reports.append(rep)
+        result: dict[str, Any] = dict(reports[0]) if len(reports) == 1 else {"strategies": reports}
+        extra = () if plot_trial is None else (plot_trial,)
+        summary = _finish(rec, result, out, pr, extra_trials=extra)
+    if video is not None:
+        # Run again with its video: a trial is a function of its seed.
+        path = out / f"catch_trial{video}_{base.strategy}.mp4"
+        run_trial(replace(base, video_file=str(path)), seed, video)
+        summary["figures"].append(str(path))
+    _emit(summary, as_json, _print_catch)
 
 
 def _print_catch(s: dict[str, Any]) -> None:
@@ -501,64 +801,180 @@ def _print_catch(s: dict[str, Any]) -> None:
         f"  real-time factor {'-' if rtf is None else f'{rtf:.2f}'} (simulated / wall time "
         f"per trial), {first['workers']} worker(s), {first['wall_s']:.0f} s in all"
     )
-    for f in s.get("figures", []):
-        print(f"  figure: {f}")
+    _print_outputs(s)
 
 
-def _print_run(s: dict[str, Any]) -> None:
-    (_print_task if "steps" in s else _print_hold)(s)
+# -- teach --------------------------------------------------------------------------------
 
 
-#: Each command: what it runs, and how its summary is printed without --json.
-_COMMANDS: dict[
-    str, tuple[Callable[[argparse.Namespace], dict[str, Any]], Callable[[dict[str, Any]], None]]
-] = {
-    "demo": (run_demo, _print_demo),
-    "timing": (run_timing, _print_timing),
-    "run": (run_hold, _print_run),
-    "contact": (run_contact_cmd, _print_contact),
-    "catch": (run_catch_cmd, _print_catch),
-}
+@app.command(epilog="Examples:  jtservo teach   |   jtservo teach --seed 2 --out runs/teach --json")
+def teach(
+    seed: Annotated[int, typer.Option(help="the simulated arm's seed")] = 0,
+    config: Annotated[str, typer.Option(help="process preset or TOML file")] = "seed",
+    out: Annotated[
+        Path, typer.Option(help="run folder: board_pose.toml, figures, run.mcap")
+    ] = Path("runs/teach"),
+    as_json: JsonOpt = False,
+) -> None:
+    """Teach the catching board's pose in float mode, recording three points (seed §4.2).
+
+    The arm floats on gravity compensation alone; a simulated hand guides the gripper
+    onto three marks on the board; at each, once the arm is still, the joint angles are
+    read from common memory and recorded. Writes the fitted pose to board_pose.toml in
+    the run folder (use it with `jtservo catch` by copying it over the packaged one).
+    """
+    from jtservo.experiments.teach import teach_board
+    from jtservo.sim.board import BoardScene
+
+    if seed < 0:
+        raise JtservoError("--seed: must be ≥ 0")
+    out = _out_dir(out)
+    with _Progress(not as_json) as pr, _recorded("teach", out, None) as rec:
+        res = teach_board(
+            BoardScene(), seed=seed, config=config, progress=pr.stage("points"), record=rec
+        )
+        pose_file = res.write(out / "board_pose.toml")
+        s = {"pose_file": str(pose_file), **res.summary()}
+        summary = _finish(rec, s, out, pr)
+    _emit(summary, as_json, _print_teach)
 
 
-def _terminate(signum: int, frame: object) -> None:
-    raise KeyboardInterrupt  # SIGTERM (a CI timeout, systemd) stops like Ctrl-C: in order
+def _print_teach(s: dict[str, Any]) -> None:
+    print()
+    print("jtservo teach: the board pose, taught in float mode on three marks")
+    for k, v in s.items():
+        if k not in ("figures", "record", "points") and not isinstance(v, (dict, list)):
+            print(f"  {k:28s} {v}")
+    _print_outputs(s)
+
+
+# -- plot ---------------------------------------------------------------------------------
+
+
+@app.command(
+    epilog=_examples(
+        "jtservo plot runs/demo/run.mcap --out figs",
+        "jtservo plot runs/catch/run.mcap --out figs --catch-paths 100",
+    )
+)
+def plot(
+    record: Annotated[Path, typer.Argument(help="a run record (.mcap)")],
+    out: Annotated[Path, typer.Option(help="folder for the figures")] = Path("runs/plot"),
+    catch_paths: Annotated[
+        int, typer.Option(help="catch-path figures per strategy (the first trials)")
+    ] = 10,
+    as_json: JsonOpt = False,
+) -> None:
+    """Draws every figure of a run again, from its MCAP record alone."""
+    from jtservo.figures.replay import plot_record
+
+    if not record.is_file():
+        raise JtservoError(f"RECORD: no file {record}")
+    if catch_paths < 0:
+        raise JtservoError("--catch-paths: must be ≥ 0")
+    out = _out_dir(out)
+    with _Progress(not as_json) as pr:
+        figures = plot_record(record, out, pr.stage("segments"), catch_paths=catch_paths)
+    summary = {"record": str(record), "figures": [str(f) for f in figures]}
+
+    def show(s: dict[str, Any]) -> None:
+        print(f"\njtservo plot: {len(s['figures'])} figures from {s['record']}")
+        for f in s["figures"]:
+            print(f"  {f}")
+
+    _emit(summary, as_json, show)
+
+
+# -- bench --------------------------------------------------------------------------------
+
+
+@app.command(
+    epilog=_examples(
+        "jtservo bench",
+        "jtservo bench --samples 2000 --json",
+        "jtservo bench --peer  # needs: pip install -e '.[bench]'",
+    )
+)
+def bench(
+    samples: Annotated[int, typer.Option(help="timed calls per measurement")] = 5000,
+    peer: Annotated[
+        bool | None,
+        typer.Option(
+            "--peer/--no-peer", help="compare with the Robotics Toolbox (default: if installed)"
+        ),
+    ] = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """Times one servo cycle (seed eq. 7) and each term beside the seed's Table 1."""
+    from jtservo.bench import run_bench
+
+    if not 10 <= samples <= 1_000_000:
+        raise JtservoError("--samples: must be 10 to 1000000")
+    with _Progress(not as_json) as pr:
+        s = run_bench(samples=samples, peer=peer, progress=pr.stage("measurements"))
+    _emit(s, as_json, _print_bench)
+
+
+def _print_bench(s: dict[str, Any]) -> None:
+    from jtservo.bench import format_report
+
+    print(format_report(s))
+
+
+# -- entry point --------------------------------------------------------------------------
+
+
+def _one_line(exc: BaseException | str) -> str:
+    return " ".join(str(exc).split())
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point; returns the exit code (2 for bad input, without a traceback)."""
-    if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGTERM, _terminate)
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    """Entry point; returns the exit code: 0, 1 (the run failed), 2 (bad input, one line,
+    no traceback) or 130 (interrupted)."""
+    global _ARGV
+    from jtservo.rcs import interrupt
+
+    restore = interrupt.install()  # Ctrl-C and SIGTERM: a safe hold, between two instants
+    args = list(sys.argv[1:] if argv is None else argv)
+    _ARGV = ["jtservo", *args]
     try:
-        if args.command in ("timing", "run") and not (0.1 <= args.duration <= 600.0):
-            raise JtservoError("--duration: must be between 0.1 and 600 s")
-        if args.command == "contact" and not (0.0 <= args.slide <= 0.25):
-            raise JtservoError("--slide: must be between 0 and 0.25 m (the sensor plate)")
-        if args.command in _COMMANDS:
-            run, show = _COMMANDS[args.command]
-            summary = run(args)
-            if args.json:
-                print(json.dumps(summary, indent=2))
-            else:
-                show(summary)
-            return 0
+        return _main(args)
+    finally:
+        restore()
+
+
+def _main(args: list[str]) -> int:
+    try:
+        # Without standalone mode Typer raises usage errors, and returns the exit code of
+        # an Exit (Ctrl-C becomes Exit(130)) instead of raising it.
+        rv = app(args=args, prog_name="jtservo", standalone_mode=False)
+        if isinstance(rv, int) and rv:
+            if rv == EXIT_INTERRUPTED:
+                print("jtservo: interrupted", file=sys.stderr)
+            return rv
+    except typer.Exit as exc:
+        return int(exc.exit_code)
+    except (typer.Abort, KeyboardInterrupt):
+        print("jtservo: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except typer.TyperException as exc:  # click's usage errors (Typer vendors click)
+        ctx = getattr(exc, "ctx", None)
+        if type(exc).__name__ == "NoArgsIsHelpError" and ctx is not None:
+            return 0  # a bare `jtservo`: Typer has printed the help
+        msg = exc.format_message() if hasattr(exc, "format_message") else str(exc)
+        print(f"jtservo: error: {_one_line(msg)}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except InvalidInputError as exc:
+        print(f"jtservo: error: {_one_line(exc)}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     except RcsError as exc:
-        if isinstance(exc, ConfigError):
-            print(f"jtservo: error: {exc}", file=sys.stderr)
-            return EXIT_BAD_INPUT
         last = str(exc).strip().splitlines()
         print(f"jtservo: failed: {last[0]} {last[-1] if len(last) > 1 else ''}", file=sys.stderr)
         return EXIT_FAILURE
     except JtservoError as exc:
-        print(f"jtservo: error: {exc}", file=sys.stderr)
+        print(f"jtservo: error: {_one_line(exc)}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    except KeyboardInterrupt:
-        print("jtservo: interrupted", file=sys.stderr)
-        return 130
-    parser.error(f"unknown command {args.command}")
-    return EXIT_BAD_INPUT
+    return 0
 
 
 if __name__ == "__main__":

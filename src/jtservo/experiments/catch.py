@@ -28,8 +28,9 @@ import os
 import time
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import asdict, dataclass, field
-from typing import Any
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import mujoco
 import numpy as np
@@ -48,7 +49,7 @@ from jtservo.sensory.settings import VisionSettings
 from jtservo.servo.command import ServoCommand
 from jtservo.servo.gains import FREE_SPACE
 from jtservo.servo.scenarios import real_arm
-from jtservo.servo.system import ServoSystem, SystemConfig
+from jtservo.servo.system import ServoSystem, SystemConfig, held_on_interrupt
 from jtservo.sim.board import (
     BALL,
     BALL_RADIUS,
@@ -63,6 +64,9 @@ from jtservo.sim.board import (
 from jtservo.sim.catching import CatchScene
 from jtservo.sim.plant import Plant
 from jtservo.spatial import quat_from_matrix, quat_from_rotvec, quat_to_matrix
+
+if TYPE_CHECKING:
+    from jtservo.record.system import RunRecord
 
 Array = NDArray[np.float64]
 Progress = Callable[[int, int], None]  # (trials done, trials)
@@ -92,6 +96,8 @@ class CatchSettings:
         record_paths: keep the ball and cup paths of each trial (for figures).
         catch_file: the catch plan (None: the packaged ``catch.toml``).
         video_file: write an MP4 of the trial here (``run_trial`` only).
+        record_file: record the trial in this MCAP file (``run_trial`` only;
+            :func:`run_catch` sets it per trial and merges the files into its record).
     """
 
     strategy: str = "gain-schedule"
@@ -110,6 +116,7 @@ class CatchSettings:
     record_paths: bool = False
     catch_file: str | None = None
     video_file: str | None = None
+    record_file: str | None = None
 
     def __post_init__(self) -> None:
         from jtservo.primitive.exceptions import InvalidMotionError
@@ -417,62 +424,75 @@ def run_trial(settings: CatchSettings, seed: int, index: int) -> TrialResult:
         log_plant=False,
         grab=lambda: (camera.capture(plant.model, plant.data), plant.time),
     )
-    mon = CatchMonitor(plant, board, settings.record_paths)
-    release = board.release(plant.model, plant.data, rng)
-    held = {"on": True}
+    keep_paths = settings.record_paths or settings.record_file is not None
+    mon = CatchMonitor(plant, board, keep_paths)
+    recorder = _trial_recorder(settings.record_file, system)
+    try:
+        with held_on_interrupt(system):
+            release = board.release(plant.model, plant.data, rng)
+            held = {"on": True}
 
-    def hold_ball(t: float, pl: Plant) -> None:
-        if held["on"]:  # the ball waits at the top until it is let go
-            board.place_ball(pl.model, pl.data, release.u, release.v)
+            def hold_ball(t: float, pl: Plant) -> None:
+                if held["on"]:  # the ball waits at the top until it is let go
+                    board.place_ball(pl.model, pl.data, release.u, release.v)
 
-    system.recorders.extend([hold_ball, mon])
-    video = None
-    if settings.video_file is not None:
-        from jtservo.sim.video import VideoRecorder
+            system.recorders.extend([hold_ball, mon])
+            video = None
+            if settings.video_file is not None:
+                from jtservo.sim.video import VideoRecorder
 
-        video = VideoRecorder(plant.model, plant.data, settings.video_file)
-        system.recorders.append(video)
-    system.command(ServoCommand.cartesian(p0, quat_from_matrix(R0), FREE_SPACE))
-    system.run(settings.hold_s)
-    operator = Operator(system)
-    motion = CatchMotion(settings.strategy, settings.roll_timeout_s + 2.0)
-    operator.check([motion])
-    mid = operator.send(motion)
-    system.run(0.02)
-    status = system.read("primitive_status")
-    if status.empty or int(status["motion_id"]) != mid or STATES[int(status["state"])] != "running":
-        from jtservo.primitive.exceptions import PrimitiveError
+                video = VideoRecorder(plant.model, plant.data, settings.video_file)
+                system.recorders.append(video)
+            system.command(ServoCommand.cartesian(p0, quat_from_matrix(R0), FREE_SPACE))
+            system.run(settings.hold_s)
+            operator = Operator(system)
+            motion = CatchMotion(settings.strategy, settings.roll_timeout_s + 2.0)
+            operator.check([motion])
+            mid = operator.send(motion)
+            system.run(0.02)
+            status = system.read("primitive_status")
+            if (
+                status.empty
+                or int(status["motion_id"]) != mid
+                or STATES[int(status["state"])] != "running"
+            ):
+                from jtservo.primitive.exceptions import PrimitiveError
 
-        why = "" if status.empty else REASONS[int(status["reason"])]
-        raise PrimitiveError(f"the catch motion did not start ({why or 'no status'})")
-    held["on"] = False
-    board.place_ball(plant.model, plant.data, release.u, release.v, release.velocity)
-    mon.released = True
-    t_release = system.now
-    caught = False
-    while True:
-        system.run(0.01)
-        t = system.now - t_release
-        if mon.settled_for(system.now) >= settings.settle_s:
-            caught = True
-            break
-        if mon.t_exit is None and t > settings.roll_timeout_s:
-            break
-        p, _ = mon.ball()
-        mouth, _ = mon.mouth()
-        if mon.t_exit is not None and (p[2] < mouth[2] - 0.15 or system.now - mon.t_exit > 1.5):
-            break
-    execution = system.processes["primitive_execution"]
-    if settings.record_paths:
-        mon.paths.goal = [(t, g) for t, _, g in getattr(execution, "catch_log", [])]
-    outcome, detail, miss = _classify(mon, caught)
-    dumped = back = None
-    if caught and settings.dump:
-        dumped, back = _dump_and_return(system, operator, board, mon, q0)
-    if hasattr(camera, "close"):
-        camera.close()
-    if video is not None:
-        video.close()
+                why = "" if status.empty else REASONS[int(status["reason"])]
+                raise PrimitiveError(f"the catch motion did not start ({why or 'no status'})")
+            held["on"] = False
+            board.place_ball(plant.model, plant.data, release.u, release.v, release.velocity)
+            mon.released = True
+            t_release = system.now
+            caught = False
+            while True:
+                system.run(0.01)
+                t = system.now - t_release
+                if mon.settled_for(system.now) >= settings.settle_s:
+                    caught = True
+                    break
+                if mon.t_exit is None and t > settings.roll_timeout_s:
+                    break
+                p, _ = mon.ball()
+                mouth, _ = mon.mouth()
+                if mon.t_exit is not None and (
+                    p[2] < mouth[2] - 0.15 or system.now - mon.t_exit > 1.5
+                ):
+                    break
+            execution = system.processes["primitive_execution"]
+            if keep_paths:
+                mon.paths.goal = [(t, g) for t, _, g in getattr(execution, "catch_log", [])]
+            outcome, detail, miss = _classify(mon, caught)
+            dumped = back = None
+            if caught and settings.dump:
+                dumped, back = _dump_and_return(system, operator, board, mon, q0)
+            if hasattr(camera, "close"):
+                camera.close()
+            if video is not None:
+                video.close()
+    finally:
+        if recorder is not None:
+            _finish_trial_record(recorder, mon.paths.arrays())
     return TrialResult(
         index,
         seed,
@@ -487,8 +507,27 @@ def run_trial(settings: CatchSettings, seed: int, index: int) -> TrialResult:
         system.now,
         dumped,
         back,
-        mon.paths.arrays() if settings.record_paths else None,
+        mon.paths.arrays() if keep_paths else None,
     )
+
+
+def _trial_recorder(path: str | None, system: ServoSystem) -> Any:
+    """A recorder of the trial into its own file (a worker's; the parent merges it)."""
+    if path is None:
+        return None
+    from jtservo.record.system import Segment, SystemRecorder
+    from jtservo.record.writer import RunWriter
+
+    return SystemRecorder(RunWriter(path), Segment("trial", "catch_trial", 0), system)
+
+
+def _finish_trial_record(recorder: Any, paths: dict[str, Array]) -> None:
+    """The trace and the paths (ball and cup mouth from the release, the catch goal)."""
+    recorder.finish()
+    recorder.write_points("/truth/ball", paths["t"], paths["ball"])
+    recorder.write_points("/truth/cup_mouth", paths["t"], paths["mouth"])
+    recorder.write_points("/catch/goal", paths["goal_t"], paths["goal"])
+    recorder.writer.close()
 
 
 #: The carry over the chute: waypoints, and its and the tip's fractions of the joint
@@ -580,7 +619,9 @@ def _run_one(args: tuple[CatchSettings, int, int]) -> TrialResult | str:
     # The project's exceptions do not survive pickling (they take several arguments):
     # a worker sends the message back instead, and the parent raises it.
     from jtservo.exceptions import JtservoError
+    from jtservo.rcs import interrupt
 
+    interrupt.install()  # a worker's Ctrl-C too lands between two instants: a safe hold
     try:
         return run_trial(*args)
     except JtservoError as exc:
@@ -593,9 +634,16 @@ def run_catch(
     seed: int = 0,
     workers: int | None = None,
     progress: Progress | None = None,
+    record: RunRecord | None = None,
 ) -> dict[str, Any]:
     """Runs ``trials`` trials and reports the catch rate (Wilson 95 % interval), the misses
-    by cause, and the real-time factor (simulated / wall-clock time, per worker)."""
+    by cause, and the real-time factor (simulated / wall-clock time, per worker).
+
+    With ``record``, each trial is a ``catch_trial`` segment of it (each worker records
+    its trial to a file of its own, merged here in trial order), followed by a
+    ``catch_series`` segment carrying the report. After Ctrl-C the trials that finished
+    are still recorded.
+    """
     from jtservo.exceptions import InvalidInputError
 
     if isinstance(trials, bool) or not isinstance(trials, int) or trials < 1:
@@ -608,7 +656,23 @@ def run_catch(
     n_workers = workers if workers is not None else min(2, os.cpu_count() or 1)
     n_workers = max(1, min(n_workers, trials))
     wall0 = time.perf_counter()
-    jobs = [(settings, seed, i) for i in range(trials)]
+    tmp = None
+    if record is not None:
+        import tempfile
+
+        tmp = Path(tempfile.mkdtemp(prefix=".catch-", dir=record.path.parent))
+        record.add_system_config(f"catch_{settings.strategy}", config)
+        record.add_config(f"catch_plan_{settings.strategy}", asdict(plan))
+    jobs = [
+        (
+            settings
+            if tmp is None
+            else replace(settings, record_file=str(tmp / f"trial{i:05d}.mcap")),
+            seed,
+            i,
+        )
+        for i in range(trials)
+    ]
     results: list[TrialResult] = []
     from jtservo.exceptions import JtservoError
 
@@ -619,23 +683,62 @@ def run_catch(
         if progress is not None:
             progress(len(results), trials)
 
-    if n_workers == 1:
-        for j in jobs:
-            take(_run_one(j))
-    else:
-        import multiprocessing as mp
-        from concurrent.futures.process import BrokenProcessPool
+    try:
+        if n_workers == 1:
+            for j in jobs:
+                take(_run_one(j))
+        else:
+            import multiprocessing as mp
+            from concurrent.futures.process import BrokenProcessPool
 
-        from jtservo.rcs.exceptions import ProcessFailedError
+            from jtservo.rcs.exceptions import ProcessFailedError
 
-        try:
-            with ProcessPoolExecutor(n_workers, mp_context=mp.get_context("spawn")) as pool:
-                for r in pool.map(_run_one, jobs):
-                    take(r)
-        except BrokenProcessPool as exc:
-            raise ProcessFailedError("a catch trial worker", str(exc)) from None
+            try:
+                with ProcessPoolExecutor(n_workers, mp_context=mp.get_context("spawn")) as pool:
+                    for r in pool.map(_run_one, jobs):
+                        take(r)
+            except BrokenProcessPool as exc:
+                raise ProcessFailedError("a catch trial worker", str(exc)) from None
+    finally:
+        if record is not None and tmp is not None:
+            import shutil
+
+            _merge_trials(record, settings, results, tmp)
+            shutil.rmtree(tmp, ignore_errors=True)
     wall = time.perf_counter() - wall0
-    return summarize(settings, results, wall, n_workers, config, plan)
+    report = summarize(settings, results, wall, n_workers, config, plan)
+    if record is not None:
+        seg = record.begin(f"catch_{settings.strategy}", "catch_series", {"seed": seed})
+        record.end(seg, report)
+    return report
+
+
+def _merge_trials(
+    record: RunRecord, settings: CatchSettings, results: list[TrialResult], tmp: Path
+) -> None:
+    """Each finished trial's file as a segment of the run's record, in trial order."""
+    for r in sorted(results, key=lambda r: r.index):
+        f = tmp / f"trial{r.index:05d}.mcap"
+        if not f.is_file():
+            continue
+        board = BoardScene(tilt_deg=settings.tilt_deg, pins=trial_layout(settings, r.seed, r.index))
+        info = {
+            "strategy": settings.strategy,
+            "seed": r.seed,
+            "index": r.index,
+            "board": {
+                "tilt_deg": board.tilt_deg,
+                "edge_centre": list(board.edge_centre),
+                "yaw_deg": board.yaw_deg,
+                "pin_height": board.pin_height,
+                "pins": np.asarray(board.pins.positions).tolist(),
+                "pin_radius": board.pins.radius,
+                "layout": board.pins.name,
+            },
+        }
+        seg = record.begin(f"catch_{settings.strategy}_{r.index:03d}", "catch_trial", info)
+        record.merge(seg, f, r.sim_s)
+        record.end(seg, r.summary())
 
 
 def summarize(

@@ -30,8 +30,9 @@ from jtservo.primitive.exceptions import PrimitiveError
 from jtservo.primitive.motion import Dwell, Motion
 from jtservo.primitive.planning import GainsTable
 from jtservo.primitive.runner import Operator
+from jtservo.record.system import RunRecord, recording
 from jtservo.robot import k1607
-from jtservo.servo.system import ServoSystem, SystemConfig
+from jtservo.servo.system import ServoSystem, SystemConfig, held_on_interrupt
 from jtservo.sim.plant import Plant
 from jtservo.sim.scenes import FT_FORCE, TableScene
 from jtservo.spatial import quat_from_matrix
@@ -127,8 +128,12 @@ def run_contact(
     settings: ContactSettings | None = None,
     out_dir: Path | None = None,
     progress: Progress | None = None,
+    record: RunRecord | None = None,
 ) -> dict[str, Any]:
     """Runs the contact experiment (and the slide, if ``slide_m`` > 0); returns the figures.
+
+    With ``record``, the run is the ``contact`` segment of it. Ctrl-C brings the arm to a
+    safe hold.
 
     Returns a JSON-ready dict with at least ``steady_force_n``, ``expected_force_n``,
     ``ratio``, ``peak_impact_force_n``, ``impact_speed_m_s``, ``contact_delay_s`` and,
@@ -156,7 +161,7 @@ def run_contact(
     system = ServoSystem(config, plant)
     log = _Log([], [], [], [], [])
 
-    def record(t: float, plant: Plant) -> None:
+    def log_tick(t: float, plant: Plant) -> None:
         st = system.read("primitive_status")
         log.t.append(t)
         p = plant.tool_position
@@ -165,7 +170,7 @@ def run_contact(
         log.fz.append(float(plant.sensor_mean(FT_FORCE)[2]))  # over the tick just ended
         log.z_d.append(float(st["p_desired"][2]) if not st.empty else float("nan"))
 
-    system.recorders.append(record)
+    system.recorders.append(log_tick)
     op = Operator(system, model)
     quat = quat_from_matrix(R_start)
     goal = p_start - np.array([0.0, 0.0, s.clearance_m + s.d_m])
@@ -181,16 +186,53 @@ def run_contact(
     else:
         up_goal = p_start
     steps.append(Motion(up_goal, quat, s.up_s, contact="table"))
-    system.run(0.05)  # first feedback, so the operator knows the pose
-    op.check(steps)
-    total = sum(st.duration_s for st in steps)
-    results = []
-    for st in steps:
-        results.append(op.execute(st))
-        if progress is not None:
-            progress(min(system.now, total), total)
-    a = log.arrays()
     kp_z = float(GainsTable.load(config.settings.gains_file).lookup("table").Kp[2, 2])
+    info = {
+        "settings": asdict(s),
+        "config": config.describe(),
+        "kp_z_n_per_m": kp_z,
+        "surface_z_m": surface_z,
+        "goal_m": goal.tolist(),
+    }
+    with (
+        recording(record, system, "contact", "contact", info) as rec,
+        held_on_interrupt(system),
+    ):
+        system.run(0.05)  # first feedback, so the operator knows the pose
+        op.check(steps)
+        total = sum(st.duration_s for st in steps)
+        results = []
+        for st in steps:
+            results.append(op.execute(st))
+            if progress is not None:
+                progress(min(system.now, total), total)
+        out = _measure(s, log.arrays(), results, kp_z, surface_z, goal)
+        if rec is not None:
+            rec.result.update(out)
+    if out_dir is not None:
+        from jtservo.figures.contact import contact_forces
+
+        fig = contact_forces(
+            log.arrays(),
+            kp_z,
+            surface_z,
+            out_dir / "fig5_contact_forces.png",
+            expected_contact_s=out["expected_contact_s"],
+            actual_contact_s=out["actual_contact_s"],
+        )
+        out["figure"] = str(fig)
+    return out
+
+
+def _measure(
+    s: ContactSettings,
+    a: dict[str, Array],
+    results: list[Any],
+    kp_z: float,
+    surface_z: float,
+    goal: Array,
+) -> dict[str, Any]:
+    """The experiment's numbers from its log (t, z, y, fz, z_d at each tick)."""
     down, dwell = results[1], results[2]
     # Expected contact: the goal crosses the surface; actual: the sensor feels it.
     in_down = (a["t"] >= down.t_start) & (a["t"] <= dwell.t_end)
@@ -247,16 +289,4 @@ def run_contact(
             "travel_m": float(a["y"][sel][-1] - a["y"][sel][0]),
             "below_fragile": bool(f.max() < s.fragile_force_n),
         }
-    if out_dir is not None:
-        from jtservo.figures.contact import contact_forces
-
-        fig = contact_forces(
-            a,
-            kp_z,
-            surface_z,
-            out_dir / "fig5_contact_forces.png",
-            expected_contact_s=out["expected_contact_s"],
-            actual_contact_s=out["actual_contact_s"],
-        )
-        out["figure"] = str(fig)
     return out

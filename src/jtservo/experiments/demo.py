@@ -1,20 +1,27 @@
-"""The main job: the paper's results, measured on the simulated K-1607 through every
-process (seed §3 and §4.1), beside the paper's own numbers.
+"""The main job: the paper's two demonstrations on the simulated K-1607, through every
+process, beside the paper's own numbers (seed §3, §4.1 and §4.2).
 
-Ball catching (§4.2) is not built yet; its row says so.
+In turn: the Servo processes' timing with the seed's Table 1 times (and, for the table,
+with this host's times and with a 1 ms period), the table contact of Figures 4 and 5,
+and a series of ball catches with the seed's vision timing. Everything simulated is
+recorded in the run's MCAP file when a record is given.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from pathlib import Path
+from dataclasses import dataclass
 from typing import Any
 
+from jtservo.exceptions import InvalidInputError
+from jtservo.experiments.catch import CatchSettings, run_catch
 from jtservo.experiments.contact import ContactSettings, run_contact
+from jtservo.record.system import RunRecord
 from jtservo.servo.scenarios import lockstep_timing
 from jtservo.servo.system import SystemConfig
 
-Progress = Callable[[str], None]
+#: A stage's progress callback, given its label: (done, total) in the stage's units.
+StageProgress = Callable[[str, str], Callable[[float, float], None] | None]
 
 #: The processes of the seed's Table 1 (their times are the seed preset's exec_s).
 TABLE_1 = (
@@ -28,18 +35,102 @@ TABLE_1 = (
 )
 
 
-def run_demo(out_dir: Path, progress: Progress | None = None) -> dict[str, Any]:
-    """Runs the timing and table-contact experiments; returns the comparison and results."""
-    say = progress or (lambda _msg: None)
-    say("servo timing (lockstep, the seed's Table 1 and allocation)")
-    seed = SystemConfig.load("seed")
-    timing = lockstep_timing(seed, 0.5, out_dir)
-    say("servo timing with this host's execution times")
-    measured = lockstep_timing(SystemConfig.load("measured"), 0.5, None)
-    say("servo timing with a 1 ms period (beyond the paper)")
-    fast = lockstep_timing(SystemConfig.load("fast"), 0.5, None)
-    say("table contact (Figures 4 and 5)")
-    contact = run_contact(ContactSettings(), out_dir)
+@dataclass(frozen=True)
+class DemoSettings:
+    """What the demo runs.
+
+    Attributes:
+        catches: ball-catching trials (the paper's rate is "about 80 %").
+        seed: seed of the catch trials' layouts and releases.
+        timing_s: simulated seconds of each timing run.
+        workers: parallel catch trials (None: up to 2).
+    """
+
+    catches: int = 20
+    seed: int = 0
+    timing_s: float = 0.5
+    workers: int | None = None
+
+    def __post_init__(self) -> None:
+        if isinstance(self.catches, bool) or not 1 <= self.catches <= 1000:
+            raise InvalidInputError("catches", repr(self.catches), "1 to 1000 trials")
+        if not 0.1 <= self.timing_s <= 10.0:
+            raise InvalidInputError("timing_s", repr(self.timing_s), "0.1 to 10 s")
+
+    @classmethod
+    def quick(cls) -> DemoSettings:
+        """A small version for CI: the same stages, three catches."""
+        return cls(catches=3, timing_s=0.3)
+
+
+def run_demo(
+    settings: DemoSettings | None = None,
+    record: RunRecord | None = None,
+    progress: StageProgress | None = None,
+) -> dict[str, Any]:
+    """Runs the timing, contact and catching experiments; returns the comparison table
+    (``comparison``: rows of quantity, paper, this run) and each stage's results."""
+    s = settings or DemoSettings()
+
+    def stage(key: str, label: str) -> Callable[[float, float], None] | None:
+        return None if progress is None else progress(key, label)
+
+    seed_cfg = SystemConfig.load("seed")
+    timing = lockstep_timing(
+        seed_cfg,
+        s.timing_s,
+        None,
+        progress=stage("timing", "servo timing, seed Table 1"),
+        record=record,
+    )
+    measured = lockstep_timing(
+        SystemConfig.load("measured"),
+        s.timing_s,
+        None,
+        progress=stage("measured", "servo timing, this host's times"),
+    )
+    fast = lockstep_timing(
+        SystemConfig.load("fast"),
+        s.timing_s,
+        None,
+        progress=stage("fast", "servo timing, 1 ms period"),
+    )
+    contact = run_contact(
+        ContactSettings(), None, progress=stage("contact", "table contact"), record=record
+    )
+    catch = run_catch(
+        CatchSettings(),
+        s.catches,
+        s.seed,
+        s.workers,
+        progress=stage("catch", f"ball catches ({s.catches})"),
+        record=record,
+    )
+    return {
+        "comparison": comparison(seed_cfg, timing, measured, fast, contact, catch),
+        "timing": timing,
+        "timing_measured": measured,
+        "timing_fast": fast,
+        "contact": contact,
+        "catch": catch,
+        "settings": {"catches": s.catches, "seed": s.seed, "timing_s": s.timing_s},
+    }
+
+
+def _pct(x: float | None) -> str:
+    return "-" if x is None else f"{100 * x:.0f} %"
+
+
+def comparison(
+    seed_cfg: SystemConfig,
+    timing: dict[str, Any],
+    measured: dict[str, Any],
+    fast: dict[str, Any],
+    contact: dict[str, Any],
+    catch: dict[str, Any],
+) -> list[dict[str, Any]]:
+    """The paper's numbers beside this run's, one row each."""
+    lo, hi = catch["ci95"]
     rows: list[dict[str, Any]] = [
         {
             "quantity": "steady contact force (N)",
@@ -56,7 +147,17 @@ def run_demo(out_dir: Path, progress: Progress | None = None) -> dict[str, Any]:
             "paper": "about 0.07",
             "this_run": round(contact["impact_speed_m_s"], 3),
         },
-        {"quantity": "catch rate", "paper": "about 80 %", "this_run": "not built yet (issue 5)"},
+        {
+            "quantity": "catch rate",
+            "paper": "about 80 %",
+            "this_run": f"{_pct(catch['catch_rate'])} ({catch['caught']}/{catch['trials']}; "
+            f"95 % CI {_pct(lo)}–{_pct(hi)})",
+        },
+        {
+            "quantity": "vision update / latency (ms)",
+            "paper": "66.7 / 103",
+            "this_run": f"{catch['vision_period_ms']:.1f} / {catch['vision_latency_ms']:.0f}",
+        },
         {
             "quantity": "around-the-loop time (ms)",
             "paper": "15",
@@ -75,17 +176,13 @@ def run_demo(out_dir: Path, progress: Progress | None = None) -> dict[str, Any]:
     ]
     host = measured["host_processes"]
     for name in TABLE_1:
-        ms = seed.rcs.processes[name].exec_s * 1e3
+        ms = seed_cfg.rcs.processes[name].exec_s * 1e3
+        h = host.get(name)
         rows.append(
             {
                 "quantity": f"{name} execution time (ms)",
                 "paper": round(ms, 2),
-                "this_run": round(host.get(name, float("nan")), 3),
+                "this_run": None if h is None else round(h, 3),
             }
         )
-    return {
-        "comparison": rows,
-        "timing": timing,
-        "contact": contact,
-        "figures": [*timing.get("figures", []), contact["figure"]],
-    }
+    return rows

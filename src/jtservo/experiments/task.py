@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from contextlib import nullcontext
 from pathlib import Path
 from typing import Any
 
@@ -12,8 +13,9 @@ from jtservo.exceptions import InvalidInputError
 from jtservo.primitive.motion import Dwell, JointMotion, Motion
 from jtservo.primitive.runner import Operator
 from jtservo.primitive.task import Task
+from jtservo.record.system import RunRecord, recording
 from jtservo.robot import k1607
-from jtservo.servo.system import ServoSystem, SystemConfig
+from jtservo.servo.system import ServoSystem, SystemConfig, held_on_interrupt
 from jtservo.sim.plant import Plant, Scene
 
 SCENES = ("none", "table")
@@ -33,19 +35,23 @@ def scene_named(name: str) -> Scene | None:
 
 
 def run_task(
-    path: str | Path,
+    path: str | Path | Task,
     config: str = "seed",
     scene: str = "none",
     realtime: bool = False,
     start_method: str = "spawn",
     progress: Progress | None = None,
+    record: RunRecord | None = None,
+    kind: str = "task",
 ) -> dict[str, Any]:
-    """Loads, checks (before anything moves) and runs a task file; returns a summary.
+    """Loads, checks (before anything moves) and runs a task file (or a :class:`Task`);
+    returns a summary. With ``record`` (lockstep only), the run is a ``kind`` segment of
+    it. Ctrl-C brings the arm to a safe hold.
 
     Raises:
         TaskFileError, UnreachableGoalError, UnknownObjectError: before any motion.
     """
-    task = Task.load(path)
+    task = path if isinstance(path, Task) else Task.load(path)
     cfg = SystemConfig.load(config or ("realtime" if realtime else "seed"))
     spec = k1607.spec()
     arm = spec.perturbed(0, 0.02, 0.002)
@@ -62,37 +68,44 @@ def run_task(
         system.start()
     else:
         system = ServoSystem(cfg, Plant(arm, cfg.rcs.step_s, sc))
+    info = {"task": task.name, "source": task.source, "steps": list(task.steps), "scene": scene}
     try:
-        op = Operator(system)
-        system.run(0.05)
-        p0, R0, _ = op.pose_now()
-        steps = task.resolve(p0, R0, op.model.pose, op.planning.default_trajectory)
-        op.check(steps)
-        total = sum(s.duration_s for s in steps)
-        done = 0.0
-        results = []
-        for st in steps:
-            r = op.execute(st)
-            done += st.duration_s
-            if progress is not None:
-                progress(done, total)
-            entry: dict[str, Any] = {
-                "type": "dwell"
-                if isinstance(st, Dwell)
-                else "joint"
-                if isinstance(st, JointMotion)
-                else "move",
-                "motion_id": r.motion_id,
-                "t_start_s": r.t_start,
-                "t_end_s": r.t_end,
-            }
-            p, _, q = op.pose_now()
-            if isinstance(st, Motion):
-                entry["goal_m"] = st.p_world_goal.tolist()
-                entry["error_at_end_mm"] = float(np.linalg.norm(p - st.p_world_goal) * 1e3)
-            elif isinstance(st, JointMotion):
-                entry["error_at_end_deg"] = float(np.rad2deg(np.abs(q - st.q_goal).max()))
-            results.append(entry)
+        with (
+            recording(None if realtime else record, system, kind, kind, info) as rec,
+            held_on_interrupt(system) if not realtime else nullcontext(),
+        ):
+            op = Operator(system)
+            system.run(0.05)
+            p0, R0, _ = op.pose_now()
+            steps = task.resolve(p0, R0, op.model.pose, op.planning.default_trajectory)
+            op.check(steps)
+            total = sum(s.duration_s for s in steps)
+            done = 0.0
+            results = []
+            for st in steps:
+                r = op.execute(st)
+                done += st.duration_s
+                if progress is not None:
+                    progress(done, total)
+                entry: dict[str, Any] = {
+                    "type": "dwell"
+                    if isinstance(st, Dwell)
+                    else "joint"
+                    if isinstance(st, JointMotion)
+                    else "move",
+                    "motion_id": r.motion_id,
+                    "t_start_s": r.t_start,
+                    "t_end_s": r.t_end,
+                }
+                p, _, q = op.pose_now()
+                if isinstance(st, Motion):
+                    entry["goal_m"] = st.p_world_goal.tolist()
+                    entry["error_at_end_mm"] = float(np.linalg.norm(p - st.p_world_goal) * 1e3)
+                elif isinstance(st, JointMotion):
+                    entry["error_at_end_deg"] = float(np.rad2deg(np.abs(q - st.q_goal).max()))
+                results.append(entry)
+            if rec is not None:
+                rec.result.update({"steps": results})
     finally:
         if realtime:
             system.stop()

@@ -52,7 +52,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import mujoco
 import numpy as np
@@ -66,10 +66,13 @@ from jtservo.robot import k1607
 from jtservo.robot.spec import NJ
 from jtservo.servo.command import ServoCommand
 from jtservo.servo.scenarios import ready_hold, real_arm
-from jtservo.servo.system import ServoSystem, SystemConfig
+from jtservo.servo.system import ServoSystem, SystemConfig, held_on_interrupt
 from jtservo.sim.board import BOARD_BODY, BOARD_SIZE, BoardScene
 from jtservo.sim.plant import Plant
 from jtservo.spatial import quat_from_matrix, quat_from_rotvec, quat_to_matrix, quat_to_rotvec
+
+if TYPE_CHECKING:
+    from jtservo.record.system import RunRecord
 
 Array = NDArray[np.float64]
 #: Called with (points done, points in all) after each taught point.
@@ -574,6 +577,7 @@ def teach_board(
     config: str = "seed",
     progress: Progress | None = None,
     settings: HandSettings | None = None,
+    record: RunRecord | None = None,
 ) -> TeachResult:
     """Teaches the board pose by floating the arm and guiding it to marks on the board.
 
@@ -587,6 +591,8 @@ def teach_board(
         config: the Servo system config (preset or file).
         progress: called with (points done, points in all).
         settings: the hand (default: :class:`HandSettings`).
+        record: record the run as a ``teach`` segment of it. Ctrl-C brings the arm to
+            a safe hold.
 
     Returns:
         The fitted pose and its errors against the scene's truth.
@@ -668,95 +674,99 @@ def teach_board(
             f"{1e3 * speed:.2f} mm/s)"
         )
 
-    # Off the brakes on the ready hold, as every experiment starts; then float.
-    _, hold = ready_hold()
-    system.command(hold)
-    system.run(s.ready_hold_s)
-    system.command(ServoCommand.float_mode())
-    hand.grab(system.now)
-    r = GRIPPER_TIP_RADIUS
+    from jtservo.record.system import recording
 
-    def near() -> bool:
-        return float(np.linalg.norm(hand.tip_error())) < s.pass_tol_m
+    info = {"marks_uv": [list(m) for m in uv], "seed": seed, "config": config}
+    with recording(record, system, "teach", "teach", info), held_on_interrupt(system):
+        # Off the brakes on the ready hold, as every experiment starts; then float.
+        _, hold = ready_hold()
+        system.command(hold)
+        system.run(s.ready_hold_s)
+        system.command(ServoCommand.float_mode())
+        hand.grab(system.now)
+        r = GRIPPER_TIP_RADIUS
 
-    def over_mark() -> bool:
-        e = hand.tip_error()
-        return float(np.linalg.norm(e - (e @ n) * n)) < s.place_tol_m
+        def near() -> bool:
+            return float(np.linalg.norm(hand.tip_error())) < s.pass_tol_m
 
-    def resting() -> bool:
-        # The hand feels the board: the tip within 0.1 mm of the surface (the contact
-        # itself flickers on and off at micrometres, so its force is no test).
-        c, _ = hand.tip
-        return float(scene.to_board(c)[2]) - r < 1e-4
+        def over_mark() -> bool:
+            e = hand.tip_error()
+            return float(np.linalg.norm(e - (e @ n) * n)) < s.place_tol_m
 
-    points: list[TaughtPoint] = []
-    for i, (u, v) in enumerate(uv):
-        label = f"mark {i} ({u}, {v})"
-        # The tip touches the mark when its centre is r above it along n.
-        touch = scene.to_world((u, v, r))
-        above, hover = touch + s.approach_m * n, touch + s.hover_m * n
-        # Up along n to the approach height first (clear of the board's edge), then
-        # across to over the mark, turning the gripper to the grip.
-        here, _, _, _ = hand.target(system.now)
-        h = float((here - touch) @ n)
-        if h < s.approach_m - 1e-3:
-            hand.move(system.now, here + (s.approach_m - h) * n)
-            wait(f"{label}: lift", near, False)
-        hand.move(system.now, above, R_grip)
-        wait(f"{label}: approach", near, False)
-        hand.move(system.now, hover)
-        wait(f"{label}: hover", over_mark, True)
-        t_push = system.now
-        hand.push = True
-        hand.p0 = hand.p1 = touch.copy()  # across, the hand keeps the tip on the mark
-        wait(f"{label}: set down", lambda: resting() and over_mark(), True)
-        # What the seed records: the common-memory buffer, once the arm is still.
-        p_fb, R_fb, q_fb = feedback()
-        t_rec = system.now
-        contact_uv, _ = _contact(plant, board_geom, gripper_geom, scene)
-        if math.isnan(contact_uv[0]):  # between two flickers: where the tip is
-            c_b = scene.to_board(hand.tip[0])
-            contact_uv = (float(c_b[0]), float(c_b[1]))
-        # The mean over the still wait (the contact flickers).
-        window = forces[-max(1, round(s.still_s / cfg.settings.interface().tick_s)) :]
-        force = float(np.mean(window))
-        forces.clear()
-        true_p = plant.tool_position
-        # Off the board: the target starts where the tip is, so the push stops softly.
-        hand.push = False  # (the integral stays: it holds what float mode does not)
-        hand.p0 = hand.p1 = hand.tip[0]
-        hand.move(system.now, above)
-        wait(f"{label}: lift off", near, True)
-        # Let go in the air: float mode alone must hold the arm.
-        p_go = plant.tool_position
-        sag["ref"] = float(p_go[2])
+        def resting() -> bool:
+            # The hand feels the board: the tip within 0.1 mm of the surface (the contact
+            # itself flickers on and off at micrometres, so its force is no test).
+            c, _ = hand.tip
+            return float(scene.to_board(c)[2]) - r < 1e-4
+
+        points: list[TaughtPoint] = []
+        for i, (u, v) in enumerate(uv):
+            label = f"mark {i} ({u}, {v})"
+            # The tip touches the mark when its centre is r above it along n.
+            touch = scene.to_world((u, v, r))
+            above, hover = touch + s.approach_m * n, touch + s.hover_m * n
+            # Up along n to the approach height first (clear of the board's edge), then
+            # across to over the mark, turning the gripper to the grip.
+            here, _, _, _ = hand.target(system.now)
+            h = float((here - touch) @ n)
+            if h < s.approach_m - 1e-3:
+                hand.move(system.now, here + (s.approach_m - h) * n)
+                wait(f"{label}: lift", near, False)
+            hand.move(system.now, above, R_grip)
+            wait(f"{label}: approach", near, False)
+            hand.move(system.now, hover)
+            wait(f"{label}: hover", over_mark, True)
+            t_push = system.now
+            hand.push = True
+            hand.p0 = hand.p1 = touch.copy()  # across, the hand keeps the tip on the mark
+            wait(f"{label}: set down", lambda: resting() and over_mark(), True)
+            # What the seed records: the common-memory buffer, once the arm is still.
+            p_fb, R_fb, q_fb = feedback()
+            t_rec = system.now
+            contact_uv, _ = _contact(plant, board_geom, gripper_geom, scene)
+            if math.isnan(contact_uv[0]):  # between two flickers: where the tip is
+                c_b = scene.to_board(hand.tip[0])
+                contact_uv = (float(c_b[0]), float(c_b[1]))
+            # The mean over the still wait (the contact flickers).
+            window = forces[-max(1, round(s.still_s / cfg.settings.interface().tick_s)) :]
+            force = float(np.mean(window))
+            forces.clear()
+            true_p = plant.tool_position
+            # Off the board: the target starts where the tip is, so the push stops softly.
+            hand.push = False  # (the integral stays: it holds what float mode does not)
+            hand.p0 = hand.p1 = hand.tip[0]
+            hand.move(system.now, above)
+            wait(f"{label}: lift off", near, True)
+            # Let go in the air: float mode alone must hold the arm.
+            p_go = plant.tool_position
+            sag["ref"] = float(p_go[2])
+            hand.let_go()
+            system.run(s.release_s)
+            drift = 1e3 * float(np.linalg.norm(plant.tool_position - p_go))
+            sag["ref"] = math.nan
+            if drift > 1e3 * s.max_drift_m:
+                raise TeachError(
+                    f"{label}: float mode did not hold the arm: it moved {drift:.1f} mm in "
+                    f"{s.release_s} s once let go (allowed: {1e3 * s.max_drift_m:.0f} mm)"
+                )
+            hand.grab(system.now, R_grip)
+            points.append(
+                TaughtPoint(
+                    (float(u), float(v)),
+                    q_fb,
+                    p_fb,
+                    R_fb,
+                    true_p,
+                    contact_uv,
+                    force,
+                    t_rec,
+                    t_rec - t_push,
+                    drift,
+                )
+            )
+            if progress is not None:
+                progress(i + 1, len(uv))
         hand.let_go()
-        system.run(s.release_s)
-        drift = 1e3 * float(np.linalg.norm(plant.tool_position - p_go))
-        sag["ref"] = math.nan
-        if drift > 1e3 * s.max_drift_m:
-            raise TeachError(
-                f"{label}: float mode did not hold the arm: it moved {drift:.1f} mm in "
-                f"{s.release_s} s once let go (allowed: {1e3 * s.max_drift_m:.0f} mm)"
-            )
-        hand.grab(system.now, R_grip)
-        points.append(
-            TaughtPoint(
-                (float(u), float(v)),
-                q_fb,
-                p_fb,
-                R_fb,
-                true_p,
-                contact_uv,
-                force,
-                t_rec,
-                t_rec - t_push,
-                drift,
-            )
-        )
-        if progress is not None:
-            progress(i + 1, len(uv))
-    hand.let_go()
     P = np.array([pt.tool_p for pt in points])
     D = np.array([pt.tool_R[:, 2] for pt in points])
     source = (

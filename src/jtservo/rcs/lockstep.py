@@ -17,6 +17,7 @@ from collections.abc import Callable, Generator, Mapping
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
+from jtservo.rcs import interrupt
 from jtservo.rcs.config import NS, RcsConfig, to_ns
 from jtservo.rcs.exceptions import BufferUsageError, ProcessFailedError
 from jtservo.rcs.process import Await, CyclicProcess
@@ -256,12 +257,15 @@ class LockstepExecutor:
     def run_until(self, t_end_s: float) -> None:
         """Advances simulated time to ``t_end_s``, handling the present instant first."""
         t_end = to_ns(t_end_s)
-        self._at(self.now_ns)  # a release, kill or command at the present instant
-        while self.now_ns < t_end:
-            t = self._next_time(t_end)
-            if t <= self.now_ns:
-                t = t_end
-            self._at(min(t, t_end))
+        with interrupt.simulating():
+            interrupt.check()
+            self._at(self.now_ns)  # a release, kill or command at the present instant
+            while self.now_ns < t_end:
+                interrupt.check()  # Ctrl-C lands here, between two instants
+                t = self._next_time(t_end)
+                if t <= self.now_ns:
+                    t = t_end
+                self._at(min(t, t_end))
 
     def stats(self) -> dict[str, dict[str, Any]]:
         """Runs, overruns, skipped releases and release jitter of every process."""

@@ -17,7 +17,7 @@ import platform
 import time
 import warnings
 from abc import ABC, abstractmethod
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from multiprocessing import shared_memory
 from typing import Any
@@ -121,6 +121,9 @@ class LocalStore(Store):
     def __init__(self, schemas: Iterable[RecordSchema]) -> None:
         super().__init__(schemas)
         self._recs = {n: np.zeros(1, dtype=s.dtype) for n, s in self.schemas.items()}
+        #: Called with (buffer, record) after every write; the record is never written
+        #: again, so a tap may keep it without copying (the run recorder does).
+        self.taps: list[Callable[[str, np.ndarray], None]] = []
 
     def read(self, name: str) -> Record:
         self.schema(name)
@@ -133,6 +136,8 @@ class LocalStore(Store):
         seq = int(self._recs[name]["seq"][0]) + 1
         rec["seq"] = seq
         self._recs[name] = rec
+        for tap in self.taps:
+            tap(name, rec)
         return seq
 
     def seq(self, name: str) -> int:

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -18,9 +18,12 @@ from jtservo.robot import k1607
 from jtservo.robot.spec import ArmSpec
 from jtservo.servo.command import ServoCommand
 from jtservo.servo.gains import FREE_SPACE
-from jtservo.servo.system import ServoSystem, SystemConfig
+from jtservo.servo.system import ServoSystem, SystemConfig, held_on_interrupt
 from jtservo.sim.plant import Plant
 from jtservo.spatial import quat_from_matrix
+
+if TYPE_CHECKING:
+    from jtservo.record.system import RunRecord
 
 Array = NDArray[np.float64]
 Progress = Callable[[float, float], None]  # (done s, total s)
@@ -55,30 +58,47 @@ def lockstep_timing(
     out_dir: Path | None = None,
     window_s: float = 0.03,
     progress: Progress | None = None,
+    record: RunRecord | None = None,
 ) -> dict[str, Any]:
     """Runs the hold in lockstep and reports the seed's Table 1 and around-the-loop time.
 
     The figures come from the trace: execution times are finish − start of each run,
     and the around-the-loop time is from the feedback sample to the application at the
-    plant of the torque computed from it. With ``out_dir``, draws Figure 3 there.
+    plant of the torque computed from it. With ``out_dir``, draws Figure 3 there; with
+    ``record``, the run is a ``timing`` segment of it.
     """
+    from jtservo.record.system import recording
+
     system = ServoSystem(config, Plant(real_arm(), config.rcs.step_s))
     goal, cmd = ready_hold()
-    system.command(cmd)
-    step = 0.25
-    done = 0.0
-    while done < duration_s - 1e-9:
-        dt = min(step, duration_s - done)
-        system.run(dt)
-        done += dt
-        if progress is not None:
-            progress(done, duration_s)
     settle = min(0.2, duration_s / 2)
-    out = system.summary(since_s=settle)
-    log = system.log.arrays() if system.log is not None else {}
-    out.update(hold_errors(log["t"], log["tool"], goal, settle))
-    out["duration_s"] = duration_s
-    out["executor"] = "lockstep"
+    info = {
+        "config": config.describe(),
+        "settle_s": settle,
+        "window_s": window_s,
+        "duration_s": duration_s,
+        "goal_m": goal.tolist(),
+    }
+    with (
+        recording(record, system, f"timing_{config.name}", "timing", info) as rec,
+        held_on_interrupt(system),
+    ):
+        system.command(cmd)
+        step = 0.25
+        done = 0.0
+        while done < duration_s - 1e-9:
+            dt = min(step, duration_s - done)
+            system.run(dt)
+            done += dt
+            if progress is not None:
+                progress(done, duration_s)
+        out = system.summary(since_s=settle)
+        log = system.log.arrays() if system.log is not None else {}
+        out.update(hold_errors(log["t"], log["tool"], goal, settle))
+        out["duration_s"] = duration_s
+        out["executor"] = "lockstep"
+        if rec is not None:
+            rec.result.update(out)
     if out_dir is not None:
         from jtservo.figures.timing import around_the_loop_histogram, timing_diagram
 
@@ -104,18 +124,22 @@ def realtime_hold(
     start_method: str = "spawn",
     settle_s: float = 2.0,
     progress: Progress | None = None,
+    record: RunRecord | None = None,
 ) -> dict[str, Any]:
     """Runs the hold with every processor and the plant as OS processes, in real time.
 
     Reports the hold error after ``settle_s`` (the arm starts on its brakes, which let it
     sag about 2 mm), overruns per process, release and cycle jitter, and the
-    around-the-loop latency measured from the trace.
+    around-the-loop latency measured from the trace. With ``record``, the merged trace
+    and the plant's log are a ``timing`` segment of it, written after the stop (the
+    children's common-memory writes are not recorded).
     """
     from jtservo.servo.realtime import RealtimeServoSystem
 
     goal, cmd = ready_hold()
     system = RealtimeServoSystem(config, real_arm(), start_method=start_method)
     system.start()
+    interrupted = False
     try:
         system.command(cmd)
         done = 0.0
@@ -125,14 +149,31 @@ def realtime_hold(
             done += dt
             if progress is not None:
                 progress(done, duration_s)
+    except KeyboardInterrupt:
+        # The stop below holds the arm (the controller's watchdog sets its brakes); the
+        # record is still written.
+        interrupted = True
     finally:
         system.stop()
-    out = system.report(since_s=settle_s)
     log = system.plant_log()
+    if interrupted and len(log["t"]) < 2:
+        raise KeyboardInterrupt  # before the arm's first tick: nothing to report
+    out = system.report(since_s=settle_s)
     out.update(hold_errors(log["t"], log["tool"], goal, min(settle_s, duration_s / 2)))
     out["duration_s"] = duration_s
     out["settle_s"] = settle_s
     out["executor"] = f"realtime ({start_method})"
     out["braked_at_end"] = bool(log["braked"][-1])
     out["config"] = config.describe()
+    if record is not None:
+        from jtservo.record.system import write_plant_log, write_trace
+
+        trace = system.trace()
+        info = {"config": config.describe(), "settle_s": settle_s, "window_s": 0.03}
+        seg = record.begin(f"realtime_{config.name}", "timing", info)
+        write_trace(record.writer, seg, trace)
+        write_plant_log(record.writer, seg, log)
+        record.end(seg, {**out, "processors": dict(trace.processor)})
+    if interrupted:
+        raise KeyboardInterrupt
     return out

@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import math
 import tomllib
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
@@ -440,6 +441,26 @@ class ServoSystem:
         """Advances the whole system by ``duration`` s of simulated time."""
         self.executor.run_until(self.now + duration)
 
+    def safe_hold(self, settle_s: float = 1.0) -> None:
+        """An operator's stop: the Primitive Level stops and the arm holds where it is.
+
+        The Primitive processes are stopped (so that nothing overwrites the command), the
+        Job Assigner gets a world-mode hold of the pose measured now, with the free-space
+        gains, and the system runs ``settle_s`` more so that the arm comes to rest. An
+        arm that never left its brakes stays on them.
+        """
+        from jtservo.servo.gains import FREE_SPACE
+        from jtservo.spatial import quat_from_matrix
+
+        for name in ("primitive_planning", "primitive_execution"):
+            if name in self.processes:
+                self.kill_process(name)
+        jf = self.read("joint_feedback")
+        if not jf.empty:
+            p, R = self.config.settings.model().pose(np.asarray(jf["q"], dtype=float))
+            self.command(ServoCommand.cartesian(p, quat_from_matrix(R), FREE_SPACE))
+        self.run(settle_s)
+
     def kill_process(self, name: str) -> None:
         """Stops one process for good (failure injection)."""
         self.executor.kill_process(name)
@@ -459,6 +480,17 @@ class ServoSystem:
         out["overruns"] = {n: s["overruns"] for n, s in stats.items()}
         out["config"] = self.config.describe()
         return out
+
+
+@contextmanager
+def held_on_interrupt(system: ServoSystem, settle_s: float = 1.0) -> Iterator[None]:
+    """Ctrl-C (or SIGTERM, which the command line turns into it) inside the block brings
+    the arm to a safe hold (:meth:`ServoSystem.safe_hold`) before it propagates."""
+    try:
+        yield
+    except KeyboardInterrupt:
+        system.safe_hold(settle_s)
+        raise
 
 
 def measure_exec_times(config: SystemConfig, duration_s: float = 0.5) -> dict[str, float]:

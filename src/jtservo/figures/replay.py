@@ -1,0 +1,297 @@
+"""Every figure of a run, drawn from its MCAP record alone (``jtservo plot RUN.mcap``).
+
+The commands draw their figures this way too, after closing the record, so a figure a
+run wrote and the one ``jtservo plot`` draws again are the same. Which figures a segment
+gives depends on its kind (:mod:`jtservo.record.system`):
+
+- ``timing``: the seed's Figure 3 timing diagram and the around-the-loop histogram;
+- ``contact``: the seed's Figure 5 forces, the tracking errors and the joint torques;
+- ``task``, ``move``, ``teach``: the tracking errors (not in float mode) and the torques;
+- ``catch_trial``: the catch paths of every trial, and the joint torques of the first
+  one of each series;
+- ``catch_series``: one bar chart of the outcomes of every series.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from jtservo.rcs.trace import Trace
+from jtservo.record.reader import RunReader
+
+Array = NDArray[np.float64]
+NS = 1_000_000_000
+Progress = Callable[[int, int], None]
+
+
+@dataclass
+class SegmentView:
+    """One segment of a record: its begin and end messages and its span on the clock."""
+
+    name: str
+    kind: str
+    offset_ns: int
+    info: dict[str, Any]
+    result: dict[str, Any]
+    end_ns: int
+
+    def span(self) -> tuple[int, int]:
+        """The segment's [start, end) on the file's clock, ns (the reader's end is
+        exclusive; the segment's last messages are at its end)."""
+        return self.offset_ns, self.end_ns + 1
+
+
+def segments(reader: RunReader) -> list[SegmentView]:
+    """The record's segments in order."""
+    out: dict[str, SegmentView] = {}
+    for t, m in reader.messages("/run/segment"):
+        if m["event"] == "begin":
+            out[m["name"]] = SegmentView(
+                m["name"], m["kind"], int(m["offset_ns"]), m.get("info") or {}, {}, t
+            )
+        elif m["name"] in out:
+            sv = out[m["name"]]
+            sv.result = m.get("result") or {}
+            sv.end_ns = max(sv.end_ns, t)
+    return list(out.values())
+
+
+def trace_of(reader: RunReader, seg: SegmentView) -> Trace:
+    """The segment's timing trace, as the run had it."""
+    tr = Trace()
+    lo, hi = seg.span()
+    for _, m in reader.messages("/rcs/trace", lo, hi):
+        tr.events.extend(
+            zip(m["t_ns"], m["kind"], m["name"], m["seq"], m["t_sample_ns"], strict=True)
+        )
+    tr.processor.update(seg.result.get("processors", {}))
+    return tr
+
+
+def _held(t: Array, t_src: Array, values: Array) -> Array:
+    """``values`` sampled at ``t_src`` (N,), held until the next sample, at times ``t``;
+    NaN before the first."""
+    idx = np.searchsorted(t_src, t, side="right") - 1
+    out = np.full((len(t), *values.shape[1:]), np.nan)
+    ok = idx >= 0
+    out[ok] = values[idx[ok]]
+    return out
+
+
+def torque_limits(reader: RunReader) -> Array:
+    """The arm's joint torque limits kept in the record's metadata, N·m (7,)."""
+    arm = reader.metadata().get("arm", {})
+    if "torque_limits_Nm" not in arm:
+        from jtservo.record.exceptions import RecordError
+
+        raise RecordError(f"{reader.path}: no arm metadata (torque limits)")
+    return np.asarray(json.loads(arm["torque_limits_Nm"]), dtype=float)
+
+
+def _timing(reader: RunReader, seg: SegmentView, out: Path) -> list[Path]:
+    from jtservo.figures.timing import around_the_loop_histogram, timing_diagram
+
+    tr = trace_of(reader, seg)
+    cfg = seg.info.get("config", {})
+    name = cfg.get("name", seg.name)
+    settle = float(seg.info.get("settle_s", 0.0))
+    window = float(seg.info.get("window_s", 0.03))
+    if tr.events:  # a run shorter than its settling time: its last window instead
+        settle = max(0.0, min(settle, tr.events[-1][0] / NS - window))
+    fig = timing_diagram(
+        tr,
+        out / f"fig3_timing_{name}.png",
+        settle,
+        window,
+        title=f"Servo timing ({name}): {cfg.get('description', '')}",
+    )
+    hist = around_the_loop_histogram(tr, out / f"around_the_loop_{name}.png", since_s=settle)
+    return [fig, hist]
+
+
+def _desired(reader: RunReader, lo: int, hi: int) -> tuple[Array, Array, Array]:
+    """Times (s), x_d (N, 3) and R_d (N, 3, 3) Primitive Execution sent while a motion
+    ran (NaN otherwise)."""
+    from jtservo.primitive.buffers import STATES
+
+    st = reader.record_arrays("/rcs/primitive_status", lo, hi)
+    running = np.isin(st["state"].astype(int), [STATES.index("running")])
+    p = np.where(running[:, None], st["p_desired"], np.nan)
+    R = np.where(running[:, None, None], st["R_desired"], np.nan)
+    return st["stamp"], p, R
+
+
+def _tracking(reader: RunReader, seg: SegmentView, out: Path) -> list[Path]:
+    from jtservo.figures.tracking import tracking_errors
+
+    lo, hi = seg.span()
+    truth = reader.ros2_arrays("/truth/tool", lo, hi)
+    t_d, p_d, R_d = _desired(reader, lo, hi)
+    if len(truth["stamp"]) == 0 or not np.isfinite(p_d).any():
+        return []
+    t = truth["stamp"]
+    p_goal = _held(t, t_d, p_d)
+    cf = reader.record_arrays("/rcs/cartesian_feedback", lo, hi)
+    angle = None
+    if len(cf["stamp"]):
+        R_goal = _held(cf["stamp"], t_d, R_d)
+        rel = np.einsum("nji,njk->nik", cf["R"], R_goal)
+        cos = np.clip((np.trace(rel, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)
+        angle = _held(t, cf["stamp"], np.arccos(cos))
+    fig = tracking_errors(
+        t,
+        p_goal,
+        truth["p"],
+        out / f"tracking_{seg.name}.png",
+        title=f"Tracking error ({seg.name}): the arm's tool point against x_d",
+        angle_error=angle,
+    )
+    return [fig]
+
+
+def _torques(reader: RunReader, seg: SegmentView, out: Path) -> list[Path]:
+    from jtservo.figures.torques import joint_torques
+
+    lo, hi = seg.span()
+    cmd = reader.ros2_arrays("/joint_torque_command", lo, hi)
+    if len(cmd["stamp"]) == 0:
+        return []
+    applied = reader.ros2_arrays("/truth/joint_states", lo, hi)
+    tau_applied = None
+    if len(applied["stamp"]):
+        tau_applied = _held(cmd["stamp"], applied["stamp"], applied["effort"])
+    fig = joint_torques(
+        cmd["stamp"],
+        cmd["effort"],
+        torque_limits(reader),
+        out / f"torques_{seg.name}.png",
+        title=f"Joint torques ({seg.name}) against the K-1607's limits",
+        tau_applied=tau_applied,
+    )
+    return [fig]
+
+
+def _contact(reader: RunReader, seg: SegmentView, out: Path) -> list[Path]:
+    from jtservo.figures.contact import contact_forces
+
+    lo, hi = seg.span()
+    ft = reader.ros2_arrays("/ft_sensor", lo, hi)
+    st = reader.record_arrays("/rcs/primitive_status", lo, hi)
+    # The goal as the run's own log had it: the latest x_d at each tick, whatever the
+    # motion's state (the dwell holds the last one).
+    z_d = _held(ft["stamp"], st["stamp"], st["p_desired"][:, 2])
+    res = seg.result
+    fig = contact_forces(
+        {"t": ft["stamp"], "z_d": z_d, "fz": ft["force"][:, 2]},
+        float(seg.info["kp_z_n_per_m"]),
+        float(seg.info["surface_z_m"]),
+        out / "fig5_contact_forces.png",
+        expected_contact_s=res.get("expected_contact_s"),
+        actual_contact_s=res.get("actual_contact_s"),
+    )
+    return [fig, *_tracking(reader, seg, out), *_torques(reader, seg, out)]
+
+
+def _catch_trial(reader: RunReader, seg: SegmentView, out: Path, first: bool) -> list[Path]:
+    from jtservo.figures.catch import catch_paths
+    from jtservo.sim.board import BoardScene, PinLayout
+
+    lo, hi = seg.span()
+    ball = reader.ros2_arrays("/truth/ball", lo, hi)
+    mouth = reader.ros2_arrays("/truth/cup_mouth", lo, hi)
+    goal = reader.ros2_arrays("/catch/goal", lo, hi)
+    paths = {
+        "t": ball["stamp"],
+        "ball": ball["p"],
+        "mouth": mouth["p"],
+        "goal_t": goal["stamp"],
+        "goal": goal["p"],
+    }
+    b = seg.info["board"]
+    board = BoardScene(
+        tilt_deg=b["tilt_deg"],
+        edge_centre=tuple(b["edge_centre"]),
+        yaw_deg=b["yaw_deg"],
+        pins=PinLayout(
+            np.asarray(b["pins"], dtype=float).reshape(-1, 2), b["pin_radius"], b["layout"]
+        ),
+        pin_height=b["pin_height"],
+    )
+    i = seg.info
+    figs = [
+        catch_paths(
+            paths,
+            board,
+            out / f"catch_paths_{seg.name}.png",
+            title=f"trial {i['index']} (seed {i['seed']}), {i['strategy']}: "
+            f"{seg.result.get('outcome', '?')}",
+        )
+    ]
+    if first:
+        figs += _torques(reader, seg, out)
+    return figs
+
+
+def plot_record(
+    path: str | Path,
+    out_dir: str | Path,
+    progress: Progress | None = None,
+    catch_paths: int = 10,
+    extra_trials: tuple[int, ...] = (),
+) -> list[Path]:
+    """Draws every figure of the run recorded in ``path`` into ``out_dir``.
+
+    Args:
+        path: the record.
+        out_dir: where the PNG files go (created).
+        progress: called with (segments done, segments).
+        catch_paths: catch-path figures of each strategy's first trials.
+        extra_trials: trial indices whose paths are drawn as well.
+
+    Returns:
+        The PNG files written, in the order of the segments.
+
+    Raises:
+        RecordError: the file is missing, not an MCAP file, truncated, or not a jtservo
+            run record.
+    """
+    from jtservo.record.exceptions import RecordError
+
+    reader = RunReader(path)
+    segs = segments(reader)
+    if not segs:
+        raise RecordError(f"{path}: no /run/segment messages: not a jtservo run record")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    figures: list[Path] = []
+    series: list[dict[str, Any]] = []
+    seen_series: set[str] = set()
+    for k, seg in enumerate(segs):
+        if seg.kind == "timing":
+            figures += _timing(reader, seg, out)
+        elif seg.kind == "contact":
+            figures += _contact(reader, seg, out)
+        elif seg.kind in ("task", "move", "teach", "hold"):
+            figures += _tracking(reader, seg, out) + _torques(reader, seg, out)
+        elif seg.kind == "catch_trial":
+            strategy = seg.info.get("strategy", "")
+            index = int(seg.info.get("index", 0))
+            if index < catch_paths or index in extra_trials:
+                figures += _catch_trial(reader, seg, out, strategy not in seen_series)
+                seen_series.add(strategy)
+        elif seg.kind == "catch_series":
+            series.append(seg.result)
+        if progress is not None:
+            progress(k + 1, len(segs))
+    if series:
+        from jtservo.figures.catch import catch_summary
+
+        figures.append(catch_summary(series, out / "catch_outcomes.png"))
+    return figures

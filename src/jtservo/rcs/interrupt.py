@@ -1,0 +1,62 @@
+"""Ctrl-C (and SIGTERM) at a safe point of a simulation.
+
+A ``KeyboardInterrupt`` raised in the middle of a lockstep instant could leave a process
+half-way through its cycle (its generator closed, its writes half-committed), and the
+safe hold that follows would run on that state. With :func:`install`, the signal only
+marks a stop while a lockstep run is in progress; the executor raises it between two
+instants (:func:`check`), where every process is consistent. Outside a run the signal
+raises at once, as usual; a second signal before the first was taken also raises at once.
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from types import FrameType
+
+_pending = False
+_active = 0
+
+
+def _handler(signum: int, frame: FrameType | None) -> None:
+    global _pending
+    if _active and not _pending:
+        _pending = True
+        return
+    _pending = False
+    raise KeyboardInterrupt
+
+
+def install() -> Callable[[], None]:
+    """Routes SIGINT and SIGTERM through the safe-point handler (main thread only);
+    returns a function that puts the previous handlers back."""
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+    old = {s: signal.signal(s, _handler) for s in (signal.SIGINT, signal.SIGTERM)}
+
+    def restore() -> None:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+    return restore
+
+
+@contextmanager
+def simulating() -> Iterator[None]:
+    """Marks a simulation in progress: a signal now waits for :func:`check`."""
+    global _active
+    _active += 1
+    try:
+        yield
+    finally:
+        _active -= 1
+
+
+def check() -> None:
+    """Raises the pending ``KeyboardInterrupt``, if a signal came."""
+    global _pending
+    if _pending:
+        _pending = False
+        raise KeyboardInterrupt

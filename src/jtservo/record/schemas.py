@@ -1,0 +1,239 @@
+"""What a run record's channels are declared with: JSON Schemas generated from the typed
+common-memory records, and the ROS 2 message definitions of the standard messages.
+
+A record channel carries each written record, header included, as one JSON object whose
+keys are the record's fields; arrays are nested lists in C order (row-major), so a
+(7, 7) field is a list of 7 rows. JSON has no NaN or infinity: non-finite floats are
+written as ``null``, which is why every float allows ``null`` in the schema (reading
+back turns ``null`` into NaN, so ±inf come back as NaN too).
+
+The ROS 2 definitions are the ``.msg`` texts of ROS 2 Humble in the ``ros2msg`` schema
+encoding of MCAP: the message's own definition, then one section per dependency, each
+opened by a line of 80 ``=`` and ``MSG: package/Type``; that is what ``ros2 bag record``
+writes, and what Foxglove and ``mcap_ros2`` parse.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from jtservo.rcs.schema import RecordSchema
+
+JSON_SCHEMA_DIALECT = "https://json-schema.org/draft/2020-12/schema"
+
+#: The header every record carries (:mod:`jtservo.rcs.schema`), as JSON Schema properties.
+_HEADER_PROPERTIES: dict[str, dict[str, Any]] = {
+    "seq": {
+        "type": "integer",
+        "minimum": 0,
+        "maximum": 2**64 - 1,
+        "description": "write count, 0 before the first write",
+    },
+    "stamp": {
+        "type": ["number", "null"],
+        "description": "the writer's clock when the value was written, s",
+    },
+    "t_sample": {
+        "type": ["number", "null"],
+        "description": "when the joint feedback it derives from was sampled, s (null if none)",
+    },
+}
+_SCALARS: dict[str, dict[str, Any]] = {
+    "f8": {"type": ["number", "null"]},  # null: NaN or ±inf
+    "i8": {"type": "integer", "minimum": -(2**63), "maximum": 2**63 - 1},
+    "u1": {"type": "integer", "minimum": 0, "maximum": 255},
+}
+
+
+def json_schema(schema: RecordSchema) -> dict[str, Any]:
+    """The JSON Schema (draft 2020-12) of a record's JSON encoding.
+
+    Args:
+        schema: the typed record layout.
+
+    Returns:
+        An object schema with ``seq``, ``stamp``, ``t_sample`` and one property per
+        field, all required and no others: scalars are numbers (f8, ``null`` allowed
+        for non-finite values) or integers (i8 in the int64 range, u1 in 0..255); an
+        array field of shape (a, b, …) is an array of ``a`` arrays of ``b`` … with
+        ``minItems`` = ``maxItems`` at each level. Titles and descriptions come from
+        the schema's name and docs.
+    """
+    props: dict[str, Any] = {k: dict(v) for k, v in _HEADER_PROPERTIES.items()}
+    for f in schema.fields:
+        node: dict[str, Any] = dict(_SCALARS[f.dtype])
+        for n in reversed(f.shape):  # innermost dimension first
+            node = {"type": "array", "minItems": n, "maxItems": n, "items": node}
+        if f.doc:
+            node["description"] = f.doc
+        props[f.name] = node
+    return {
+        "$schema": JSON_SCHEMA_DIALECT,
+        "title": schema.name,
+        "description": schema.doc,
+        "type": "object",
+        "properties": props,
+        "required": list(props),
+        "additionalProperties": False,
+    }
+
+
+# --- ROS 2 message definitions (Humble), one .msg text each -------------------------
+
+_SEPARATOR = "=" * 80
+
+_MSG: dict[str, str] = {
+    "builtin_interfaces/Time": (
+        "# This message communicates ROS Time, which is defined here:\n"
+        "# https://design.ros2.org/articles/clock_and_time.html\n"
+        "\n"
+        "# The seconds component, valid over all int32 values.\n"
+        "int32 sec\n"
+        "\n"
+        "# The nanoseconds component, valid in the range [0, 10e9).\n"
+        "uint32 nanosec\n"
+    ),
+    "std_msgs/Header": (
+        "# Standard metadata for higher-level stamped data types.\n"
+        "# This is generally used to communicate timestamped data\n"
+        "# in a particular coordinate frame.\n"
+        "\n"
+        "# Two-integer timestamp that is expressed as seconds and nanoseconds.\n"
+        "builtin_interfaces/Time stamp\n"
+        "\n"
+        "# Transform frame with which this data is associated.\n"
+        "string frame_id\n"
+    ),
+    "geometry_msgs/Vector3": (
+        "# This represents a vector in free space.\n\nfloat64 x\nfloat64 y\nfloat64 z\n"
+    ),
+    "geometry_msgs/Point": (
+        "# This contains the position of a point in free space\nfloat64 x\nfloat64 y\nfloat64 z\n"
+    ),
+    "geometry_msgs/Quaternion": (
+        "# This represents an orientation in free space in quaternion form.\n"
+        "\n"
+        "float64 x 0\n"
+        "float64 y 0\n"
+        "float64 z 0\n"
+        "float64 w 1\n"
+    ),
+    "geometry_msgs/Pose": (
+        "# A representation of pose in free space, composed of position and orientation.\n"
+        "\n"
+        "Point position\n"
+        "Quaternion orientation\n"
+    ),
+    "geometry_msgs/Wrench": (
+        "# This represents force in free space, separated into its linear and angular parts.\n"
+        "\n"
+        "Vector3  force\n"
+        "Vector3  torque\n"
+    ),
+    "geometry_msgs/PoseStamped": (
+        "# A Pose with reference coordinate frame and timestamp\n"
+        "\n"
+        "std_msgs/Header header\n"
+        "Pose pose\n"
+    ),
+    "geometry_msgs/PointStamped": (
+        "# This represents a Point with reference coordinate frame and timestamp\n"
+        "\n"
+        "std_msgs/Header header\n"
+        "Point point\n"
+    ),
+    "geometry_msgs/WrenchStamped": (
+        "# A wrench with reference coordinate frame and timestamp\n"
+        "std_msgs/Header header\n"
+        "Wrench wrench\n"
+    ),
+    "sensor_msgs/JointState": (
+        "# This is a message that holds data to describe the state of a set of torque "
+        "controlled joints.\n"
+        "#\n"
+        "# The state of each joint (revolute or prismatic) is defined by:\n"
+        "#  * the position of the joint (rad or m),\n"
+        "#  * the velocity of the joint (rad/s or m/s) and\n"
+        "#  * the effort that is applied in the joint (Nm or N).\n"
+        "#\n"
+        "# Each joint is uniquely identified by its name\n"
+        "# The header specifies the time at which the joint states were recorded. All the "
+        "joint states\n"
+        "# in one message have to be recorded at the same time.\n"
+        "#\n"
+        "# This message consists of a multiple arrays, one for each part of the joint "
+        "state.\n"
+        "# The goal is to make each of the fields optional. When e.g. your joints have no\n"
+        "# effort associated with them, you can leave the effort array empty.\n"
+        "#\n"
+        "# All arrays in this message should have the same size, or be empty.\n"
+        "# This is the only way to uniquely associate the joint name with the correct\n"
+        "# states.\n"
+        "\n"
+        "std_msgs/Header header\n"
+        "\n"
+        "string[] name\n"
+        "float64[] position\n"
+        "float64[] velocity\n"
+        "float64[] effort\n"
+    ),
+    "sensor_msgs/CompressedImage": (
+        "# This message contains a compressed image.\n"
+        "\n"
+        "std_msgs/Header header # Header timestamp should be acquisition time of image\n"
+        "                             # Header frame_id should be optical frame of camera\n"
+        "                             # origin of frame should be optical center of camera\n"
+        "                             # +x should point to the right in the image\n"
+        "                             # +y should point down in the image\n"
+        "                             # +z should point into to plane of the image\n"
+        "\n"
+        "string format                # Specifies the format of the data\n"
+        "                             #   Acceptable values:\n"
+        "                             #     jpeg, png, tiff\n"
+        "\n"
+        "uint8[] data                 # Compressed image buffer\n"
+    ),
+}
+
+#: Each message's dependencies, in the order ``ros2 bag`` writes them (depth first).
+_DEPENDS: dict[str, tuple[str, ...]] = {
+    "sensor_msgs/JointState": ("std_msgs/Header", "builtin_interfaces/Time"),
+    "sensor_msgs/CompressedImage": ("std_msgs/Header", "builtin_interfaces/Time"),
+    "geometry_msgs/PoseStamped": (
+        "std_msgs/Header",
+        "builtin_interfaces/Time",
+        "geometry_msgs/Pose",
+        "geometry_msgs/Point",
+        "geometry_msgs/Quaternion",
+    ),
+    "geometry_msgs/PointStamped": (
+        "std_msgs/Header",
+        "builtin_interfaces/Time",
+        "geometry_msgs/Point",
+    ),
+    "geometry_msgs/WrenchStamped": (
+        "std_msgs/Header",
+        "builtin_interfaces/Time",
+        "geometry_msgs/Wrench",
+        "geometry_msgs/Vector3",
+    ),
+}
+
+
+def _concatenated(short: str) -> str:
+    sections = [_MSG[short]]
+    sections += [f"{_SEPARATOR}\nMSG: {dep}\n{_MSG[dep]}" for dep in _DEPENDS[short]]
+    return "\n".join(sections)
+
+
+#: The full ``ros2msg`` schema text of each supported type, by its ROS 2 name
+#: (``package/msg/Type``, the schema name ``ros2 bag`` gives a channel).
+ROS2_MSGDEFS: dict[str, str] = {
+    short.replace("/", "/msg/"): _concatenated(short) for short in _DEPENDS
+}
+
+JOINT_STATE = "sensor_msgs/msg/JointState"
+POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
+POINT_STAMPED = "geometry_msgs/msg/PointStamped"
+WRENCH_STAMPED = "geometry_msgs/msg/WrenchStamped"
+COMPRESSED_IMAGE = "sensor_msgs/msg/CompressedImage"

@@ -1,0 +1,419 @@
+"""A run's record: simulations laid end to end in one MCAP file, each a *segment*.
+
+Every simulation starts at t = 0, so a run of several (the demo's timing, contact and
+catch trials) puts each at its own offset on the file's clock, a gap after the last.
+``/run/segment`` marks each one's beginning (what it is, its settings) and end (what it
+measured); :mod:`jtservo.figures.replay` draws every figure from these and the channels.
+
+Channels of a simulated system (:class:`SystemRecorder`):
+
+- ``/rcs/<buffer>``: every common-memory write, lossless, as JSON with a schema generated
+  from the buffer's typed schema (the camera pair without its images);
+- standard ROS 2 views, so Foxglove and the ROS 2 bag tools show them:
+  ``/joint_states`` (sensor_msgs/JointState, from ``joint_feedback``),
+  ``/joint_torque_command`` (JointState effort, from ``torque``), ``/tool_pose`` and
+  ``/goal_pose`` (geometry_msgs/PoseStamped, from ``cartesian_feedback`` and a Cartesian
+  ``excmd``), ``/ball`` (geometry_msgs/PointStamped, from a valid ``ball_state``),
+  ``/camera/image_a`` and ``/camera/image_b`` (sensor_msgs/CompressedImage, PNG);
+- the plant's truth at every controller tick, for evaluation: ``/truth/joint_states``
+  (q, q̇ and the applied torque), ``/truth/tool`` (PointStamped) and, with a force
+  sensor in the scene, ``/ft_sensor`` (geometry_msgs/WrenchStamped, the sensor's frame,
+  averaged over the tick);
+- ``/rcs/trace``: the timing trace (process starts and finishes, writes, torque
+  applications), in batches.
+
+Frames: ``world`` is the K-1607 base frame. Times: a message's log time is the segment's
+offset plus the simulated time, ns; header stamps are simulated time.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import time
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from jtservo._json import json_safe
+from jtservo.rcs.schema import RecordSchema
+from jtservo.rcs.trace import Trace
+from jtservo.record.writer import (
+    RunWriter,
+    joint_state,
+    point_stamped,
+    pose_stamped,
+    wrench_stamped,
+)
+
+NS = 1_000_000_000
+#: The gap between two segments on the file's clock, ns.
+SEGMENT_GAP_NS = NS
+JOINTS = tuple(f"joint{i}" for i in range(1, 8))
+WORLD = "world"
+
+_SEGMENT_SCHEMA: dict[str, Any] = {
+    "$schema": "https://json-schema.org/draft/2020-12/schema",
+    "title": "jtservo segment",
+    "description": "the beginning or end of one simulation of the run",
+    "type": "object",
+    "properties": {
+        "event": {"enum": ["begin", "end"]},
+        "name": {"type": "string"},
+        "kind": {"type": "string", "description": "timing, contact, task, catch_trial, ..."},
+        "offset_ns": {"type": "integer", "description": "its t = 0 on the file's clock"},
+        "info": {"type": "object", "description": "its settings (begin)"},
+        "result": {"type": "object", "description": "what it measured (end)"},
+    },
+    "required": ["event", "name", "kind", "offset_ns"],
+}
+_TRACE_SCHEMA: dict[str, Any] = {
+    "$schema": "https://json-schema.org/draft/2020-12/schema",
+    "title": "jtservo trace batch",
+    "description": "timing-trace events in order (jtservo.rcs.trace.Trace.events)",
+    "type": "object",
+    "properties": {
+        "t_ns": {"type": "array", "items": {"type": "integer"}, "description": "sim ns"},
+        "kind": {"type": "array", "items": {"enum": ["start", "finish", "write", "apply"]}},
+        "name": {"type": "array", "items": {"type": "string"}},
+        "seq": {"type": "array", "items": {"type": "integer"}},
+        "t_sample_ns": {"type": "array", "items": {"type": "integer"}, "description": "−1: none"},
+    },
+    "required": ["t_ns", "kind", "name", "seq", "t_sample_ns"],
+}
+_RESULT_SCHEMA: dict[str, Any] = {
+    "$schema": "https://json-schema.org/draft/2020-12/schema",
+    "title": "jtservo run result",
+    "description": "the command's summary, as printed with --json",
+    "type": "object",
+}
+_TRACE_BATCH = 4000  # events per /rcs/trace message
+
+
+@dataclass
+class Segment:
+    """One simulation in the record.
+
+    Attributes:
+        name: unique in the run.
+        kind: what it is (the figures drawn from it depend on it).
+        offset_ns: its t = 0 on the file's clock.
+        info: its settings.
+        end_ns: the latest simulated time recorded in it, ns (grows as it records).
+    """
+
+    name: str
+    kind: str
+    offset_ns: int
+    info: dict[str, Any] = field(default_factory=dict)
+    end_ns: int = 0
+
+    def log_time(self, t_s: float) -> int:
+        """The file's clock at simulated time ``t_s``, ns (and the segment's end grows)."""
+        t = round(t_s * NS)
+        if t > self.end_ns:
+            self.end_ns = t
+        return self.offset_ns + max(t, 0)
+
+
+class RunRecord:
+    """The run's MCAP file: metadata, the config, and the segments in order.
+
+    Args:
+        path: the ``.mcap`` file to write.
+        command: the command that made it (``demo``, ``contact`` ...).
+        argv: the command line, kept in the metadata.
+    """
+
+    def __init__(self, path: str | Path, command: str, argv: list[str] | None = None) -> None:
+        from jtservo import __version__
+
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.writer = RunWriter(self.path)
+        self._next_ns = 0
+        self.segments: list[Segment] = []
+        self.closed = False
+        self.writer.add_metadata(
+            "run",
+            {
+                "command": command,
+                "argv": json.dumps(list(argv or [])),
+                "jtservo": __version__,
+                "python": platform.python_version(),
+                "host": platform.node(),
+                "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            },
+        )
+        from jtservo.robot import k1607
+
+        lim = k1607.spec().limits
+        self.writer.add_metadata(
+            "arm",
+            {
+                "model": "Robotics Research K-1607 (simulated)",
+                "joints": json.dumps(JOINTS),
+                "torque_limits_Nm": json.dumps(np.asarray(lim.torque).tolist()),
+                "velocity_limits_rad_s": json.dumps(np.asarray(lim.velocity).tolist()),
+                "frames": "world: the K-1607 base frame, +Z up; quaternions (w, x, y, z) in "
+                "jtservo, (x, y, z, w) in the ROS 2 messages",
+            },
+        )
+
+    def add_config(self, name: str, config: Mapping[str, Any]) -> None:
+        """Keeps a config (its parsed table, or any JSON-ready mapping) as an attachment."""
+        data = json.dumps(json_safe(dict(config)), indent=1).encode()
+        self.writer.add_attachment(f"{name}.json", "application/json", data)
+
+    def add_system_config(self, name: str, config: Any) -> None:
+        """Keeps a :class:`~jtservo.servo.system.SystemConfig` as ``config_<name>.json``:
+        its table (what its TOML said), its source, the allocation it gave and the
+        vision's settings, if it runs the vision."""
+        from dataclasses import asdict
+
+        vision = None if config.vision is None else asdict(config.vision)
+        self.add_config(
+            f"config_{name}",
+            {
+                "source": config.source,
+                "table": dict(config.table),
+                "describe": config.describe(),
+                "vision": vision,
+            },
+        )
+
+    def add_file(self, name: str, path: str | Path) -> None:
+        """Keeps a settings file as it was read (TOML, text)."""
+        self.writer.add_attachment(name, "text/plain", Path(path).read_bytes())
+
+    def begin(self, name: str, kind: str, info: Mapping[str, Any] | None = None) -> Segment:
+        """Starts a segment after the last one."""
+        if any(s.name == name for s in self.segments):
+            raise ValueError(f"segment '{name}' already in the record")
+        if self.segments:
+            last = self.segments[-1]
+            self._next_ns = max(self._next_ns, last.offset_ns + last.end_ns + SEGMENT_GAP_NS)
+        seg = Segment(name, kind, self._next_ns, dict(json_safe(dict(info or {}))))
+        self.segments.append(seg)
+        self._segment_event(seg, "begin", info=seg.info)
+        return seg
+
+    def end(self, seg: Segment, result: Mapping[str, Any] | None = None) -> None:
+        """Ends a segment with what it measured."""
+        self._segment_event(seg, "end", result=json_safe(dict(result or {})))
+
+    def _segment_event(self, seg: Segment, event: str, **extra: Any) -> None:
+        t = seg.offset_ns + (seg.end_ns if event == "end" else 0)
+        payload = {"event": event, "name": seg.name, "kind": seg.kind, "offset_ns": seg.offset_ns}
+        payload.update(extra)
+        self.writer.write_json("/run/segment", "jtservo/Segment", _SEGMENT_SCHEMA, payload, t)
+
+    def merge(self, seg: Segment, path: str | Path, duration_s: float) -> None:
+        """Copies a worker's record of one simulation into ``seg`` (at its offset)."""
+        self.writer.merge(path, seg.offset_ns)
+        seg.end_ns = max(seg.end_ns, round(duration_s * NS))
+
+    def result(self, summary: Mapping[str, Any]) -> None:
+        """The command's summary, at the end of the run."""
+        t = self._next_ns
+        if self.segments:
+            last = self.segments[-1]
+            t = max(t, last.offset_ns + last.end_ns)
+        self.writer.write_json(
+            "/run/result", "jtservo/RunResult", _RESULT_SCHEMA, json_safe(dict(summary)), t
+        )
+
+    def close(self) -> None:
+        """Finishes the file (its summary and index); safe to call twice."""
+        if not self.closed:
+            self.writer.close()
+            self.closed = True
+
+
+class SystemRecorder:
+    """Records one simulated system into a segment: its common memory, the plant's truth
+    and, at :meth:`finish`, its timing trace.
+
+    Args:
+        writer: the file.
+        segment: where on the file's clock (``Segment.log_time``).
+        system: a :class:`~jtservo.servo.system.ServoSystem` (its store and recorders
+            are hooked here).
+        truth: record the plant's state every controller tick.
+    """
+
+    def __init__(self, writer: RunWriter, segment: Segment, system: Any, truth: bool = True):
+        self.writer = writer
+        self.segment = segment
+        self.system = system
+        self._schemas: dict[str, RecordSchema] = dict(system.store.schemas)
+        self._pair = (
+            _without_images(self._schemas["camera_pair"])
+            if "camera_pair" in (self._schemas)
+            else None
+        )
+        from jtservo.servo.buffers import MODES
+        from jtservo.servo.command import Mode
+
+        cartesian = (Mode.WORLD, Mode.TOOL, Mode.OBJECT, Mode.ELBOW)
+        self._cartesian_codes = {MODES.index(m) for m in cartesian}
+        self._ft = _has_sensor(system.plant, "ft_force")
+        system.store.taps.append(self._on_write)
+        if truth:
+            system.recorders.append(self._on_tick)
+        #: What the segment measured: the caller fills it; it goes into the segment's end.
+        self.result: dict[str, Any] = {}
+        self.finished = False
+
+    def _on_write(self, name: str, rec: np.ndarray) -> None:
+        w = self.writer
+        stamp = float(rec["stamp"][0])
+        t = self.segment.log_time(stamp)
+        stamp_ns = round(stamp * NS)
+        r = rec[0]
+        if name == "camera_pair":
+            assert self._pair is not None
+            w.write_image("/camera/image_a", r["image_a"], round(r["t_a"] * NS), "camera", t)
+            w.write_image("/camera/image_b", r["image_b"], round(r["t_b"] * NS), "camera", t)
+            small = np.zeros(1, dtype=self._pair.dtype)
+            for f in small.dtype.names or ():
+                small[f] = rec[f]
+            w.write_record("/rcs/camera_pair", self._pair, small, t)
+            return
+        w.write_record(f"/rcs/{name}", self._schemas[name], rec, t)
+        if name == "joint_feedback":
+            msg = joint_state(stamp_ns, JOINTS, position=r["q"], velocity=r["qd"])
+            w.write_ros2("/joint_states", "sensor_msgs/msg/JointState", msg, t)
+        elif name == "torque":
+            msg = joint_state(stamp_ns, JOINTS, effort=r["tau"])
+            w.write_ros2("/joint_torque_command", "sensor_msgs/msg/JointState", msg, t)
+        elif name == "cartesian_feedback":
+            msg = pose_stamped(stamp_ns, WORLD, r["p"], _quat(r["R"]))
+            w.write_ros2("/tool_pose", "geometry_msgs/msg/PoseStamped", msg, t)
+        elif name == "excmd" and int(r["mode"]) in self._cartesian_codes:
+            msg = pose_stamped(stamp_ns, WORLD, r["p_desired"], _quat(r["R_desired"]))
+            w.write_ros2("/goal_pose", "geometry_msgs/msg/PoseStamped", msg, t)
+        elif name == "ball_state" and int(r["valid"]):
+            msg = point_stamped(stamp_ns, WORLD, r["p_world"])
+            w.write_ros2("/ball", "geometry_msgs/msg/PointStamped", msg, t)
+
+    def _on_tick(self, t_s: float, plant: Any) -> None:
+        w = self.writer
+        t = self.segment.log_time(t_s)
+        stamp = round(t_s * NS)
+        msg = joint_state(
+            stamp, JOINTS, position=plant.q, velocity=plant.qd, effort=plant.commanded_torque
+        )
+        w.write_ros2("/truth/joint_states", "sensor_msgs/msg/JointState", msg, t)
+        w.write_ros2(
+            "/truth/tool",
+            "geometry_msgs/msg/PointStamped",
+            point_stamped(stamp, WORLD, plant.tool_position),
+            t,
+        )
+        if self._ft:
+            f, m = plant.sensor_mean("ft_force"), plant.sensor_mean("ft_torque")
+            w.write_ros2(
+                "/ft_sensor",
+                "geometry_msgs/msg/WrenchStamped",
+                wrench_stamped(stamp, "ft_sensor", f, m),
+                t,
+            )
+
+    def write_points(self, topic: str, t_s: np.ndarray, p: np.ndarray) -> None:
+        """Writes a path (N,) s, (N, 3) world m, as PointStamped messages."""
+        for ti, pi in zip(t_s, p, strict=True):
+            self.writer.write_ros2(
+                topic,
+                "geometry_msgs/msg/PointStamped",
+                point_stamped(round(float(ti) * NS), WORLD, pi),
+                self.segment.log_time(float(ti)),
+            )
+
+    def finish(self) -> None:
+        """Writes the timing trace and detaches from the system."""
+        if self.finished:
+            return
+        self.finished = True
+        write_trace(self.writer, self.segment, self.system.trace)
+        if self._on_write in self.system.store.taps:
+            self.system.store.taps.remove(self._on_write)
+        if self._on_tick in self.system.recorders:
+            self.system.recorders.remove(self._on_tick)
+
+
+def write_trace(writer: RunWriter, segment: Segment, trace: Trace) -> None:
+    """The trace's events as ``/rcs/trace`` batches; its processor map goes in the
+    segment's end (``result["processors"]``)."""
+    ev = trace.events
+    for i in range(0, len(ev), _TRACE_BATCH):
+        chunk = ev[i : i + _TRACE_BATCH]
+        payload = {
+            "t_ns": [e[0] for e in chunk],
+            "kind": [e[1] for e in chunk],
+            "name": [e[2] for e in chunk],
+            "seq": [e[3] for e in chunk],
+            "t_sample_ns": [e[4] for e in chunk],
+        }
+        t = segment.log_time(chunk[-1][0] / NS)
+        writer.write_json("/rcs/trace", "jtservo/TraceBatch", _TRACE_SCHEMA, payload, t)
+
+
+def write_plant_log(writer: RunWriter, segment: Segment, log: Mapping[str, np.ndarray]) -> None:
+    """A plant log gathered after the run (a real-time run's: t, q, tool, tau at each
+    tick) as ``/truth/joint_states`` and ``/truth/tool``."""
+    for t, q, p, tau in zip(log["t"], log["q"], log["tool"], log["tau"], strict=True):
+        stamp, lt = round(float(t) * NS), segment.log_time(float(t))
+        msg = joint_state(stamp, JOINTS, position=q, effort=tau)
+        writer.write_ros2("/truth/joint_states", "sensor_msgs/msg/JointState", msg, lt)
+        writer.write_ros2(
+            "/truth/tool", "geometry_msgs/msg/PointStamped", point_stamped(stamp, WORLD, p), lt
+        )
+
+
+@contextmanager
+def recording(
+    record: RunRecord | None,
+    system: Any,
+    name: str,
+    kind: str,
+    info: Mapping[str, Any] | None = None,
+    truth: bool = True,
+) -> Iterator[SystemRecorder | None]:
+    """Records ``system`` as a segment of ``record`` for the ``with`` block (nothing if
+    ``record`` is None). The segment's end carries ``recorder.result`` and the trace's
+    processor map."""
+    if record is None:
+        yield None
+        return
+    seg = record.begin(name, kind, info)
+    record.add_system_config(name, system.config)
+    rec = SystemRecorder(record.writer, seg, system, truth)
+    try:
+        yield rec
+    finally:
+        rec.finish()
+        record.end(seg, {**rec.result, "processors": dict(system.trace.processor)})
+
+
+def _without_images(schema: RecordSchema) -> RecordSchema:
+    fields = tuple(f for f in schema.fields if not f.name.startswith("image_"))
+    return RecordSchema(schema.name, fields, schema.doc + " (images on /camera/image_a, _b)")
+
+
+def _has_sensor(plant: Any, name: str) -> bool:
+    try:
+        plant.model.sensor(name)
+    except KeyError:
+        return False
+    return True
+
+
+def _quat(R: np.ndarray) -> np.ndarray:
+    from jtservo.spatial import quat_from_matrix
+
+    return quat_from_matrix(np.asarray(R, dtype=float))

@@ -1,0 +1,748 @@
+"""Writing one run's record: an MCAP file that Foxglove and ROS 2 bag tools open.
+
+A :class:`RunWriter` holds three kinds of channel:
+
+- record channels (:meth:`RunWriter.write_record`): a common-memory record, header
+  included, as JSON with the JSON Schema generated from its typed schema. Floats are
+  written with 17 significant digits, so they read back exactly, except the non-finite
+  ones, which JSON cannot hold: NaN and ±inf are written as ``null`` and read as NaN.
+- ROS 2 channels (:meth:`RunWriter.write_ros2` and :meth:`RunWriter.write_image`): CDR
+  with the ``ros2msg`` definitions of :mod:`jtservo.record.schemas`, so that the arm's
+  joint states, poses and wrenches show in Foxglove's 3D and plot panels as they are.
+- free JSON channels (:meth:`RunWriter.write_json`), for anything else.
+
+Times: ``log_time_ns`` is the run's clock in integer nanoseconds (the simulated time in
+a lockstep run); it is also the message's publish time. Stamps inside ROS 2 messages are
+``builtin_interfaces/Time`` (sec, nanosec) from integer nanoseconds too.
+
+Frames and orientation order follow the project (quaternions (w, x, y, z)); the ROS 2
+builders below convert to ROS's (x, y, z, w).
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import os
+import re
+import struct
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import IO, Any
+
+import numpy as np
+from mcap.exceptions import McapError
+from mcap.well_known import MessageEncoding, SchemaEncoding
+from mcap.writer import LIBRARY_IDENTIFIER, CompressionType
+from mcap.writer import Writer as McapWriter
+from mcap_ros2._dynamic import EncoderFunction, serialize_dynamic
+from numpy.typing import ArrayLike
+
+from jtservo import __version__
+from jtservo.exceptions import InvalidInputError, ShapeError
+from jtservo.rcs.schema import RecordSchema
+from jtservo.record.exceptions import RecordError
+from jtservo.record.schemas import (
+    COMPRESSED_IMAGE,
+    JOINT_STATE,
+    POINT_STAMPED,
+    POSE_STAMPED,
+    ROS2_MSGDEFS,
+    WRENCH_STAMPED,
+    json_schema,
+)
+
+_NS = 1_000_000_000
+_U64 = 2**64
+#: mcap's default. Larger chunks compress better (4 MiB ones: 16 % smaller on joint
+#: feedback records), but a reader of one topic decompresses every chunk that holds it.
+_CHUNK_BYTES = 1024 * 1024
+#: PNG level 1, not Pillow's 6: images are encoded on the simulation's path, and on a
+#: 640×480 render it is three times faster for twice the size (8 ms and 54 kB against
+#: 24 ms and 29 kB here).
+_PNG_LEVEL = 1
+
+
+@dataclass
+class _Channel:
+    id: int
+    schema_name: str
+    schema_encoding: str
+    message_encoding: str
+    count: int = 0
+
+
+_NEGATIVE_ZERO = re.compile(r"-0(?=[,\]]|$)")
+#: struct codes of the record kinds (little-endian, as the record layouts are)
+_STRUCT = {"<f8": "d", "<i8": "q", "<u8": "Q", "|u1": "B"}
+
+
+class _RecordEncoder:
+    """Encodes one record schema's values as JSON text, fast.
+
+    Formatting floats is most of the cost, and a record changes few of its fields from
+    one write to the next (the gains of a servo command, identity rotations, state
+    codes): each field's text is kept with the bytes it was made from and formatted
+    again only when those bytes change. A changed field is unpacked by a precompiled
+    ``struct`` and formatted by one ``%`` on a precomputed template of its shape.
+
+    Floats are written with 17 significant digits (``%.17g``), which reads back to the
+    same float for every float64, so the record is lossless; ``repr``'s shortest form
+    is exact too but costs 1.6 times as much (1.2 against 0.77 µs a float here). A
+    reader sees the same numbers; only the text is longer (0.1 is
+    0.10000000000000001), and integral floats are written without a point (1.0 as 1,
+    but -0.0 as -0.0, to keep its sign).
+    """
+
+    def __init__(self, schema: RecordSchema) -> None:
+        dtype = schema.dtype
+        assert dtype.fields is not None
+        self.schema = schema
+        self.dtype = dtype
+        # (byte offset, byte size, unpacker, '"key":', value template, is float)
+        self._fields: list[tuple[int, int, Callable[..., tuple[Any, ...]], str, str, bool]] = []
+        for name in dtype.names or ():
+            sub, offset = dtype.fields[name][:2]
+            code = _STRUCT[sub.base.str]
+            count = math.prod(sub.shape)
+            template = _template(sub.shape, "%.17g" if code == "d" else "%d")
+            unpack = struct.Struct(f"<{count}{code}").unpack_from
+            key = json.dumps(name) + ":"
+            self._fields.append((offset, sub.itemsize, unpack, key, template, code == "d"))
+        self._last: list[bytes] = [b""] * len(self._fields)
+        self._text: list[str] = [""] * len(self._fields)
+
+    def __call__(self, rec: np.ndarray) -> bytes:
+        raw = rec.tobytes()
+        last, text = self._last, self._text
+        for i, (offset, nbytes, unpack, key, template, is_float) in enumerate(self._fields):
+            chunk = raw[offset : offset + nbytes]
+            if chunk == last[i]:
+                continue
+            s = template % unpack(raw, offset)
+            if is_float:
+                # "nan", "inf", "-inf" (no other float's text has an "n"): not JSON
+                if "n" in s:
+                    s = s.replace("-inf", "null").replace("inf", "null").replace("nan", "null")
+                # -0.0 is "-0", which JSON readers take for the integer 0 (no sign): the
+                # only text where "-0" is followed by a separator or the end
+                if "-0," in s or "-0]" in s or s.endswith("-0"):
+                    s = _NEGATIVE_ZERO.sub("-0.0", s)
+            last[i], text[i] = chunk, key + s
+        return ("{" + ",".join(text) + "}").encode()
+
+
+def _template(shape: tuple[int, ...], leaf: str) -> str:
+    """A %-format template of nested JSON arrays of ``shape`` (C order)."""
+    if not shape:
+        return leaf
+    inner = _template(shape[1:], leaf)
+    return "[" + ",".join([inner] * shape[0]) + "]"
+
+
+def _jsonable(x: Any) -> Any:
+    """``x`` with numpy values made Python ones and non-finite floats None (recursively)."""
+    if isinstance(x, float):  # np.float64 too: it subclasses float
+        return float(x) if math.isfinite(x) else None
+    if isinstance(x, Mapping):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, np.ndarray):
+        return _jsonable(x.tolist())
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.generic):
+        return _jsonable(x.item())
+    return x
+
+
+def _plain(x: Any) -> Any:
+    """A ROS 2 message with numpy values made what the CDR encoder takes (lists, bytes)."""
+    if isinstance(x, Mapping):
+        return {k: _plain(v) for k, v in x.items()}
+    if isinstance(x, np.ndarray):
+        return x.tobytes() if x.dtype == np.uint8 else x.tolist()
+    if isinstance(x, (list, tuple)):
+        return [_plain(v) for v in x]
+    if isinstance(x, np.generic):
+        return x.item()
+    return x
+
+
+class RunWriter:
+    """Writes one run's MCAP file; a context manager (the file is finished on exit, also
+    after an error, so what was written until then can be read).
+
+    Schemas and channels are registered on first use: one channel per topic, with one
+    schema (a topic written again with another schema raises). Chunks are zstd
+    compressed; the file carries a summary (channels, schemas, message counts, chunk,
+    metadata and attachment indexes), so a reader seeks to one topic's chunks.
+
+    Args:
+        path: the file to create (replaced if it exists).
+        chunk_bytes: uncompressed size at which a chunk is closed, bytes.
+
+    Raises:
+        RecordError: the file cannot be created.
+    """
+
+    def __init__(self, path: str | os.PathLike[str], chunk_bytes: int = _CHUNK_BYTES) -> None:
+        self.path = os.fspath(path)
+        try:
+            self._stream: IO[bytes] = open(self.path, "wb")  # closed in close()
+        except OSError as exc:
+            raise RecordError(f"{self.path}: cannot create ({exc.strerror})") from None
+        self._mcap = McapWriter(
+            self._stream, chunk_size=chunk_bytes, compression=CompressionType.ZSTD
+        )
+        # Profile "": the file mixes JSON and CDR channels, and the "ros2" profile
+        # requires every channel to be CDR.
+        self._mcap.start(profile="", library=f"jtservo/{__version__} {LIBRARY_IDENTIFIER}")
+        self._schemas: dict[tuple[str, str, bytes], int] = {}
+        self._channels: dict[str, _Channel] = {}
+        self._records: dict[str, tuple[_Channel, _RecordEncoder]] = {}
+        self._encoders: dict[tuple[str, str], EncoderFunction] = {}
+        self._closed = False
+
+    # --- context manager -----------------------------------------------------------
+
+    def __enter__(self) -> RunWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Writes the summary and closes the file; calling it again does nothing."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._mcap.finish()
+        finally:
+            self._stream.close()
+
+    @property
+    def counts(self) -> dict[str, int]:
+        """Messages written so far, by topic (merged ones included)."""
+        return {topic: ch.count for topic, ch in self._channels.items()}
+
+    # --- registration --------------------------------------------------------------
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise RecordError(f"{self.path}: the writer is closed")
+
+    def _schema_id(self, name: str, encoding: str, data: bytes) -> int:
+        key = (name, encoding, data)
+        sid = self._schemas.get(key)
+        if sid is None:
+            sid = self._schemas[key] = self._mcap.register_schema(name, encoding, data)
+        return sid
+
+    def _channel(
+        self,
+        topic: str,
+        schema_name: str,
+        schema_encoding: str,
+        schema_data: bytes,
+        message_encoding: str,
+        metadata: Mapping[str, str] | None = None,
+    ) -> _Channel:
+        """The topic's channel, registered with its schema if new."""
+        ch = self._channels.get(topic)
+        if ch is not None:
+            if (ch.schema_name, ch.schema_encoding, ch.message_encoding) != (
+                schema_name,
+                schema_encoding,
+                message_encoding,
+            ):
+                raise RecordError(
+                    f"{self.path}: topic '{topic}' has schema '{ch.schema_name}' "
+                    f"({ch.schema_encoding}/{ch.message_encoding}), not '{schema_name}' "
+                    f"({schema_encoding}/{message_encoding})"
+                )
+            return ch
+        self._check_open()
+        sid = self._schema_id(schema_name, schema_encoding, schema_data) if schema_name else 0
+        cid = self._mcap.register_channel(topic, message_encoding, sid, dict(metadata or {}))
+        ch = self._channels[topic] = _Channel(cid, schema_name, schema_encoding, message_encoding)
+        return ch
+
+    def _add(self, ch: _Channel, log_time_ns: int, data: bytes) -> None:
+        if self._closed:
+            raise RecordError(f"{self.path}: the writer is closed")
+        if not 0 <= log_time_ns < _U64:
+            raise InvalidInputError("log_time_ns", str(log_time_ns), "0 <= t < 2**64 ns")
+        ch.count += 1
+        self._mcap.add_message(ch.id, log_time_ns, data, log_time_ns, ch.count & 0xFFFFFFFF)
+
+    # --- JSON ----------------------------------------------------------------------
+
+    def write_json(
+        self,
+        topic: str,
+        schema_name: str,
+        schema: Mapping[str, Any],
+        payload: Mapping[str, Any],
+        log_time_ns: int,
+    ) -> None:
+        """Writes a JSON message (schema encoding ``jsonschema``).
+
+        Args:
+            topic: the channel's topic.
+            schema_name: the schema's name; the schema is stored once per topic (later
+                calls on the topic only check the name).
+            schema: the JSON Schema of the payload.
+            payload: the message; numpy scalars and arrays are converted, and NaN and
+                ±inf written as ``null``, at any depth.
+            log_time_ns: the run's clock, ns.
+
+        Raises:
+            RecordError: the topic already has another schema, or the writer is closed.
+            InvalidInputError: ``log_time_ns`` out of range, or the payload is not JSON.
+        """
+        ch = self._channels.get(topic)
+        if ch is None or ch.schema_name != schema_name:
+            data = json.dumps(_jsonable(schema), allow_nan=False).encode()
+            ch = self._channel(
+                topic, schema_name, SchemaEncoding.JSONSchema, data, MessageEncoding.JSON
+            )
+        try:
+            text = json.dumps(_jsonable(payload), allow_nan=False, separators=(",", ":"))
+        except (TypeError, ValueError) as exc:
+            raise InvalidInputError(f"{topic} payload", str(exc), "JSON values") from None
+        self._add(ch, log_time_ns, text.encode())
+
+    def declare_record(self, topic: str, record_schema: RecordSchema) -> None:
+        """Registers a record channel before (or without) any message, so that a reader
+        finds the topic and its fields even if nothing is ever written on it."""
+        if topic in self._records:
+            return
+        data = json.dumps(json_schema(record_schema)).encode()
+        ch = self._channel(
+            topic, record_schema.name, SchemaEncoding.JSONSchema, data, MessageEncoding.JSON
+        )
+        self._records[topic] = (ch, _RecordEncoder(record_schema))
+
+    def _record_entry(
+        self, topic: str, record_schema: RecordSchema
+    ) -> tuple[_Channel, _RecordEncoder]:
+        entry = self._records.get(topic)
+        if entry is None:
+            self.declare_record(topic, record_schema)
+            return self._records[topic]
+        encoder = entry[1]
+        if encoder.schema != record_schema:
+            raise RecordError(
+                f"{self.path}: topic '{topic}' has record schema "
+                f"'{encoder.schema.name}' {encoder.schema.fields}, not "
+                f"'{record_schema.name}' {record_schema.fields}"
+            )
+        # An equal schema made again (each simulation builds its own): adopt it, so that
+        # the identity test above passes from now on.
+        encoder.schema, encoder.dtype = record_schema, record_schema.dtype
+        return entry
+
+    def write_record(
+        self, topic: str, record_schema: RecordSchema, rec: np.ndarray, log_time_ns: int
+    ) -> None:
+        """Writes one common-memory record, header included, as JSON.
+
+        The payload has the keys of :func:`~jtservo.record.schemas.json_schema`; floats
+        are exact (17 significant digits), NaN and ±inf are ``null`` (read back as NaN).
+
+        Args:
+            topic: the channel's topic (usually the buffer's name).
+            record_schema: the record's layout; the topic keeps the first one given.
+            rec: the record, a (1,) structured array of ``record_schema.dtype``.
+            log_time_ns: the run's clock, ns.
+
+        Raises:
+            InvalidInputError: ``rec`` is not a (1,) array of the schema's dtype.
+            RecordError: the topic already has another schema, or the writer is closed.
+        """
+        entry = self._records.get(topic)
+        if entry is None or entry[1].schema is not record_schema:
+            entry = self._record_entry(topic, record_schema)
+        ch, encode = entry
+        if (rec.dtype is not encode.dtype and rec.dtype != encode.dtype) or rec.shape != (1,):
+            raise ShapeError(
+                f"{topic} record",
+                f"shape {rec.shape}, dtype {rec.dtype}",
+                f"a (1,) array of the {record_schema.name} dtype",
+            )
+        self._add(ch, log_time_ns, encode(rec))
+
+    # --- ROS 2 ---------------------------------------------------------------------
+
+    def write_ros2(
+        self,
+        topic: str,
+        type_name: str,
+        msg: Mapping[str, Any],
+        log_time_ns: int,
+        msgdef: str | None = None,
+    ) -> None:
+        """Writes a ROS 2 message in CDR (schema encoding ``ros2msg``).
+
+        Args:
+            topic: the channel's topic.
+            type_name: the ROS 2 type, ``package/msg/Type``.
+            msg: the message as nested dicts (missing fields take their defaults); numpy
+                arrays are accepted, uint8 ones as bytes.
+            log_time_ns: the run's clock, ns.
+            msgdef: the full ``ros2msg`` definition; by default the one in
+                :data:`~jtservo.record.schemas.ROS2_MSGDEFS`.
+
+        Raises:
+            InvalidInputError: an unknown type without ``msgdef``, or a message that does
+                not encode as the type.
+            RecordError: the topic already has another type, or the writer is closed.
+        """
+        text = msgdef if msgdef is not None else ROS2_MSGDEFS.get(type_name)
+        if text is None:
+            raise InvalidInputError("type_name", f"'{type_name}'", f"one of {sorted(ROS2_MSGDEFS)}")
+        encoder = self._encoders.get((type_name, text))
+        if encoder is None:
+            try:
+                encoder = serialize_dynamic(type_name, text)[type_name]
+            except Exception as exc:  # the vendored rosidl parser raises many types
+                raise InvalidInputError("msgdef", f"{type_name}: {exc}", "a ros2msg text") from None
+            self._encoders[(type_name, text)] = encoder
+        ch = self._channels.get(topic)
+        if ch is None or ch.schema_name != type_name:
+            ch = self._channel(
+                topic, type_name, SchemaEncoding.ROS2, text.encode(), MessageEncoding.CDR
+            )
+        data = None
+        fast = _FAST_CDR.get(type_name) if msgdef is None else None
+        if fast is not None:
+            try:
+                data = fast(msg)
+            except (KeyError, TypeError, AttributeError, ValueError, struct.error):
+                data = None  # defaults, coercions and errors: the generic encoder's
+        if data is None:
+            try:
+                data = encoder(_plain(msg))
+            except (ValueError, TypeError, AttributeError, NotImplementedError, struct.error) as e:
+                raise InvalidInputError(f"{topic} message", str(e), f"a {type_name}") from None
+        self._add(ch, log_time_ns, data)
+
+    def write_image(
+        self,
+        topic: str,
+        image: ArrayLike,
+        stamp_ns: int,
+        frame_id: str,
+        log_time_ns: int,
+    ) -> None:
+        """Writes an image as a PNG ``sensor_msgs/msg/CompressedImage``.
+
+        Args:
+            topic: the channel's topic.
+            image: uint8 grey (H, W) (or RGB (H, W, 3)), row 0 = top.
+            stamp_ns: the exposure time, ns.
+            frame_id: the camera's optical frame.
+            log_time_ns: the run's clock, ns.
+
+        Raises:
+            ShapeError: not a uint8 (H, W) or (H, W, 3) array.
+        """
+        from PIL import Image  # Pillow is slow to import, and only images need it
+
+        arr = np.asarray(image)
+        if arr.dtype != np.uint8 or not (arr.ndim == 2 or (arr.ndim == 3 and arr.shape[2] == 3)):
+            raise ShapeError("image", f"{arr.dtype} {arr.shape}", "uint8 (H, W) or (H, W, 3)")
+        buf = io.BytesIO()
+        Image.fromarray(np.ascontiguousarray(arr)).save(
+            buf, format="PNG", compress_level=_PNG_LEVEL
+        )
+        msg = {"header": header(stamp_ns, frame_id), "format": "png", "data": buf.getvalue()}
+        self.write_ros2(topic, COMPRESSED_IMAGE, msg, log_time_ns)
+
+    # --- metadata, attachments, merging ----------------------------------------------
+
+    def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
+        """Adds a named metadata record (string keys and values), e.g. the run's
+        settings; Foxglove shows it beside the file."""
+        self._check_open()
+        bad = [k for k, v in data.items() if not isinstance(k, str) or not isinstance(v, str)]
+        if bad:
+            raise InvalidInputError(f"metadata {name}", f"non-string entries {bad}", "str: str")
+        self._mcap.add_metadata(name, dict(data))
+
+    def add_attachment(self, name: str, media_type: str, data: bytes, log_time_ns: int = 0) -> None:
+        """Adds a file to the record (a gains file, a figure), e.g. ``("gains.toml",
+        "application/toml", ...)``; ``log_time_ns`` is when it applies, ns."""
+        self._check_open()
+        self._mcap.add_attachment(0, log_time_ns, name, media_type, bytes(data))
+
+    def merge(self, other_path: str | os.PathLike[str], offset_ns: int = 0) -> dict[str, int]:
+        """Copies every message of another MCAP file into this one, payloads untouched.
+
+        Each topic of the other file joins this file's channel of the same topic (which
+        must have the same schema name and encodings) or a new one; log and publish times
+        are shifted by ``offset_ns``. Used to gather the trials that worker processes
+        recorded into temporary files. The other file's metadata and attachments are not
+        copied: they describe a trial, and the merging run writes its own.
+
+        Args:
+            other_path: a finished MCAP file.
+            offset_ns: added to every message's times, ns.
+
+        Returns:
+            The messages copied, by topic.
+
+        Raises:
+            RecordError: the other file is missing or malformed, one of its topics has
+                another schema here, or a shifted time is out of range.
+        """
+        from jtservo.record.reader import RunReader  # the reader imports nothing from here
+
+        self._check_open()
+        copied: dict[str, int] = {}
+        with RunReader(other_path) as other:
+            ids: dict[int, _Channel] = {}
+            for schema, channel, message in other._raw_messages():
+                ch = ids.get(channel.id)
+                if ch is None:
+                    name = schema.name if schema is not None else ""
+                    enc = schema.encoding if schema is not None else ""
+                    data = schema.data if schema is not None else b""
+                    ch = ids[channel.id] = self._channel(
+                        channel.topic, name, enc, data, channel.message_encoding, channel.metadata
+                    )
+                t = message.log_time + offset_ns
+                p = message.publish_time + offset_ns
+                if not (0 <= t < _U64 and 0 <= p < _U64):
+                    raise RecordError(
+                        f"{other.path}: message on '{channel.topic}' at {message.log_time} ns "
+                        f"shifted by {offset_ns} ns is out of range"
+                    )
+                ch.count += 1
+                try:
+                    self._mcap.add_message(ch.id, t, message.data, p, message.sequence)
+                except McapError as exc:
+                    raise RecordError(f"{self.path}: {exc}") from None
+                copied[channel.topic] = copied.get(channel.topic, 0) + 1
+        return copied
+
+
+# --- CDR of the standard messages, fast ------------------------------------------------
+#
+# mcap_ros2's encoder walks the parsed definition field by field (about 125 µs for a
+# JointState of 7 joints here); these write the same bytes with a few struct calls, for
+# messages as the builders below make them (complete, plain values). Anything else
+# (missing fields, other types) raises, and the generic encoder takes over. CDR: a
+# 4-byte encapsulation header (little-endian CDR), then each value aligned to its size,
+# counted from after the header; strings are a uint32 length with the NUL, the bytes
+# and the NUL; sequences a uint32 count, then the items.
+
+_CDR_LE = b"\x00\x01\x00\x00"
+_U32 = struct.Struct("<I")
+_TIME = struct.Struct("<iI")
+_D3 = struct.Struct("<3d")
+_D4 = struct.Struct("<4d")
+
+
+class _Cdr:
+    __slots__ = ("n", "parts")
+
+    def __init__(self, header: Mapping[str, Any]) -> None:
+        stamp = header["stamp"]
+        self.parts = [_CDR_LE, _TIME.pack(stamp["sec"], stamp["nanosec"])]
+        self.n = 8
+        self.string(header["frame_id"])
+
+    def put(self, b: bytes) -> None:
+        self.parts.append(b)
+        self.n += len(b)
+
+    def align(self, size: int) -> None:
+        r = self.n % size
+        if r:
+            self.put(b"\0" * (size - r))
+
+    def string(self, value: str) -> None:
+        b = value.encode()
+        self.align(4)
+        self.put(_U32.pack(len(b) + 1) + b + b"\0")
+
+    def doubles(self, st: struct.Struct, *values: float) -> None:
+        self.align(8)
+        self.put(st.pack(*values))
+
+    def double_sequence(self, values: Sequence[float]) -> None:
+        self.align(4)
+        self.put(_U32.pack(len(values)))
+        if len(values):
+            self.align(8)
+            self.put(struct.pack(f"<{len(values)}d", *values))
+
+    def bytes(self) -> bytes:
+        return b"".join(self.parts)
+
+
+def _cdr_joint_state(m: Mapping[str, Any]) -> bytes:
+    c = _Cdr(m["header"])
+    names = m["name"]
+    if isinstance(names, str):  # a str is a sequence too, of one-letter names
+        raise TypeError("name is a str, not a sequence of str")
+    c.align(4)
+    c.put(_U32.pack(len(names)))
+    for name in names:
+        c.string(name)
+    for key in ("position", "velocity", "effort"):
+        c.double_sequence(m[key])
+    return c.bytes()
+
+
+def _xyz_values(v: Mapping[str, float]) -> tuple[float, float, float]:
+    return v["x"], v["y"], v["z"]
+
+
+def _cdr_pose_stamped(m: Mapping[str, Any]) -> bytes:
+    c = _Cdr(m["header"])
+    q = m["pose"]["orientation"]
+    c.doubles(_D3, *_xyz_values(m["pose"]["position"]))
+    c.doubles(_D4, q["x"], q["y"], q["z"], q["w"])
+    return c.bytes()
+
+
+def _cdr_point_stamped(m: Mapping[str, Any]) -> bytes:
+    c = _Cdr(m["header"])
+    c.doubles(_D3, *_xyz_values(m["point"]))
+    return c.bytes()
+
+
+def _cdr_wrench_stamped(m: Mapping[str, Any]) -> bytes:
+    c = _Cdr(m["header"])
+    c.doubles(_D3, *_xyz_values(m["wrench"]["force"]))
+    c.doubles(_D3, *_xyz_values(m["wrench"]["torque"]))
+    return c.bytes()
+
+
+def _cdr_compressed_image(m: Mapping[str, Any]) -> bytes:
+    c = _Cdr(m["header"])
+    c.string(m["format"])
+    data = m["data"]
+    if not isinstance(data, bytes):
+        raise TypeError("data is not bytes")
+    c.align(4)
+    c.put(_U32.pack(len(data)) + data)
+    return c.bytes()
+
+
+_FAST_CDR: dict[str, Callable[[Mapping[str, Any]], bytes]] = {
+    JOINT_STATE: _cdr_joint_state,
+    POSE_STAMPED: _cdr_pose_stamped,
+    POINT_STAMPED: _cdr_point_stamped,
+    WRENCH_STAMPED: _cdr_wrench_stamped,
+    COMPRESSED_IMAGE: _cdr_compressed_image,
+}
+
+
+# --- ROS 2 message builders ------------------------------------------------------------
+
+
+def ros2_time(stamp_ns: int) -> dict[str, int]:
+    """A ``builtin_interfaces/Time`` from integer nanoseconds (nanosec in [0, 1e9))."""
+    sec, nanosec = divmod(int(stamp_ns), _NS)
+    return {"sec": sec, "nanosec": nanosec}
+
+
+def header(stamp_ns: int, frame_id: str) -> dict[str, Any]:
+    """A ``std_msgs/Header``."""
+    return {"stamp": ros2_time(stamp_ns), "frame_id": frame_id}
+
+
+def _vec(field: str, value: ArrayLike, n: int) -> list[float]:
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.shape != (n,):
+        raise ShapeError(field, f"shape {arr.shape}", f"shape ({n},)")
+    out: list[float] = arr.tolist()
+    return out
+
+
+def _xyz(field: str, value: ArrayLike) -> dict[str, float]:
+    x, y, z = _vec(field, value, 3)
+    return {"x": x, "y": y, "z": z}
+
+
+def joint_state(
+    stamp_ns: int,
+    names: Sequence[str],
+    position: ArrayLike | None = None,
+    velocity: ArrayLike | None = None,
+    effort: ArrayLike | None = None,
+) -> dict[str, Any]:
+    """A ``sensor_msgs/msg/JointState``.
+
+    Args:
+        stamp_ns: when the state was sampled, ns.
+        names: the joints' names, n.
+        position: (n,) rad (or m); None leaves it empty, as ROS does for a missing part.
+        velocity: (n,) rad/s.
+        effort: (n,) N·m.
+
+    Raises:
+        ShapeError: a given array is not (n,).
+    """
+    n = len(names)
+    return {
+        "header": header(stamp_ns, ""),
+        "name": [str(s) for s in names],
+        "position": [] if position is None else _vec("position", position, n),
+        "velocity": [] if velocity is None else _vec("velocity", velocity, n),
+        "effort": [] if effort is None else _vec("effort", effort, n),
+    }
+
+
+def pose_stamped(
+    stamp_ns: int, frame_id: str, p: ArrayLike, quat_wxyz: ArrayLike
+) -> dict[str, Any]:
+    """A ``geometry_msgs/msg/PoseStamped``.
+
+    Args:
+        stamp_ns: ns.
+        frame_id: the frame ``p`` and the orientation are expressed in.
+        p: (3,) position, m.
+        quat_wxyz: (4,) unit quaternion (w, x, y, z), the project's order; written in
+            ROS's (x, y, z, w).
+
+    Raises:
+        ShapeError: wrong shapes.
+    """
+    w, x, y, z = _vec("quat_wxyz", quat_wxyz, 4)
+    return {
+        "header": header(stamp_ns, frame_id),
+        "pose": {"position": _xyz("p", p), "orientation": {"x": x, "y": y, "z": z, "w": w}},
+    }
+
+
+def point_stamped(stamp_ns: int, frame_id: str, p: ArrayLike) -> dict[str, Any]:
+    """A ``geometry_msgs/msg/PointStamped``: ``p`` (3,), m, in ``frame_id``."""
+    return {"header": header(stamp_ns, frame_id), "point": _xyz("p", p)}
+
+
+def wrench_stamped(
+    stamp_ns: int, frame_id: str, force: ArrayLike, torque: ArrayLike
+) -> dict[str, Any]:
+    """A ``geometry_msgs/msg/WrenchStamped``: ``force`` (3,) N and ``torque`` (3,) N·m, in
+    the axes of ``frame_id``."""
+    return {
+        "header": header(stamp_ns, frame_id),
+        "wrench": {"force": _xyz("force", force), "torque": _xyz("torque", torque)},
+    }
+
+
+__all__ = [
+    "RunWriter",
+    "header",
+    "joint_state",
+    "point_stamped",
+    "pose_stamped",
+    "ros2_time",
+    "wrench_stamped",
+]

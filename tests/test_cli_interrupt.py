@@ -1,0 +1,58 @@
+"""Ctrl-C (SIGINT) or SIGTERM during a run: the arm comes to a safe hold, the record is
+still written, and the command exits 130."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from jtservo.record.reader import RunReader
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_an_interrupted_contact_run_holds_the_arm_and_keeps_its_record(sig, tmp_path):
+    out = tmp_path / "run"
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "jtservo.cli", "contact", "--json", "--out", str(out)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        env=env,
+    )
+    try:
+        deadline = time.monotonic() + 60.0
+        while not (out / "run.mcap").exists():  # the record opens just before the run
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < deadline
+            time.sleep(0.1)
+        time.sleep(3.0)  # into the descent onto the table
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, err.decode()
+    assert b"Traceback" not in err
+    assert b"the arm held" in err
+    reader = RunReader(out / "run.mcap")
+    events = [(m["event"], m["name"]) for _, m in reader.messages("/run/segment")]
+    assert events == [("begin", "contact"), ("end", "contact")]
+    (result,) = [m for _, m in reader.messages("/run/result")]
+    assert result["interrupted"] is True
+    # The run was stopped part-way, and the arm held: still at the end, and off its
+    # brakes (the servo holds it; it does not fall onto them).
+    truth = reader.ros2_arrays("/truth/tool")
+    t, p = truth["stamp"], truth["p"]
+    assert 1.0 < t[-1] < 11.0
+    last = t > t[-1] - 0.2
+    assert float(np.ptp(p[last], axis=0).max()) < 0.5e-3
+    fb = reader.record_arrays("/rcs/joint_feedback")
+    from jtservo.sim.controller import ControllerState
+
+    assert ControllerState(int(fb["state"][-1])) == ControllerState.RUNNING
