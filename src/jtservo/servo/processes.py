@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 from jtservo import _kernels
 from jtservo.exceptions import InvalidInputError
 from jtservo.rcs.process import Await, CyclicProcess, Io
-from jtservo.rcs.store import Record
+from jtservo.rcs.store import LocalStore, Record
 from jtservo.robot import k1607
 from jtservo.robot.interface import Interface, interface
 from jtservo.robot.model import ArmModel, nullspace_projector_of
@@ -173,6 +173,7 @@ class _Modelling(CyclicProcess):
     def setup(self) -> None:
         self.model = self.settings.model()
         self.model.cartesian(k1607.spec().ready_q)  # first calls are slow: not in a cycle
+        self.run(_WarmIo(_ready_feedback()))  # and on arrays read from a record
 
     @staticmethod
     def feedback(io: Io) -> Record | None:
@@ -247,6 +248,12 @@ class Nullspace(CyclicProcess):
 
     def __init__(self, settings: ServoSettings) -> None:
         self.settings = settings
+
+    def setup(self) -> None:
+        # Load the compiled projector now: its first call in a new OS process took 0.5
+        # to 2.5 s, longer than the Job Assigner waits for a new mode's processes, which
+        # then abandoned the first command and left the arm on its brakes.
+        nullspace_projector_of(self.settings.model().jacobian(k1607.spec().ready_q))
 
     def run(self, io: Io) -> None:
         recs = [r for r in (io.read("jacobian"), io.read("jacobian_tool")) if not r.empty]
@@ -369,6 +376,19 @@ class Execution(CyclicProcess):
         p, R = self.servo.model.pose(q)
         warm = ServoCommand(Mode.WORLD, FREE_SPACE, p, R)
         self.servo.cycle(q, np.zeros(7), warm)
+        # And one whole cycle on values read back from common-memory records: their
+        # arrays are other types to the compiled kernels, and the first cycle on them
+        # took 15 ms here, 20 to 150 ms on a busy machine (the watchdog's own scale).
+        store = _ready_feedback()
+        store.write("excmd", {**bufs.encode(warm), "switch": 0}, 0.0, 0.0)
+        io = _WarmIo(store)
+        for model in (ForwardKinematics, Jacobian, Gravity, Nullspace):
+            proc = model(self.settings)
+            proc.setup()
+            proc.run(io)
+        self.run(io)
+        self.fault, self._ex_key, self._cmd = 0, b"", None
+        self._switch = self._last_tau = self._offset = None
         self.servo.reset()
 
     def _hold(self, io: Io, code: int, t_sample: float) -> None:
@@ -450,6 +470,32 @@ class Execution(CyclicProcess):
             hold=0,
             fault=0,
         )
+
+
+class _WarmIo:
+    """A private common memory for a warm-up cycle in ``setup`` (never the system's)."""
+
+    now = 0.0
+
+    def __init__(self, store: LocalStore) -> None:
+        self._store = store
+
+    def read(self, name: str) -> Record:
+        return self._store.read(name)
+
+    def write(self, name: str, t_sample: float = float("nan"), **values: Any) -> None:
+        self._store.write(name, values, 0.0, t_sample)
+
+    def device(self, name: str) -> Any:
+        raise RuntimeError(f"no device '{name}' in a warm-up cycle")
+
+
+def _ready_feedback() -> LocalStore:
+    """A private common memory holding joint feedback at the ready pose, at rest."""
+    store = LocalStore(bufs.SCHEMAS)
+    q = np.asarray(k1607.spec().ready_q, dtype=float)
+    store.write("joint_feedback", {"q": q, "qd": np.zeros(7), "state": 1}, 0.0, 0.0)
+    return store
 
 
 FACTORIES: Mapping[str, type[CyclicProcess]] = {
