@@ -225,3 +225,47 @@ def test_plot_draws_the_same_figures_from_the_record_alone(quick_demo, tmp_path,
         a = np.asarray(Image.open(out / name))
         b = np.asarray(Image.open(again / name))
         assert a.shape == b.shape and np.array_equal(a, b), name
+
+
+# -- the review's cases: runs without a motion, records kept, exit codes ---------------------
+
+
+def test_a_task_of_dwells_only_succeeds_with_nothing_to_draw(capsys, tmp_path):
+    # Nothing commands the servo, so the arm stays on its brakes: no torque, no x_d.
+    task = tmp_path / "dwell.toml"
+    task.write_text('[[step]]\ntype = "dwell"\nduration_s = 0.2\n')
+    assert main(["run", str(task), "--json", "--out", str(tmp_path)]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["figures"] == [] and (tmp_path / "run.mcap").is_file()
+
+
+def test_bad_input_keeps_the_folders_earlier_record(capsys, tmp_path):
+    assert (
+        main(["move", "--offset", "0", "0.05", "0", "--duration", "1", "--out", str(tmp_path)]) == 0
+    )
+    before = (tmp_path / "run.mcap").read_bytes()
+    capsys.readouterr()
+    code = main(["move", "--offset", "0", "0", "-0.05", "--gains", "glass", "--out", str(tmp_path)])
+    assert code == EXIT_BAD_INPUT
+    _one_line_error(capsys, "--gains", "glass")
+    assert (tmp_path / "run.mcap").read_bytes() == before
+    assert not list(tmp_path.glob("*.partial"))
+
+
+def test_options_are_named_in_errors_as_typed(capsys):
+    assert main(["move", "--offset", "0", "0", "0.1", "--duration", "nan"]) == EXIT_BAD_INPUT
+    _one_line_error(capsys, "--duration")
+    assert main(["catch", "--vision-period-ms", "-5"]) == EXIT_BAD_INPUT
+    _one_line_error(capsys, "--vision-period-ms")
+    assert main(["contact", "--seed", "-1"]) == EXIT_BAD_INPUT
+    _one_line_error(capsys, "--seed")
+
+
+@pytest.mark.slow
+def test_teach_writes_the_pose_file_and_records_float_mode(capsys, tmp_path):
+    assert main(["teach", "--json", "--out", str(tmp_path)]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert (tmp_path / "board_pose.toml").is_file()
+    assert out["origin_error_mm"] < 1.0
+    names = {f.split("/")[-1] for f in out["figures"]}
+    assert names == {"torques_teach.png"}  # float mode: no x_d to track

@@ -27,11 +27,15 @@ from typing import Annotated, Any
 import typer
 
 from jtservo.exceptions import InvalidInputError, JtservoError
-from jtservo.rcs.exceptions import RcsError
 
 EXIT_BAD_INPUT = 2
 EXIT_FAILURE = 1  # the run itself failed (a child process died, a start timed out)
 EXIT_INTERRUPTED = 130
+
+
+class OptionError(JtservoError):
+    """A command-line option is out of its range (exit 2)."""
+
 
 app = typer.Typer(
     name="jtservo",
@@ -96,7 +100,7 @@ def _examples(*lines: str) -> str:
 
 def _finite(name: str, value: float | None) -> float | None:
     if value is not None and not math.isfinite(value):
-        raise JtservoError(f"{name}: must be a finite number, got {value}")
+        raise OptionError(f"{name}: must be a finite number, got {value}")
     return value
 
 
@@ -105,7 +109,7 @@ def _out_dir(path: Path) -> Path:
     try:
         path.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise JtservoError(f"--out: cannot create {path} ({exc.strerror})") from None
+        raise OptionError(f"--out: cannot create {path} ({exc.strerror})") from None
     return path
 
 
@@ -161,29 +165,46 @@ class _Progress:
         return show
 
 
+#: A run refused by a check before it moved has simulated at most its first feedback.
+_REFUSED_WITHIN_S = 0.2
+
+
 @contextmanager
 def _recorded(command: str, out: Path, record_path: Path | None) -> Iterator[Any]:
     """The command's run record: written whatever happens (Ctrl-C, a failure), except
-    when bad input stopped the command before anything moved."""
+    when bad input refused the run before it moved; an earlier record stays then."""
     from jtservo.record.system import RunRecord
 
     rec = RunRecord(record_path or out / "run.mcap", command, _ARGV)
     try:
         yield rec
     except KeyboardInterrupt:
-        rec.result({"interrupted": True})
-        rec.close()
-        print(f"jtservo: interrupted; the arm held, record written to {rec.path}", file=sys.stderr)
+        if not rec.closed:
+            rec.result({"interrupted": True})
+            rec.close()
+        _say_interrupted(f"the arm held, record written to {rec.path}")
         raise
     except InvalidInputError:
-        rec.close()  # refused before anything moved: no record
-        rec.path.unlink(missing_ok=True)
+        if rec.simulated_s <= _REFUSED_WITHIN_S:
+            rec.discard()
+        else:
+            rec.close()
         raise
     except BaseException:
         rec.close()
         raise
     else:
         rec.close()
+
+
+_interrupt_said = False
+
+
+def _say_interrupted(detail: str = "") -> None:
+    global _interrupt_said
+    if not _interrupt_said:
+        print(f"jtservo: interrupted{'; ' + detail if detail else ''}", file=sys.stderr)
+        _interrupt_said = True
 
 
 def _finish(
@@ -194,14 +215,15 @@ def _finish(
     figures: bool = True,
     **plot: Any,
 ) -> dict[str, Any]:
-    """Closes the record with the summary, and draws the figures from it."""
+    """Closes the record with the summary, and draws the figures from it (a record with
+    no simulation in it has none)."""
     from jtservo.figures.replay import plot_record
 
     rec.result(summary)
     rec.close()
     drawn = (
         plot_record(rec.path, out, progress.stage("figures from the record"), **plot)
-        if figures
+        if figures and rec.segments
         else []
     )
     summary["record"] = str(rec.path)
@@ -257,10 +279,12 @@ def demo(
     from jtservo.experiments.demo import DemoSettings, run_demo
 
     base = DemoSettings.quick() if quick else DemoSettings()
+    if catches is not None and not 1 <= catches <= 1000:
+        raise OptionError("--catches: must be 1 to 1000")
     if seed < 0:
-        raise JtservoError("--seed: must be ≥ 0")
+        raise OptionError("--seed: must be ≥ 0")
     if workers is not None and not 1 <= workers <= 64:
-        raise JtservoError("--workers: must be 1 to 64")
+        raise OptionError("--workers: must be 1 to 64")
     settings = DemoSettings(
         catches=base.catches if catches is None else catches,
         seed=seed,
@@ -338,7 +362,7 @@ def timing(
 def _check_duration(duration: float) -> None:
     _finite("--duration", duration)
     if not 0.1 <= duration <= 600.0:
-        raise JtservoError("--duration: must be between 0.1 and 600 s")
+        raise OptionError("--duration: must be between 0.1 and 600 s")
 
 
 def _print_timing(s: dict[str, Any]) -> None:
@@ -528,9 +552,9 @@ def move(
 
     given = [k for k, v in (("--to", to), ("--offset", offset), ("--joints-deg", joints_deg)) if v]
     if len(given) != 1:
-        raise JtservoError("move: give exactly one of --to, --offset, --joints-deg")
+        raise OptionError("move: give exactly one of --to, --offset, --joints-deg")
     if joints_deg is not None and quat is not None:
-        raise JtservoError("--quat: only with --to or --offset (a Cartesian move)")
+        raise OptionError("--quat: only with --to or --offset (a Cartesian move)")
     step: dict[str, Any] = {"duration_s": duration}
     if joints_deg is not None:
         step.update(type="joint", q_deg=list(joints_deg))
@@ -548,19 +572,51 @@ def move(
             step["contact"] = gains
     if trajectory is not None:
         step["trajectory"] = trajectory.value
-    task = Task.from_table({"name": "move", "step": [step]}, "command line")
     out = _out_dir(out)
-    with _Progress(not as_json) as pr, _recorded("move", out, None) as rec:
-        s = run_task(
-            task,
-            config,
-            scene.value,
-            progress=pr.stage("move, simulated s", 100),
-            record=rec,
-            kind="move",
-        )
-        summary = _finish(rec, s, out, pr)
+    with _options_named(_MOVE_OPTIONS):
+        task = Task.from_table({"name": "move", "step": [step]}, "command line")
+        with _Progress(not as_json) as pr, _recorded("move", out, None) as rec:
+            s = run_task(
+                task,
+                config,
+                scene.value,
+                progress=pr.stage("move, simulated s", 100),
+                record=rec,
+                kind="move",
+            )
+            summary = _finish(rec, s, out, pr)
     _emit(summary, as_json, _print_task)
+
+
+#: The task-file keys a `move` builds, by the option they came from.
+_MOVE_OPTIONS = {
+    "step[0].position": "--to",
+    "step[0].offset": "--offset",
+    "step[0].quaternion": "--quat",
+    "step[0].q_deg": "--joints-deg",
+    "step[0].q_goal": "--joints-deg",
+    "step[0].q": "--joints-deg",
+    "step[0].duration_s": "--duration",
+    "step[0].contact": "--gains",
+    "step[0].gains": "--gains",
+    "step[0].trajectory": "--trajectory",
+}
+
+
+@contextmanager
+def _options_named(options: dict[str, str]) -> Iterator[None]:
+    """Bad input in what an option built is reported as the option's, with the key."""
+    try:
+        yield
+    except InvalidInputError as exc:
+        key = next(
+            (k for k in sorted(options, key=len, reverse=True) if exc.field.startswith(k)), None
+        )
+        if key is None:
+            raise
+        raise OptionError(
+            f"{options[key]} ({exc.field}): {exc.problem} (allowed: {exc.allowed})"
+        ) from None
 
 
 # -- contact ------------------------------------------------------------------------------
@@ -597,8 +653,10 @@ def contact(
     from jtservo.experiments.contact import MAX_SLIDE_M, ContactSettings, run_contact
 
     _finite("--slide", slide)
+    if seed < 0:
+        raise OptionError("--seed: must be ≥ 0")
     if not 0.0 <= slide <= MAX_SLIDE_M:
-        raise JtservoError(f"--slide: must be between 0 and {MAX_SLIDE_M} m (the sensor plate)")
+        raise OptionError(f"--slide: must be between 0 and {MAX_SLIDE_M} m (the sensor plate)")
     settings = ContactSettings(
         config=config, slide_m=slide, command_velocity=not position_only, seed=seed
     )
@@ -719,17 +777,17 @@ def catch(
     _finite("--vision-period-ms", vision_period_ms)
     _finite("--vision-latency-ms", vision_latency_ms)
     if not 1 <= trials <= 10000:
-        raise JtservoError("--trials: must be 1 to 10000")
+        raise OptionError("--trials: must be 1 to 10000")
     if seed < 0:
-        raise JtservoError("--seed: must be ≥ 0")
+        raise OptionError("--seed: must be ≥ 0")
     if workers is not None and not 1 <= workers <= 64:
-        raise JtservoError("--workers: must be 1 to 64")
+        raise OptionError("--workers: must be 1 to 64")
     for opt, k in (("--plot-trial", plot_trial), ("--video", video)):
         if k is not None and not 0 <= k < trials:
-            raise JtservoError(f"{opt}: must be a trial index, 0 to {trials - 1}")
+            raise OptionError(f"{opt}: must be a trial index, 0 to {trials - 1}")
     for opt, f in (("--layout", layout), ("--vision", vision), ("--catch-file", catch_file)):
         if f is not None and not f.is_file():
-            raise JtservoError(f"{opt}: no file {f}")
+            raise OptionError(f"{opt}: no file {f}")
     base = CatchSettings(
         strategy=strategy.value,
         config=config,
@@ -741,7 +799,10 @@ def catch(
         layout_file=None if layout is None else str(layout),
         catch_file=None if catch_file is None else str(catch_file),
     )
-    base.system_config()  # a bad config, vision or catch file fails here, before any trial
+    with _options_named(
+        {"update_period_s": "--vision-period-ms", "latency_s": "--vision-latency-ms"}
+    ):
+        base.system_config()  # a bad config, vision or catch file fails here, before a trial
     out = _out_dir(out)
     strategies = list(STRATEGIES) if compare else [strategy.value]
     with _Progress(not as_json) as pr, _recorded("catch", out, None) as rec:
@@ -827,7 +888,7 @@ def teach(
     from jtservo.sim.board import BoardScene
 
     if seed < 0:
-        raise JtservoError("--seed: must be ≥ 0")
+        raise OptionError("--seed: must be ≥ 0")
     out = _out_dir(out)
     with _Progress(not as_json) as pr, _recorded("teach", out, None) as rec:
         res = teach_board(
@@ -869,12 +930,17 @@ def plot(
     from jtservo.figures.replay import plot_record
 
     if not record.is_file():
-        raise JtservoError(f"RECORD: no file {record}")
+        raise OptionError(f"RECORD: no file {record}")
     if catch_paths < 0:
-        raise JtservoError("--catch-paths: must be ≥ 0")
+        raise OptionError("--catch-paths: must be ≥ 0")
     out = _out_dir(out)
+    from jtservo.record.exceptions import RecordError
+
     with _Progress(not as_json) as pr:
-        figures = plot_record(record, out, pr.stage("segments"), catch_paths=catch_paths)
+        try:
+            figures = plot_record(record, out, pr.stage("segments"), catch_paths=catch_paths)
+        except RecordError as exc:  # the file given is not a readable run record
+            raise OptionError(f"RECORD: {exc}") from None
     summary = {"record": str(record), "figures": [str(f) for f in figures]}
 
     def show(s: dict[str, Any]) -> None:
@@ -909,7 +975,7 @@ def bench(
     from jtservo.bench import run_bench
 
     if not 10 <= samples <= 1_000_000:
-        raise JtservoError("--samples: must be 10 to 1000000")
+        raise OptionError("--samples: must be 10 to 1000000")
     with _Progress(not as_json) as pr:
         s = run_bench(samples=samples, peer=peer, progress=pr.stage("measurements"))
     _emit(s, as_json, _print_bench)
@@ -944,18 +1010,20 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _main(args: list[str]) -> int:
+    global _interrupt_said
+    _interrupt_said = False
     try:
         # Without standalone mode Typer raises usage errors, and returns the exit code of
         # an Exit (Ctrl-C becomes Exit(130)) instead of raising it.
         rv = app(args=args, prog_name="jtservo", standalone_mode=False)
         if isinstance(rv, int) and rv:
             if rv == EXIT_INTERRUPTED:
-                print("jtservo: interrupted", file=sys.stderr)
+                _say_interrupted()
             return rv
     except typer.Exit as exc:
         return int(exc.exit_code)
     except (typer.Abort, KeyboardInterrupt):
-        print("jtservo: interrupted", file=sys.stderr)
+        _say_interrupted()
         return EXIT_INTERRUPTED
     except typer.TyperException as exc:  # click's usage errors (Typer vendors click)
         ctx = getattr(exc, "ctx", None)
@@ -964,16 +1032,14 @@ def _main(args: list[str]) -> int:
         msg = exc.format_message() if hasattr(exc, "format_message") else str(exc)
         print(f"jtservo: error: {_one_line(msg)}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    except InvalidInputError as exc:
+    except (InvalidInputError, OptionError) as exc:
         print(f"jtservo: error: {_one_line(exc)}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    except RcsError as exc:
+    except JtservoError as exc:  # the run itself failed: a dead process, a timeout
         last = str(exc).strip().splitlines()
-        print(f"jtservo: failed: {last[0]} {last[-1] if len(last) > 1 else ''}", file=sys.stderr)
+        tail = f" {last[-1].strip()}" if len(last) > 1 else ""
+        print(f"jtservo: failed: {last[0].strip()}{tail}", file=sys.stderr)
         return EXIT_FAILURE
-    except JtservoError as exc:
-        print(f"jtservo: error: {_one_line(exc)}", file=sys.stderr)
-        return EXIT_BAD_INPUT
     return 0
 
 

@@ -615,13 +615,20 @@ def _dump_and_return(
     return True, t_home <= back["t"]
 
 
+def _worker_init() -> None:
+    """A pool worker's Ctrl-C (the terminal sends it to the whole group) lands between
+    two instants of its trial, which then holds the arm; between trials it is ignored,
+    and the parent stops the pool."""
+    from jtservo.rcs import interrupt
+
+    interrupt.install(idle_ignores=True)
+
+
 def _run_one(args: tuple[CatchSettings, int, int]) -> TrialResult | str:
     # The project's exceptions do not survive pickling (they take several arguments):
     # a worker sends the message back instead, and the parent raises it.
     from jtservo.exceptions import JtservoError
-    from jtservo.rcs import interrupt
 
-    interrupt.install()  # a worker's Ctrl-C too lands between two instants: a safe hold
     try:
         return run_trial(*args)
     except JtservoError as exc:
@@ -680,6 +687,8 @@ def run_catch(
         if isinstance(r, str):
             raise JtservoError(r)
         results.append(r)
+        if record is not None and tmp is not None:  # into the record as it comes
+            _merge_trial(record, settings, seed, r.index, tmp, r)
         if progress is not None:
             progress(len(results), trials)
 
@@ -694,7 +703,9 @@ def run_catch(
             from jtservo.rcs.exceptions import ProcessFailedError
 
             try:
-                with ProcessPoolExecutor(n_workers, mp_context=mp.get_context("spawn")) as pool:
+                with ProcessPoolExecutor(
+                    n_workers, mp_context=mp.get_context("spawn"), initializer=_worker_init
+                ) as pool:
                     for r in pool.map(_run_one, jobs):
                         take(r)
             except BrokenProcessPool as exc:
@@ -703,7 +714,9 @@ def run_catch(
         if record is not None and tmp is not None:
             import shutil
 
-            _merge_trials(record, settings, results, tmp)
+            # Trials stopped by Ctrl-C (or failed) left their files, closed, with the hold.
+            for f in sorted(tmp.glob("trial*.mcap")):
+                _merge_trial(record, settings, seed, int(f.stem[5:]), tmp, None)
             shutil.rmtree(tmp, ignore_errors=True)
     wall = time.perf_counter() - wall0
     report = summarize(settings, results, wall, n_workers, config, plan)
@@ -713,32 +726,54 @@ def run_catch(
     return report
 
 
-def _merge_trials(
-    record: RunRecord, settings: CatchSettings, results: list[TrialResult], tmp: Path
+def _merge_trial(
+    record: RunRecord,
+    settings: CatchSettings,
+    seed: int,
+    index: int,
+    tmp: Path,
+    result: TrialResult | None,
 ) -> None:
-    """Each finished trial's file as a segment of the run's record, in trial order."""
-    for r in sorted(results, key=lambda r: r.index):
-        f = tmp / f"trial{r.index:05d}.mcap"
-        if not f.is_file():
-            continue
-        board = BoardScene(tilt_deg=settings.tilt_deg, pins=trial_layout(settings, r.seed, r.index))
-        info = {
-            "strategy": settings.strategy,
-            "seed": r.seed,
-            "index": r.index,
-            "board": {
-                "tilt_deg": board.tilt_deg,
-                "edge_centre": list(board.edge_centre),
-                "yaw_deg": board.yaw_deg,
-                "pin_height": board.pin_height,
-                "pins": np.asarray(board.pins.positions).tolist(),
-                "pin_radius": board.pins.radius,
-                "layout": board.pins.name,
-            },
-        }
-        seg = record.begin(f"catch_{settings.strategy}_{r.index:03d}", "catch_trial", info)
-        record.merge(seg, f, r.sim_s)
-        record.end(seg, r.summary())
+    """One trial's file as a segment of the run's record (then deleted); a trial without
+    a result was interrupted."""
+    from jtservo.record.exceptions import RecordError
+
+    f = tmp / f"trial{index:05d}.mcap"
+    name = f"catch_{settings.strategy}_{index:03d}"
+    begun = [s for s in record.segments if s.name == name]
+    if begun:  # Ctrl-C came while it was being merged: it stays as far as it got
+        if not begun[0].ended:
+            record.end(begun[0], {"outcome": "interrupted", "index": index, "seed": seed})
+        f.unlink(missing_ok=True)
+        return
+    if not f.is_file():
+        return
+    board = BoardScene(tilt_deg=settings.tilt_deg, pins=trial_layout(settings, seed, index))
+    info = {
+        "strategy": settings.strategy,
+        "seed": seed,
+        "index": index,
+        "board": {
+            "tilt_deg": board.tilt_deg,
+            "edge_centre": list(board.edge_centre),
+            "yaw_deg": board.yaw_deg,
+            "pin_height": board.pin_height,
+            "pins": np.asarray(board.pins.positions).tolist(),
+            "pin_radius": board.pins.radius,
+            "layout": board.pins.name,
+        },
+    }
+    seg = record.begin(name, "catch_trial", info)
+    try:
+        record.merge(seg, f, 0.0 if result is None else result.sim_s)
+    except RecordError as exc:  # a worker killed mid-write: its file is cut
+        record.end(seg, {"outcome": "lost", "detail": f"its record was unreadable ({exc})"})
+    else:
+        if result is None:
+            record.end(seg, {"outcome": "interrupted", "index": index, "seed": seed})
+        else:
+            record.end(seg, result.summary())
+    f.unlink(missing_ok=True)
 
 
 def summarize(

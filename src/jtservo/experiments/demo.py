@@ -88,12 +88,14 @@ def run_demo(
         s.timing_s,
         None,
         progress=stage("measured", "servo timing, this host's times"),
+        record=record,
     )
     fast = lockstep_timing(
         SystemConfig.load("fast"),
         s.timing_s,
         None,
         progress=stage("fast", "servo timing, 1 ms period"),
+        record=record,
     )
     contact = run_contact(
         ContactSettings(), None, progress=stage("contact", "table contact"), record=record

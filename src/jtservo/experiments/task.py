@@ -76,6 +76,10 @@ def run_task(
         ):
             op = Operator(system)
             system.run(0.05)
+            waited = 0.05
+            while realtime and system.read("joint_feedback").empty and waited < 5.0:
+                system.run(0.05)  # OS processes: the first feedback may take a moment
+                waited += 0.05
             p0, R0, _ = op.pose_now()
             steps = task.resolve(p0, R0, op.model.pose, op.planning.default_trajectory)
             op.check(steps)
@@ -109,6 +113,8 @@ def run_task(
     finally:
         if realtime:
             system.stop()
+            if record is not None:
+                _record_realtime(record, system, cfg, info)
     return {
         "task": task.name,
         "source": task.source,
@@ -117,3 +123,23 @@ def run_task(
         "executor": "realtime" if realtime else "lockstep",
         "steps": results,
     }
+
+
+def _record_realtime(
+    record: RunRecord, system: Any, cfg: SystemConfig, info: dict[str, Any]
+) -> None:
+    """A real-time run's merged trace and plant log, after the stop, as a ``timing``
+    segment (the children's common-memory writes are not recorded)."""
+    from jtservo.record.system import write_plant_log, write_trace
+
+    if not system.results or "plant" not in system.results:
+        return  # it never started
+    trace = system.trace()
+    seg = record.begin(
+        f"realtime_{cfg.name}",
+        "timing",
+        {**info, "config": cfg.describe(), "settle_s": 1.0, "window_s": 0.03},
+    )
+    write_trace(record.writer, seg, trace)
+    write_plant_log(record.writer, seg, system.plant_log())
+    record.end(seg, {"processors": dict(trace.processor)})

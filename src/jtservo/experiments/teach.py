@@ -49,7 +49,8 @@ import json
 import math
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -570,6 +571,16 @@ def _contact(
     return (math.nan, math.nan), 0.0
 
 
+@contextmanager
+def _let_go_on_interrupt(hand: _Hand) -> Iterator[None]:
+    """On Ctrl-C the operator lets go first; the servo's safe hold then holds the arm."""
+    try:
+        yield
+    except KeyboardInterrupt:
+        hand.let_go()
+        raise
+
+
 def teach_board(
     scene: BoardScene | None = None,
     marks: Sequence[Sequence[float]] = DEFAULT_MARKS,
@@ -677,7 +688,11 @@ def teach_board(
     from jtservo.record.system import recording
 
     info = {"marks_uv": [list(m) for m in uv], "seed": seed, "config": config}
-    with recording(record, system, "teach", "teach", info), held_on_interrupt(system):
+    with (
+        recording(record, system, "teach", "teach", info),
+        held_on_interrupt(system),
+        _let_go_on_interrupt(hand),
+    ):
         # Off the brakes on the ready hold, as every experiment starts; then float.
         _, hold = ready_hold()
         system.command(hold)

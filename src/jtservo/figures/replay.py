@@ -49,18 +49,29 @@ class SegmentView:
 
 
 def segments(reader: RunReader) -> list[SegmentView]:
-    """The record's segments in order."""
+    """The record's segments in order. One that began but never ended (the run was
+    stopped hard) reaches to the next one's start, or to the end of the file."""
     out: dict[str, SegmentView] = {}
+    ended: set[str] = set()
+    if "/run/segment" not in reader.topics():
+        return []
     for t, m in reader.messages("/run/segment"):
-        if m["event"] == "begin":
-            out[m["name"]] = SegmentView(
-                m["name"], m["kind"], int(m["offset_ns"]), m.get("info") or {}, {}, t
-            )
-        elif m["name"] in out:
-            sv = out[m["name"]]
+        name, event = m.get("name"), m.get("event")
+        if not isinstance(name, str) or event not in ("begin", "end"):
+            continue  # not one of ours
+        if event == "begin":
+            info = m.get("info") or {}
+            out[name] = SegmentView(name, str(m.get("kind", "")), int(m["offset_ns"]), info, {}, t)
+        elif name in out:
+            sv = out[name]
             sv.result = m.get("result") or {}
             sv.end_ns = max(sv.end_ns, t)
-    return list(out.values())
+            ended.add(name)
+    segs = sorted(out.values(), key=lambda sv: sv.offset_ns)
+    for k, sv in enumerate(segs):
+        if sv.name not in ended:
+            sv.end_ns = segs[k + 1].offset_ns - 1 if k + 1 < len(segs) else 2**62
+    return segs
 
 
 def trace_of(reader: RunReader, seg: SegmentView) -> Trace:
@@ -98,7 +109,11 @@ def torque_limits(reader: RunReader) -> Array:
 def _timing(reader: RunReader, seg: SegmentView, out: Path) -> list[Path]:
     from jtservo.figures.timing import around_the_loop_histogram, timing_diagram
 
+    if not _has(reader, "/rcs/trace"):
+        return []
     tr = trace_of(reader, seg)
+    if not tr.events:
+        return []
     cfg = seg.info.get("config", {})
     name = cfg.get("name", seg.name)
     settle = float(seg.info.get("settle_s", 0.0))
@@ -116,13 +131,27 @@ def _timing(reader: RunReader, seg: SegmentView, out: Path) -> list[Path]:
     return [fig, hist]
 
 
+def _has(reader: RunReader, *topics: str) -> bool:
+    """Whether the record has every one of ``topics`` (a run writes only what it ran)."""
+    known = reader.topics()
+    return all(t in known for t in topics)
+
+
+def _running_code(reader: RunReader) -> int:
+    """Primitive Execution's "running" state code, as the recording version had it."""
+    codes = reader.metadata().get("codes", {})
+    if "primitive_states" in codes:
+        return int(json.loads(codes["primitive_states"]).index("running"))
+    from jtservo.primitive.buffers import STATES  # a record without its codes
+
+    return STATES.index("running")
+
+
 def _desired(reader: RunReader, lo: int, hi: int) -> tuple[Array, Array, Array]:
     """Times (s), x_d (N, 3) and R_d (N, 3, 3) Primitive Execution sent while a motion
     ran (NaN otherwise)."""
-    from jtservo.primitive.buffers import STATES
-
     st = reader.record_arrays("/rcs/primitive_status", lo, hi)
-    running = np.isin(st["state"].astype(int), [STATES.index("running")])
+    running = st["state"].astype(int) == _running_code(reader)
     p = np.where(running[:, None], st["p_desired"], np.nan)
     R = np.where(running[:, None, None], st["R_desired"], np.nan)
     return st["stamp"], p, R
@@ -132,15 +161,18 @@ def _tracking(reader: RunReader, seg: SegmentView, out: Path) -> list[Path]:
     from jtservo.figures.tracking import tracking_errors
 
     lo, hi = seg.span()
+    if not _has(reader, "/truth/tool", "/rcs/primitive_status"):
+        return []  # no Primitive motion in this run (float mode, a hold)
     truth = reader.ros2_arrays("/truth/tool", lo, hi)
     t_d, p_d, R_d = _desired(reader, lo, hi)
     if len(truth["stamp"]) == 0 or not np.isfinite(p_d).any():
         return []
     t = truth["stamp"]
     p_goal = _held(t, t_d, p_d)
-    cf = reader.record_arrays("/rcs/cartesian_feedback", lo, hi)
     angle = None
-    if len(cf["stamp"]):
+    if _has(reader, "/rcs/cartesian_feedback"):
+        cf = reader.record_arrays("/rcs/cartesian_feedback", lo, hi)
+    if _has(reader, "/rcs/cartesian_feedback") and len(cf["stamp"]):
         R_goal = _held(cf["stamp"], t_d, R_d)
         rel = np.einsum("nji,njk->nik", cf["R"], R_goal)
         cos = np.clip((np.trace(rel, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)
@@ -160,13 +192,16 @@ def _torques(reader: RunReader, seg: SegmentView, out: Path) -> list[Path]:
     from jtservo.figures.torques import joint_torques
 
     lo, hi = seg.span()
+    if not _has(reader, "/joint_torque_command"):
+        return []
     cmd = reader.ros2_arrays("/joint_torque_command", lo, hi)
     if len(cmd["stamp"]) == 0:
         return []
-    applied = reader.ros2_arrays("/truth/joint_states", lo, hi)
     tau_applied = None
-    if len(applied["stamp"]):
-        tau_applied = _held(cmd["stamp"], applied["stamp"], applied["effort"])
+    if _has(reader, "/truth/joint_states"):
+        applied = reader.ros2_arrays("/truth/joint_states", lo, hi)
+        if len(applied["stamp"]):
+            tau_applied = _held(cmd["stamp"], applied["stamp"], applied["effort"])
     fig = joint_torques(
         cmd["stamp"],
         cmd["effort"],
@@ -182,8 +217,13 @@ def _contact(reader: RunReader, seg: SegmentView, out: Path) -> list[Path]:
     from jtservo.figures.contact import contact_forces
 
     lo, hi = seg.span()
+    figs = _tracking(reader, seg, out) + _torques(reader, seg, out)
+    if not _has(reader, "/ft_sensor", "/rcs/primitive_status") or "kp_z_n_per_m" not in seg.info:
+        return figs
     ft = reader.ros2_arrays("/ft_sensor", lo, hi)
     st = reader.record_arrays("/rcs/primitive_status", lo, hi)
+    if len(ft["stamp"]) == 0 or len(st["stamp"]) == 0:
+        return figs
     # The goal as the run's own log had it: the latest x_d at each tick, whatever the
     # motion's state (the dwell holds the last one).
     z_d = _held(ft["stamp"], st["stamp"], st["p_desired"][:, 2])
@@ -196,7 +236,7 @@ def _contact(reader: RunReader, seg: SegmentView, out: Path) -> list[Path]:
         expected_contact_s=res.get("expected_contact_s"),
         actual_contact_s=res.get("actual_contact_s"),
     )
-    return [fig, *_tracking(reader, seg, out), *_torques(reader, seg, out)]
+    return [fig, *figs]
 
 
 def _catch_trial(reader: RunReader, seg: SegmentView, out: Path, first: bool) -> list[Path]:
@@ -204,7 +244,14 @@ def _catch_trial(reader: RunReader, seg: SegmentView, out: Path, first: bool) ->
     from jtservo.sim.board import BoardScene, PinLayout
 
     lo, hi = seg.span()
+    if (
+        not _has(reader, "/truth/ball", "/truth/cup_mouth", "/catch/goal")
+        or "board" not in seg.info
+    ):
+        return []
     ball = reader.ros2_arrays("/truth/ball", lo, hi)
+    if len(ball["stamp"]) < 2:
+        return []  # stopped before the release
     mouth = reader.ros2_arrays("/truth/cup_mouth", lo, hi)
     goal = reader.ros2_arrays("/catch/goal", lo, hi)
     paths = {
@@ -262,9 +309,21 @@ def plot_record(
         RecordError: the file is missing, not an MCAP file, truncated, or not a jtservo
             run record.
     """
+
+    with RunReader(path) as reader:
+        return _plot(reader, path, out_dir, progress, catch_paths, extra_trials)
+
+
+def _plot(
+    reader: RunReader,
+    path: str | Path,
+    out_dir: str | Path,
+    progress: Progress | None,
+    catch_paths: int,
+    extra_trials: tuple[int, ...],
+) -> list[Path]:
     from jtservo.record.exceptions import RecordError
 
-    reader = RunReader(path)
     segs = segments(reader)
     if not segs:
         raise RecordError(f"{path}: no /run/segment messages: not a jtservo run record")

@@ -18,6 +18,7 @@ from types import FrameType
 
 _pending = False
 _active = 0
+_idle_ignores = False
 
 
 def _handler(signum: int, frame: FrameType | None) -> None:
@@ -25,15 +26,24 @@ def _handler(signum: int, frame: FrameType | None) -> None:
     if _active and not _pending:
         _pending = True
         return
+    if not _active and _idle_ignores:
+        return  # a pool worker between trials: its parent stops the pool
     _pending = False
     raise KeyboardInterrupt
 
 
-def install() -> Callable[[], None]:
+def install(idle_ignores: bool = False) -> Callable[[], None]:
     """Routes SIGINT and SIGTERM through the safe-point handler (main thread only);
-    returns a function that puts the previous handlers back."""
+    returns a function that puts the previous handlers back.
+
+    Args:
+        idle_ignores: outside a simulation, ignore the signal instead of raising (a
+            worker process whose parent handles the stop).
+    """
+    global _idle_ignores
     if threading.current_thread() is not threading.main_thread():
         return lambda: None
+    _idle_ignores = idle_ignores
     old = {s: signal.signal(s, _handler) for s in (signal.SIGINT, signal.SIGTERM)}
 
     def restore() -> None:
@@ -46,12 +56,15 @@ def install() -> Callable[[], None]:
 @contextmanager
 def simulating() -> Iterator[None]:
     """Marks a simulation in progress: a signal now waits for :func:`check`."""
-    global _active
+    global _active, _pending
     _active += 1
     try:
         yield
     finally:
         _active -= 1
+    if _active == 0 and _pending:  # it came during the last instant: raise it now
+        _pending = False
+        raise KeyboardInterrupt
 
 
 def check() -> None:

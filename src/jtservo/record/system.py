@@ -104,6 +104,7 @@ class Segment:
         offset_ns: its t = 0 on the file's clock.
         info: its settings.
         end_ns: the latest simulated time recorded in it, ns (grows as it records).
+        ended: its end has been written.
     """
 
     name: str
@@ -111,6 +112,7 @@ class Segment:
     offset_ns: int
     info: dict[str, Any] = field(default_factory=dict)
     end_ns: int = 0
+    ended: bool = False
 
     def log_time(self, t_s: float) -> int:
         """The file's clock at simulated time ``t_s``, ns (and the segment's end grows)."""
@@ -134,9 +136,13 @@ class RunRecord:
 
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self.writer = RunWriter(self.path)
+        # Written aside and renamed when finished: a run refused or killed half-way never
+        # replaces the record of the last one.
+        self.partial = self.path.with_name(self.path.name + ".partial")
+        self.writer = RunWriter(self.partial)
         self._next_ns = 0
         self.segments: list[Segment] = []
+        self._files: set[str] = set()
         self.closed = False
         self.writer.add_metadata(
             "run",
@@ -163,6 +169,21 @@ class RunRecord:
                 "jtservo, (x, y, z, w) in the ROS 2 messages",
             },
         )
+        from jtservo.primitive.buffers import REASONS, STATES
+        from jtservo.servo.buffers import FAULTS, MODES
+        from jtservo.sim.controller import ControllerState
+
+        # What the integer codes in the records mean, as this version numbers them.
+        self.writer.add_metadata(
+            "codes",
+            {
+                "primitive_states": json.dumps(list(STATES)),
+                "primitive_reasons": json.dumps(list(REASONS)),
+                "servo_modes": json.dumps([str(m) for m in MODES]),
+                "servo_faults": json.dumps(list(FAULTS)),
+                "controller_states": json.dumps([c.name for c in ControllerState]),
+            },
+        )
 
     def add_config(self, name: str, config: Mapping[str, Any]) -> None:
         """Keeps a config (its parsed table, or any JSON-ready mapping) as an attachment."""
@@ -185,6 +206,12 @@ class RunRecord:
                 "vision": vision,
             },
         )
+        st = config.settings
+        for key in ("servo_file", "gains_file", "planning_file", "catch_file"):
+            f = getattr(st, key, None)  # None: the packaged file of this version
+            if f is not None and Path(f).is_file() and f"{key}_{name}" not in self._files:
+                self._files.add(f"{key}_{name}")
+                self.add_file(f"{name}_{key}_{Path(f).name}", f)
 
     def add_file(self, name: str, path: str | Path) -> None:
         """Keeps a settings file as it was read (TOML, text)."""
@@ -205,6 +232,7 @@ class RunRecord:
     def end(self, seg: Segment, result: Mapping[str, Any] | None = None) -> None:
         """Ends a segment with what it measured."""
         self._segment_event(seg, "end", result=json_safe(dict(result or {})))
+        seg.ended = True
 
     def _segment_event(self, seg: Segment, event: str, **extra: Any) -> None:
         t = seg.offset_ns + (seg.end_ns if event == "end" else 0)
@@ -212,10 +240,18 @@ class RunRecord:
         payload.update(extra)
         self.writer.write_json("/run/segment", "jtservo/Segment", _SEGMENT_SCHEMA, payload, t)
 
-    def merge(self, seg: Segment, path: str | Path, duration_s: float) -> None:
-        """Copies a worker's record of one simulation into ``seg`` (at its offset)."""
-        self.writer.merge(path, seg.offset_ns)
-        seg.end_ns = max(seg.end_ns, round(duration_s * NS))
+    def merge(self, seg: Segment, path: str | Path, duration_s: float = 0.0) -> None:
+        """Copies a worker's record of one simulation into ``seg`` (at its offset); the
+        segment lasts ``duration_s`` or up to the file's last message, if later."""
+        from mcap.reader import make_reader
+
+        self.writer.merge(path, seg.offset_ns)  # a malformed file raises RecordError here
+        with open(path, "rb") as f:
+            summary = make_reader(f).get_summary()
+        last = 0
+        if summary is not None and summary.statistics is not None:
+            last = int(summary.statistics.message_end_time)
+        seg.end_ns = max(seg.end_ns, round(duration_s * NS), last)
 
     def result(self, summary: Mapping[str, Any]) -> None:
         """The command's summary, at the end of the run."""
@@ -227,11 +263,24 @@ class RunRecord:
             "/run/result", "jtservo/RunResult", _RESULT_SCHEMA, json_safe(dict(summary)), t
         )
 
+    @property
+    def simulated_s(self) -> float:
+        """The longest simulated time of any segment so far, s."""
+        return max((seg.end_ns for seg in self.segments), default=0) / NS
+
     def close(self) -> None:
-        """Finishes the file (its summary and index); safe to call twice."""
+        """Finishes the file (its summary and index) under its name; safe to call twice."""
+        if not self.closed:
+            self.writer.close()
+            self.partial.replace(self.path)
+            self.closed = True
+
+    def discard(self) -> None:
+        """Drops the record (a run refused before it ran), keeping any earlier one."""
         if not self.closed:
             self.writer.close()
             self.closed = True
+        self.partial.unlink(missing_ok=True)
 
 
 class SystemRecorder:
