@@ -135,3 +135,23 @@ def test_a_catch_trial_records_its_camera_frames_and_paths(tmp_path):
     ball = reader.ros2_arrays("/truth/ball")
     assert len(ball["stamp"]) > 100 and ball["stamp"][-1] <= result.sim_s + 1e-9
     assert topics["/ball"].count > 5  # the Ball World Model's valid updates
+
+
+@pytest.mark.slow
+def test_a_real_time_run_records_every_os_processs_writes(tmp_path):
+    from jtservo.servo.scenarios import realtime_hold
+
+    record = RunRecord(tmp_path / "run.mcap", "test")
+    out = realtime_hold(SystemConfig.load("realtime"), 1.5, "fork", settle_s=0.5, record=record)
+    record.close()
+    reader = RunReader(tmp_path / "run.mcap")
+    topics = reader.topics()
+    # Written in the boards' processes, the plant's (the link) and this one (the command).
+    for name in ("joint_feedback", "excmd", "torque", "nullspace", "link_feedback"):
+        assert topics[f"/rcs/{name}"].count > 100, name
+    assert topics["/rcs/servo_command"].count == 1
+    assert topics["/joint_states"].count == topics["/rcs/joint_feedback"].count
+    assert out["applied_torques"] > 100
+    assert not list(tmp_path.glob(".realtime-*"))  # the parts were merged and removed
+    fb = reader.record_arrays("/rcs/joint_feedback")
+    assert np.all(np.diff(fb["stamp"]) > 0) and fb["stamp"][-1] < 1.6

@@ -64,7 +64,10 @@ def run_task(
             raise InvalidInputError(
                 "--scene", f"'{scene}' with --realtime", "no scene in real time (not supported yet)"
             )
-        system = RealtimeServoSystem(cfg, arm, start_method=start_method)
+        from jtservo.record.system import parts_folder
+
+        parts = None if record is None else parts_folder(record)
+        system = RealtimeServoSystem(cfg, arm, start_method=start_method, record_dir=parts)
         system.start()
     else:
         system = ServoSystem(cfg, Plant(arm, cfg.rcs.step_s, sc))
@@ -114,7 +117,7 @@ def run_task(
         if realtime:
             system.stop()
             if record is not None:
-                _record_realtime(record, system, cfg, info)
+                _record_realtime(record, system, cfg, info, parts)
     return {
         "task": task.name,
         "source": task.source,
@@ -126,20 +129,21 @@ def run_task(
 
 
 def _record_realtime(
-    record: RunRecord, system: Any, cfg: SystemConfig, info: dict[str, Any]
+    record: RunRecord, system: Any, cfg: SystemConfig, info: dict[str, Any], parts: Any
 ) -> None:
-    """A real-time run's merged trace and plant log, after the stop, as a ``timing``
-    segment (the children's common-memory writes are not recorded)."""
-    from jtservo.record.system import write_plant_log, write_trace
+    """A real-time run, after the stop: the merged trace, the plant's log, and every OS
+    process's common-memory writes, as a ``task`` segment."""
+    import shutil
+
+    from jtservo.record.system import merge_parts, write_plant_log, write_trace
 
     if not system.results or "plant" not in system.results:
+        shutil.rmtree(parts, ignore_errors=True)
         return  # it never started
     trace = system.trace()
-    seg = record.begin(
-        f"realtime_{cfg.name}",
-        "timing",
-        {**info, "config": cfg.describe(), "settle_s": 1.0, "window_s": 0.03},
-    )
+    info = {**info, "config": cfg.describe(), "settle_s": 1.0, "window_s": 0.03, "realtime": True}
+    seg = record.begin(f"realtime_{cfg.name}", "task", info)
     write_trace(record.writer, seg, trace)
     write_plant_log(record.writer, seg, system.plant_log())
+    merge_parts(record, seg, parts)
     record.end(seg, {"processors": dict(trace.processor)})

@@ -168,7 +168,9 @@ def _tracking(reader: RunReader, seg: SegmentView, out: Path) -> list[Path]:
     if len(truth["stamp"]) == 0 or not np.isfinite(p_d).any():
         return []
     t = truth["stamp"]
-    p_goal = _held(t, t_d, p_d)
+    # x_d between two of its updates: on the line between them (a trajectory is
+    # continuous; holding it would draw the update period as a sawtooth).
+    p_goal = np.column_stack([np.interp(t, t_d, p_d[:, k], np.nan, np.nan) for k in range(3)])
     angle = None
     if _has(reader, "/rcs/cartesian_feedback"):
         cf = reader.record_arrays("/rcs/cartesian_feedback", lo, hi)
@@ -333,7 +335,10 @@ def _plot(
     series: list[dict[str, Any]] = []
     seen_series: set[str] = set()
     for k, seg in enumerate(segs):
-        if seg.kind == "timing":
+        if seg.info.get("realtime"):  # OS processes: the timing, and what they did
+            figures += _timing(reader, seg, out) + _tracking(reader, seg, out)
+            figures += _torques(reader, seg, out)
+        elif seg.kind == "timing":
             figures += _timing(reader, seg, out)
         elif seg.kind == "contact":
             figures += _contact(reader, seg, out)

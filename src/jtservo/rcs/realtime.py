@@ -17,7 +17,7 @@ import signal
 import time
 import traceback
 from collections.abc import Callable, Generator, Iterator, Mapping
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass
 from multiprocessing.connection import Connection
 from typing import Any, Protocol
@@ -42,7 +42,11 @@ POLL_S = 0.00025  # how long an idle processor waiting on new data sleeps betwee
 
 
 class Factory(Protocol):
-    """Builds, inside a child, what its processes need. Must be picklable."""
+    """Builds, inside a child, what its processes need. Must be picklable.
+
+    It may also have ``recording(store, who)``, a context manager the processor loop
+    runs in (to record the child's common-memory writes).
+    """
 
     def processes(self, names: tuple[str, ...]) -> dict[str, CyclicProcess]:
         """The process objects (not yet set up)."""
@@ -234,23 +238,9 @@ def processor_main(
         parent = ParentWatch()
         clock.sleep_until(0)
         cpu0 = time.process_time()
-        while not stop.is_set() and not parent.gone():
-            now = clock.ns()
-            name = sched.pick(now)
-            if name is None:
-                nxt = sched.next_release(now)
-                if sched.polls() or nxt is None:
-                    wake = now + to_ns(POLL_S)
-                    nxt = wake if nxt is None else min(nxt, wake)
-                clock.sleep_until(nxt)
-                continue
-            trace.add(now, START, name)
-            t0 = time.perf_counter_ns()
-            _run_one(procs[name], ios[name], clock, stop)
-            trace.host_ns[name].append(time.perf_counter_ns() - t0)
-            end = clock.ns()
-            trace.add(end, FINISH, name)
-            sched.finished(name, end)
+        recording = getattr(factory, "recording", None)  # the factory may record the writes
+        with recording(store, spec.name) if recording is not None else nullcontext():
+            _processor_loop(procs, ios, sched, clock, trace, stop, parent)
         stats = {
             n: {
                 "runs": s.runs,
@@ -262,6 +252,35 @@ def processor_main(
             for n, s in sched.stats.items()
         }
         conn.send(("done", {"trace": trace, "stats": stats, "cpu_s": time.process_time() - cpu0}))
+
+
+def _processor_loop(
+    procs: Mapping[str, CyclicProcess],
+    ios: Mapping[str, _RtIo],
+    sched: ProcessorSchedule,
+    clock: Clock,
+    trace: Trace,
+    stop: Any,
+    parent: ParentWatch,
+) -> None:
+    """Runs the processor's processes until the stop (or the parent is gone)."""
+    while not stop.is_set() and not parent.gone():
+        now = clock.ns()
+        name = sched.pick(now)
+        if name is None:
+            nxt = sched.next_release(now)
+            if sched.polls() or nxt is None:
+                wake = now + to_ns(POLL_S)
+                nxt = wake if nxt is None else min(nxt, wake)
+            clock.sleep_until(nxt)
+            continue
+        trace.add(now, START, name)
+        t0 = time.perf_counter_ns()
+        _run_one(procs[name], ios[name], clock, stop)
+        trace.host_ns[name].append(time.perf_counter_ns() - t0)
+        end = clock.ns()
+        trace.add(end, FINISH, name)
+        sched.finished(name, end)
 
 
 @dataclass

@@ -80,6 +80,9 @@ class Store(ABC):
 
     def __init__(self, schemas: Iterable[RecordSchema]) -> None:
         self.schemas = schema_map(schemas)
+        #: Called with (buffer, record) after every write; the record is never written
+        #: again, so a tap may keep it without copying (the run recorder does).
+        self.taps: list[Callable[[str, np.ndarray], None]] = []
 
     def schema(self, name: str) -> RecordSchema:
         """The schema of buffer ``name``; unknown names raise."""
@@ -121,9 +124,6 @@ class LocalStore(Store):
     def __init__(self, schemas: Iterable[RecordSchema]) -> None:
         super().__init__(schemas)
         self._recs = {n: np.zeros(1, dtype=s.dtype) for n, s in self.schemas.items()}
-        #: Called with (buffer, record) after every write; the record is never written
-        #: again, so a tap may keep it without copying (the run recorder does).
-        self.taps: list[Callable[[str, np.ndarray], None]] = []
 
     def read(self, name: str) -> Record:
         self.schema(name)
@@ -246,6 +246,8 @@ class SharedStore(Store):
         ctr[0] = c + 1
         self._val[name][:] = rec
         ctr[0] = c + 2
+        for tap in self.taps:
+            tap(name, rec)
         return seq
 
     def seq(self, name: str) -> int:

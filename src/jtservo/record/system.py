@@ -283,26 +283,25 @@ class RunRecord:
         self.partial.unlink(missing_ok=True)
 
 
-class SystemRecorder:
-    """Records one simulated system into a segment: its common memory, the plant's truth
-    and, at :meth:`finish`, its timing trace.
+class BufferRecorder:
+    """Records every write of a common memory (a tap on a :class:`~jtservo.rcs.store.Store`):
+    the lossless ``/rcs/<buffer>`` channels and their standard ROS 2 views.
 
     Args:
         writer: the file.
         segment: where on the file's clock (``Segment.log_time``).
-        system: a :class:`~jtservo.servo.system.ServoSystem` (its store and recorders
-            are hooked here).
-        truth: record the plant's state every controller tick.
+        schemas: the store's record schemas, by name.
     """
 
-    def __init__(self, writer: RunWriter, segment: Segment, system: Any, truth: bool = True):
+    def __init__(
+        self, writer: RunWriter, segment: Segment, schemas: Mapping[str, RecordSchema]
+    ) -> None:
         self.writer = writer
         self.segment = segment
-        self.system = system
-        self._schemas: dict[str, RecordSchema] = dict(system.store.schemas)
+        self._schemas = dict(schemas)
         self._pair = (
             _without_images(self._schemas["camera_pair"])
-            if "camera_pair" in (self._schemas)
+            if "camera_pair" in self._schemas
             else None
         )
         from jtservo.servo.buffers import MODES
@@ -310,15 +309,9 @@ class SystemRecorder:
 
         cartesian = (Mode.WORLD, Mode.TOOL, Mode.OBJECT, Mode.ELBOW)
         self._cartesian_codes = {MODES.index(m) for m in cartesian}
-        self._ft = _has_sensor(system.plant, "ft_force")
-        system.store.taps.append(self._on_write)
-        if truth:
-            system.recorders.append(self._on_tick)
-        #: What the segment measured: the caller fills it; it goes into the segment's end.
-        self.result: dict[str, Any] = {}
-        self.finished = False
 
-    def _on_write(self, name: str, rec: np.ndarray) -> None:
+    def on_write(self, name: str, rec: np.ndarray) -> None:
+        """The store's tap: one write of buffer ``name``."""
         w = self.writer
         stamp = float(rec["stamp"][0])
         t = self.segment.log_time(stamp)
@@ -349,6 +342,47 @@ class SystemRecorder:
         elif name == "ball_state" and int(r["valid"]):
             msg = point_stamped(stamp_ns, WORLD, r["p_world"])
             w.write_ros2("/ball", "geometry_msgs/msg/PointStamped", msg, t)
+
+
+@contextmanager
+def store_recording(store: Any, path: str | Path) -> Iterator[None]:
+    """Records every write to ``store`` into its own file for the ``with`` block (an OS
+    process of a real-time run, on its clock; the parent merges the files)."""
+    writer = RunWriter(path)
+    rec = BufferRecorder(writer, Segment(Path(path).stem, "part", 0), store.schemas)
+    store.taps.append(rec.on_write)
+    try:
+        yield
+    finally:
+        store.taps.remove(rec.on_write)
+        writer.close()
+
+
+class SystemRecorder:
+    """Records one simulated system into a segment: its common memory, the plant's truth
+    and, at :meth:`finish`, its timing trace.
+
+    Args:
+        writer: the file.
+        segment: where on the file's clock (``Segment.log_time``).
+        system: a :class:`~jtservo.servo.system.ServoSystem` (its store and recorders
+            are hooked here).
+        truth: record the plant's state every controller tick.
+    """
+
+    def __init__(self, writer: RunWriter, segment: Segment, system: Any, truth: bool = True):
+        self.writer = writer
+        self.segment = segment
+        self.system = system
+        self.buffers = BufferRecorder(writer, segment, system.store.schemas)
+        self._on_write = self.buffers.on_write
+        self._ft = _has_sensor(system.plant, "ft_force")
+        system.store.taps.append(self._on_write)
+        if truth:
+            system.recorders.append(self._on_tick)
+        #: What the segment measured: the caller fills it; it goes into the segment's end.
+        self.result: dict[str, Any] = {}
+        self.finished = False
 
     def _on_tick(self, t_s: float, plant: Any) -> None:
         w = self.writer
@@ -422,6 +456,23 @@ def write_plant_log(writer: RunWriter, segment: Segment, log: Mapping[str, np.nd
         writer.write_ros2(
             "/truth/tool", "geometry_msgs/msg/PointStamped", point_stamped(stamp, WORLD, p), lt
         )
+
+
+def merge_parts(record: RunRecord, seg: Segment, folder: str | Path) -> None:
+    """Merges the files a real-time run's OS processes wrote (:func:`store_recording`)
+    into ``seg``, then removes the folder."""
+    import shutil
+
+    for f in sorted(Path(folder).glob("*.mcap")):
+        record.merge(seg, f)
+    shutil.rmtree(folder, ignore_errors=True)
+
+
+def parts_folder(record: RunRecord) -> Path:
+    """A new folder beside the record for the parts of a real-time run."""
+    import tempfile
+
+    return Path(tempfile.mkdtemp(prefix=".realtime-", dir=record.path.parent))
 
 
 @contextmanager

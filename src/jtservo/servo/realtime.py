@@ -10,8 +10,10 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Mapping
+from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass
 from multiprocessing.connection import Connection
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -38,6 +40,15 @@ class ServoFactory:
     """Builds the servo processes and the link endpoint inside a child process."""
 
     settings: ServoSettings
+    record_dir: str | None = None
+
+    def recording(self, store: Store, who: str) -> AbstractContextManager[None]:
+        """Records the child's writes to ``record_dir/who.mcap`` (nothing without one)."""
+        if self.record_dir is None:
+            return nullcontext()
+        from jtservo.record.system import store_recording
+
+        return store_recording(store, Path(self.record_dir) / f"{who}.mcap")
 
     def processes(self, names: tuple[str, ...]) -> dict[str, CyclicProcess]:
         return build(list(names), self.settings)
@@ -61,8 +72,10 @@ def plant_main(
     arm: ArmSpec,
     settings: ServoSettings,
     step_s: float,
+    record_dir: str | None = None,
 ) -> None:
-    """The plant's OS process: the emulated controller and the arm on the wall clock."""
+    """The plant's OS process: the emulated controller and the arm on the wall clock;
+    with ``record_dir``, the link's writes are recorded there (``plant.mcap``)."""
     with child_session(conn, layout) as store:
         iface = settings.interface()
         plant = Plant(arm, step_s)
@@ -82,15 +95,16 @@ def plant_main(
         lateness: list[int] = []
         k = 0
         cpu0 = time.process_time()
-        while not stop.is_set() and not parent.gone():
-            t_tick = k * tick
-            clock.sleep_until(t_tick)  # late ticks run back to back: physics keeps pace
-            now = clock.ns()
-            lateness.append(now - t_tick)
-            controller.tick(now / NS)
-            log.record(t_tick / NS, plant)
-            plant.step(controller.substeps)
-            k += 1
+        with ServoFactory(settings, record_dir).recording(store, "plant"):
+            while not stop.is_set() and not parent.gone():
+                t_tick = k * tick
+                clock.sleep_until(t_tick)  # late ticks run back to back: physics keeps pace
+                now = clock.ns()
+                lateness.append(now - t_tick)
+                controller.tick(now / NS)
+                log.record(t_tick / NS, plant)
+                plant.step(controller.substeps)
+                k += 1
         ctl = {
             "state": controller.state.name,
             "hold_reason": controller.hold_reason,
@@ -126,14 +140,26 @@ class RealtimeServoSystem:
     """
 
     def __init__(
-        self, config: SystemConfig, arm: ArmSpec | None = None, start_method: str = "spawn"
+        self,
+        config: SystemConfig,
+        arm: ArmSpec | None = None,
+        start_method: str = "spawn",
+        record_dir: str | Path | None = None,
     ):
         self.config = config
         arm = arm if arm is not None else k1607.spec()
-        extra = {"plant": (plant_main, (arm, config.settings, config.rcs.step_s))}
+        #: Where every OS process (and this one) records its common-memory writes, a
+        #: file each (``board1.mcap`` ... ``plant.mcap``, ``operator.mcap``), or None.
+        self.record_dir = None if record_dir is None else str(record_dir)
+        extra = {"plant": (plant_main, (arm, config.settings, config.rcs.step_s, self.record_dir))}
         self.executor = RealtimeExecutor(
-            config.rcs, SCHEMAS, ServoFactory(config.settings), extra, start_method
+            config.rcs,
+            SCHEMAS,
+            ServoFactory(config.settings, self.record_dir),
+            extra,
+            start_method,
         )
+        self._recording: AbstractContextManager[None] | None = None
         self.results: dict[str, Any] = {}
         self.final: dict[str, Any] = {}
         self._trace = Trace()  # the parent's own writes (servo commands)
@@ -149,6 +175,10 @@ class RealtimeServoSystem:
     def start(self) -> None:
         """Starts the children and waits until all are ready (raises on timeout/failure)."""
         self.executor.start()
+        if self.record_dir is not None and self.executor.store is not None:
+            factory = ServoFactory(self.config.settings, self.record_dir)
+            self._recording = factory.recording(self.executor.store, "operator")
+            self._recording.__enter__()
 
     @property
     def now(self) -> float:
@@ -190,6 +220,9 @@ class RealtimeServoSystem:
                 "execution_fault": bufs.FAULTS[int(tq["fault"])] if not tq.empty else "none",
                 "rejected_commands": int(ja["rejected"]) if not ja.empty else 0,
             }
+        if self._recording is not None:
+            self._recording.__exit__(None, None, None)
+            self._recording = None
         self.results = self.executor.stop()
         return self.results
 

@@ -130,14 +130,19 @@ def realtime_hold(
 
     Reports the hold error after ``settle_s`` (the arm starts on its brakes, which let it
     sag about 2 mm), overruns per process, release and cycle jitter, and the
-    around-the-loop latency measured from the trace. With ``record``, the merged trace
-    and the plant's log are a ``timing`` segment of it, written after the stop (the
-    children's common-memory writes are not recorded).
+    around-the-loop latency measured from the trace. With ``record``, the run is a
+    ``timing`` segment of it, written after the stop: the merged trace, the plant's log
+    and every OS process's common-memory writes (each recorded its own).
     """
     from jtservo.servo.realtime import RealtimeServoSystem
 
     goal, cmd = ready_hold()
-    system = RealtimeServoSystem(config, real_arm(), start_method=start_method)
+    parts = None
+    if record is not None:
+        from jtservo.record.system import parts_folder
+
+        parts = parts_folder(record)
+    system = RealtimeServoSystem(config, real_arm(), start_method=start_method, record_dir=parts)
     system.start()
     interrupted = False
     try:
@@ -157,6 +162,10 @@ def realtime_hold(
         system.stop()
     log = system.plant_log()
     if interrupted and len(log["t"]) < 2:
+        if parts is not None:
+            import shutil
+
+            shutil.rmtree(parts, ignore_errors=True)
         raise KeyboardInterrupt  # before the arm's first tick: nothing to report
     out = system.report(since_s=settle_s)
     out.update(hold_errors(log["t"], log["tool"], goal, min(settle_s, duration_s / 2)))
@@ -166,13 +175,20 @@ def realtime_hold(
     out["braked_at_end"] = bool(log["braked"][-1])
     out["config"] = config.describe()
     if record is not None:
-        from jtservo.record.system import write_plant_log, write_trace
+        from jtservo.record.system import merge_parts, write_plant_log, write_trace
 
         trace = system.trace()
-        info = {"config": config.describe(), "settle_s": settle_s, "window_s": 0.03}
+        info = {
+            "config": config.describe(),
+            "settle_s": settle_s,
+            "window_s": 0.03,
+            "realtime": True,
+        }
         seg = record.begin(f"realtime_{config.name}", "timing", info)
         write_trace(record.writer, seg, trace)
         write_plant_log(record.writer, seg, log)
+        assert parts is not None
+        merge_parts(record, seg, parts)
         record.end(seg, {**out, "processors": dict(trace.processor)})
     if interrupted:
         raise KeyboardInterrupt
