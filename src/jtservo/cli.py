@@ -181,7 +181,10 @@ def _recorded(command: str, out: Path, record_path: Path | None) -> Iterator[Any
     except KeyboardInterrupt:
         if not rec.closed:
             rec.result({"interrupted": True})
-            rec.close()
+            try:
+                rec.close()
+            except KeyboardInterrupt:  # a second Ctrl-C: the file is whole anyway
+                pass
         _say_interrupted(f"the arm held, record written to {rec.path}")
         raise
     except InvalidInputError:

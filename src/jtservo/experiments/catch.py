@@ -523,11 +523,13 @@ def _trial_recorder(path: str | None, system: ServoSystem) -> Any:
 
 def _finish_trial_record(recorder: Any, paths: dict[str, Array]) -> None:
     """The trace and the paths (ball and cup mouth from the release, the catch goal)."""
-    recorder.finish()
-    recorder.write_points("/truth/ball", paths["t"], paths["ball"])
-    recorder.write_points("/truth/cup_mouth", paths["t"], paths["mouth"])
-    recorder.write_points("/catch/goal", paths["goal_t"], paths["goal"])
-    recorder.writer.close()
+    try:
+        recorder.finish()
+        recorder.write_points("/truth/ball", paths["t"], paths["ball"])
+        recorder.write_points("/truth/cup_mouth", paths["t"], paths["mouth"])
+        recorder.write_points("/catch/goal", paths["goal_t"], paths["goal"])
+    finally:
+        recorder.writer.close()  # whatever came: a whole file for the parent to merge
 
 
 #: The carry over the chute: waypoints, and its and the tip's fractions of the joint
@@ -683,8 +685,11 @@ def run_catch(
     results: list[TrialResult] = []
     from jtservo.exceptions import JtservoError
 
+    failed: dict[int, str] = {}
+
     def take(r: TrialResult | str) -> None:
-        if isinstance(r, str):
+        if isinstance(r, str):  # results come in trial order: this is the next one
+            failed[len(results)] = r
             raise JtservoError(r)
         results.append(r)
         if record is not None and tmp is not None:  # into the record as it comes
@@ -714,10 +719,13 @@ def run_catch(
         if record is not None and tmp is not None:
             import shutil
 
-            # Trials stopped by Ctrl-C (or failed) left their files, closed, with the hold.
-            for f in sorted(tmp.glob("trial*.mcap")):
-                _merge_trial(record, settings, seed, int(f.stem[5:]), tmp, None)
-            shutil.rmtree(tmp, ignore_errors=True)
+            # Trials stopped by Ctrl-C, or failed, left their files, closed, with the hold.
+            try:
+                for f in sorted(tmp.glob("trial*.mcap")):
+                    k = int(f.stem[5:])
+                    _merge_trial(record, settings, seed, k, tmp, None, failed.get(k))
+            finally:
+                shutil.rmtree(tmp, ignore_errors=True)
     wall = time.perf_counter() - wall0
     report = summarize(settings, results, wall, n_workers, config, plan)
     if record is not None:
@@ -733,17 +741,25 @@ def _merge_trial(
     index: int,
     tmp: Path,
     result: TrialResult | None,
+    failure: str | None = None,
 ) -> None:
     """One trial's file as a segment of the run's record (then deleted); a trial without
-    a result was interrupted."""
+    a result failed (``failure``) or was interrupted, or was not collected (the run was
+    stopped while it finished)."""
     from jtservo.record.exceptions import RecordError
 
     f = tmp / f"trial{index:05d}.mcap"
     name = f"catch_{settings.strategy}_{index:03d}"
+    stopped = {
+        "outcome": "failed" if failure else "interrupted",
+        "detail": failure or "stopped (Ctrl-C), or finished after the stop and not counted",
+        "index": index,
+        "seed": seed,
+    }
     begun = [s for s in record.segments if s.name == name]
     if begun:  # Ctrl-C came while it was being merged: it stays as far as it got
         if not begun[0].ended:
-            record.end(begun[0], {"outcome": "interrupted", "index": index, "seed": seed})
+            record.end(begun[0], {**stopped, "detail": "counted; its record is cut"})
         f.unlink(missing_ok=True)
         return
     if not f.is_file():
@@ -770,7 +786,7 @@ def _merge_trial(
         record.end(seg, {"outcome": "lost", "detail": f"its record was unreadable ({exc})"})
     else:
         if result is None:
-            record.end(seg, {"outcome": "interrupted", "index": index, "seed": seed})
+            record.end(seg, stopped)
         else:
             record.end(seg, result.summary())
     f.unlink(missing_ok=True)

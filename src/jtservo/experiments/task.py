@@ -115,9 +115,15 @@ def run_task(
                 rec.result.update({"steps": results})
     finally:
         if realtime:
-            system.stop()
-            if record is not None:
-                _record_realtime(record, system, cfg, info, parts)
+            try:
+                system.stop()
+            finally:
+                if record is not None and parts is not None:
+                    from jtservo.servo.scenarios import record_realtime
+
+                    rt = {**info, "config": cfg.describe(), "settle_s": 1.0, "window_s": 0.03}
+                    name = f"realtime_{cfg.name}"
+                    record_realtime(record, system, name, "task", rt, parts, {})
     return {
         "task": task.name,
         "source": task.source,
@@ -126,24 +132,3 @@ def run_task(
         "executor": "realtime" if realtime else "lockstep",
         "steps": results,
     }
-
-
-def _record_realtime(
-    record: RunRecord, system: Any, cfg: SystemConfig, info: dict[str, Any], parts: Any
-) -> None:
-    """A real-time run, after the stop: the merged trace, the plant's log, and every OS
-    process's common-memory writes, as a ``task`` segment."""
-    import shutil
-
-    from jtservo.record.system import merge_parts, write_plant_log, write_trace
-
-    if not system.results or "plant" not in system.results:
-        shutil.rmtree(parts, ignore_errors=True)
-        return  # it never started
-    trace = system.trace()
-    info = {**info, "config": cfg.describe(), "settle_s": 1.0, "window_s": 0.03, "realtime": True}
-    seg = record.begin(f"realtime_{cfg.name}", "task", info)
-    write_trace(record.writer, seg, trace)
-    write_plant_log(record.writer, seg, system.plant_log())
-    merge_parts(record, seg, parts)
-    record.end(seg, {"processors": dict(trace.processor)})

@@ -168,9 +168,11 @@ def _run_one(proc: CyclicProcess, io: _RtIo, clock: Clock, stop: Any) -> None:
 def child_session(conn: Connection, layout: SharedLayout) -> Iterator[SharedStore]:
     """A child's life on the shared store: any error goes to the parent, with its traceback.
 
-    Ctrl-C is left to the parent, which stops the children in order.
+    Ctrl-C and SIGTERM (a terminal or a service manager signals the whole group) are
+    left to the parent, which stops the children in order.
     """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     store: SharedStore | None = None
     try:
         store = SharedStore.attach(layout)
@@ -404,6 +406,9 @@ class RealtimeExecutor:
                     c.state = State.FAILED
                     self.state = State.FAILED
                     self._teardown()
+                    for other in self.children.values():  # their pipes are closed now
+                        if other.state is State.RUNNING:
+                            other.state = State.STOPPED
                     raise ProcessFailedError(c.name, payload)
                 c.result, c.state = payload, State.STOPPED
 

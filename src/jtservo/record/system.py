@@ -269,11 +269,15 @@ class RunRecord:
         return max((seg.end_ns for seg in self.segments), default=0) / NS
 
     def close(self) -> None:
-        """Finishes the file (its summary and index) under its name; safe to call twice."""
+        """Finishes the file (its summary and index) under its name; safe to call twice.
+        A Ctrl-C meanwhile waits until the file is whole (then it is raised)."""
+        from jtservo.rcs import interrupt
+
         if not self.closed:
-            self.writer.close()
-            self.partial.replace(self.path)
-            self.closed = True
+            with interrupt.simulating():  # the signal is held back, not lost
+                self.writer.close()
+                self.partial.replace(self.path)
+                self.closed = True
 
     def discard(self) -> None:
         """Drops the record (a run refused before it ran), keeping any earlier one."""
@@ -344,18 +348,41 @@ class BufferRecorder:
             w.write_ros2("/ball", "geometry_msgs/msg/PointStamped", msg, t)
 
 
+#: Writes a real-time process keeps before it encodes them as they come (see below).
+DEFERRED_WRITES = 100_000
+
+
 @contextmanager
 def store_recording(store: Any, path: str | Path) -> Iterator[None]:
     """Records every write to ``store`` into its own file for the ``with`` block (an OS
-    process of a real-time run, on its clock; the parent merges the files)."""
+    process of a real-time run, on its clock; the parent merges the files).
+
+    Encoding a write takes about 65 µs, which inside a process's cycle doubled the
+    real-time processes' measured times and caused overruns; the tap only keeps the
+    record (its array is never written again) and the writes are encoded when the block
+    ends. Past :data:`DEFERRED_WRITES` (a long run; about 100 MB) they are encoded as
+    they come.
+    """
     writer = RunWriter(path)
     rec = BufferRecorder(writer, Segment(Path(path).stem, "part", 0), store.schemas)
-    store.taps.append(rec.on_write)
+    kept: list[tuple[str, np.ndarray]] = []
+
+    def keep(name: str, value: np.ndarray) -> None:
+        if len(kept) < DEFERRED_WRITES:
+            kept.append((name, value))
+        else:
+            rec.on_write(name, value)
+
+    store.taps.append(keep)
     try:
         yield
     finally:
-        store.taps.remove(rec.on_write)
-        writer.close()
+        store.taps.remove(keep)
+        try:
+            for name, value in kept:
+                rec.on_write(name, value)
+        finally:
+            writer.close()
 
 
 class SystemRecorder:
@@ -458,14 +485,24 @@ def write_plant_log(writer: RunWriter, segment: Segment, log: Mapping[str, np.nd
         )
 
 
-def merge_parts(record: RunRecord, seg: Segment, folder: str | Path) -> None:
+def merge_parts(record: RunRecord, seg: Segment, folder: str | Path) -> list[str]:
     """Merges the files a real-time run's OS processes wrote (:func:`store_recording`)
-    into ``seg``, then removes the folder."""
+    into ``seg``, then removes the folder; returns the processes whose file was lost
+    (killed before they closed it)."""
     import shutil
 
-    for f in sorted(Path(folder).glob("*.mcap")):
-        record.merge(seg, f)
-    shutil.rmtree(folder, ignore_errors=True)
+    from jtservo.record.exceptions import RecordError
+
+    lost: list[str] = []
+    try:
+        for f in sorted(Path(folder).glob("*.mcap")):
+            try:
+                record.merge(seg, f)
+            except RecordError:  # a process killed before it closed its file
+                lost.append(f.stem)
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+    return lost
 
 
 def parts_folder(record: RunRecord) -> Path:

@@ -143,53 +143,69 @@ def realtime_hold(
 
         parts = parts_folder(record)
     system = RealtimeServoSystem(config, real_arm(), start_method=start_method, record_dir=parts)
-    system.start()
     interrupted = False
+    info = {"config": config.describe(), "settle_s": settle_s, "window_s": 0.03}
+    out: dict[str, Any] = {}
     try:
-        system.command(cmd)
-        done = 0.0
-        while done < duration_s - 1e-9:
-            dt = min(0.5, duration_s - done)
-            system.run(dt)
-            done += dt
-            if progress is not None:
-                progress(done, duration_s)
-    except KeyboardInterrupt:
-        # The stop below holds the arm (the controller's watchdog sets its brakes); the
-        # record is still written.
-        interrupted = True
+        try:
+            system.start()
+            system.command(cmd)
+            done = 0.0
+            while done < duration_s - 1e-9:
+                dt = min(0.5, duration_s - done)
+                system.run(dt)
+                done += dt
+                if progress is not None:
+                    progress(done, duration_s)
+        except KeyboardInterrupt:
+            # The stop below holds the arm (the controller's watchdog sets its brakes);
+            # the record is still written.
+            interrupted = True
+        finally:
+            system.stop()
+        log = system.plant_log()
+        if interrupted and len(log["t"]) < 2:
+            raise KeyboardInterrupt  # before the arm's first tick: nothing to report
+        out = system.report(since_s=settle_s)
+        t_end = float(log["t"][-1])
+        out.update(hold_errors(log["t"], log["tool"], goal, min(settle_s, t_end / 2)))
+        out["duration_s"] = t_end if interrupted else duration_s
+        out["settle_s"] = settle_s
+        out["executor"] = f"realtime ({start_method})"
+        out["braked_at_end"] = bool(log["braked"][-1])
+        out["config"] = config.describe()
     finally:
-        system.stop()
-    log = system.plant_log()
-    if interrupted and len(log["t"]) < 2:
-        if parts is not None:
-            import shutil
-
-            shutil.rmtree(parts, ignore_errors=True)
-        raise KeyboardInterrupt  # before the arm's first tick: nothing to report
-    out = system.report(since_s=settle_s)
-    out.update(hold_errors(log["t"], log["tool"], goal, min(settle_s, duration_s / 2)))
-    out["duration_s"] = duration_s
-    out["settle_s"] = settle_s
-    out["executor"] = f"realtime ({start_method})"
-    out["braked_at_end"] = bool(log["braked"][-1])
-    out["config"] = config.describe()
-    if record is not None:
-        from jtservo.record.system import merge_parts, write_plant_log, write_trace
-
-        trace = system.trace()
-        info = {
-            "config": config.describe(),
-            "settle_s": settle_s,
-            "window_s": 0.03,
-            "realtime": True,
-        }
-        seg = record.begin(f"realtime_{config.name}", "timing", info)
-        write_trace(record.writer, seg, trace)
-        write_plant_log(record.writer, seg, log)
-        assert parts is not None
-        merge_parts(record, seg, parts)
-        record.end(seg, {**out, "processors": dict(trace.processor)})
+        if record is not None and parts is not None:
+            record_realtime(record, system, f"realtime_{config.name}", "timing", info, parts, out)
     if interrupted:
         raise KeyboardInterrupt
     return out
+
+
+def record_realtime(
+    record: RunRecord,
+    system: Any,
+    name: str,
+    kind: str,
+    info: dict[str, Any],
+    parts: Path,
+    result: dict[str, Any],
+) -> None:
+    """A real-time run, after its stop (whatever ended it), as a segment of ``record``:
+    the merged trace, the plant's log and every OS process's common-memory writes. A run
+    that never started leaves none; a process killed before it closed its file is named
+    in the segment's end (``lost_processes``)."""
+    import shutil
+
+    from jtservo.record.system import merge_parts, write_plant_log, write_trace
+
+    results = getattr(system, "results", {}) or {}
+    if "plant" not in results:
+        shutil.rmtree(parts, ignore_errors=True)
+        return
+    trace = system.trace()
+    seg = record.begin(name, kind, {**info, "realtime": True})
+    write_trace(record.writer, seg, trace)
+    write_plant_log(record.writer, seg, system.plant_log())
+    lost = merge_parts(record, seg, parts)
+    record.end(seg, {**result, "processors": dict(trace.processor), "lost_processes": lost})
