@@ -170,12 +170,12 @@ _REFUSED_WITHIN_S = 0.2
 
 
 @contextmanager
-def _recorded(command: str, out: Path, record_path: Path | None) -> Iterator[Any]:
+def _recorded(command: str, out: Path) -> Iterator[Any]:
     """The command's run record: written whatever happens (Ctrl-C, a failure), except
     when bad input refused the run before it moved; an earlier record stays then."""
     from jtservo.record.system import RunRecord
 
-    rec = RunRecord(record_path or out / "run.mcap", command, _ARGV)
+    rec = RunRecord(out / "run.mcap", command, _ARGV)
     try:
         yield rec
     except KeyboardInterrupt:
@@ -296,7 +296,7 @@ def demo(
     )
     out = _out_dir(out)
     wall0 = time.perf_counter()
-    with _Progress(not as_json) as pr, _recorded("demo", out, None) as rec:
+    with _Progress(not as_json) as pr, _recorded("demo", out) as rec:
         scale = {"catch": 1.0}
 
         def stage(key: str, label: str) -> Callable[[float, float], None] | None:
@@ -356,7 +356,7 @@ def timing(
     _check_duration(duration)
     cfg = SystemConfig.load(config)
     out = _out_dir(out)
-    with _Progress(not as_json) as pr, _recorded("timing", out, None) as rec:
+    with _Progress(not as_json) as pr, _recorded("timing", out) as rec:
         s = lockstep_timing(cfg, duration, None, progress=pr.stage("simulated s", 100), record=rec)
         summary = _finish(rec, s, out, pr, figures=not no_figures)
     _emit(summary, as_json, _print_timing)
@@ -426,7 +426,7 @@ def run(
 
     _check_duration(duration)
     out = _out_dir(out)
-    with _Progress(not as_json) as pr, _recorded("run", out, None) as rec:
+    with _Progress(not as_json) as pr, _recorded("run", out) as rec:
         if taskfile is not None:
             from jtservo.experiments.task import run_task
 
@@ -578,7 +578,7 @@ def move(
     out = _out_dir(out)
     with _options_named(_MOVE_OPTIONS):
         task = Task.from_table({"name": "move", "step": [step]}, "command line")
-        with _Progress(not as_json) as pr, _recorded("move", out, None) as rec:
+        with _Progress(not as_json) as pr, _recorded("move", out) as rec:
             s = run_task(
                 task,
                 config,
@@ -664,7 +664,7 @@ def contact(
         config=config, slide_m=slide, command_velocity=not position_only, seed=seed
     )
     out = _out_dir(out)
-    with _Progress(not as_json) as pr, _recorded("contact", out, None) as rec:
+    with _Progress(not as_json) as pr, _recorded("contact", out) as rec:
         s = run_contact(settings, None, progress=pr.stage("contact, simulated s", 100), record=rec)
         if tracking:
             from jtservo.experiments.tracking import run_tracking
@@ -808,7 +808,7 @@ def catch(
         base.system_config()  # a bad config, vision or catch file fails here, before a trial
     out = _out_dir(out)
     strategies = list(STRATEGIES) if compare else [strategy.value]
-    with _Progress(not as_json) as pr, _recorded("catch", out, None) as rec:
+    with _Progress(not as_json) as pr, _recorded("catch", out) as rec:
         for f in (vision, layout, catch_file):
             if f is not None:
                 rec.add_file(f.name, f)
@@ -893,7 +893,7 @@ def teach(
     if seed < 0:
         raise OptionError("--seed: must be ≥ 0")
     out = _out_dir(out)
-    with _Progress(not as_json) as pr, _recorded("teach", out, None) as rec:
+    with _Progress(not as_json) as pr, _recorded("teach", out) as rec:
         res = teach_board(
             BoardScene(), seed=seed, config=config, progress=pr.stage("points"), record=rec
         )

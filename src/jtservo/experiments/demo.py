@@ -75,28 +75,19 @@ def run_demo(
     def stage(key: str, label: str) -> Callable[[float, float], None] | None:
         return None if progress is None else progress(key, label)
 
+    runs = {
+        "seed": "servo timing, seed Table 1",
+        "measured": "servo timing, this host's times",
+        "fast": "servo timing, 1 ms period",
+    }
+    timings = {
+        name: lockstep_timing(
+            SystemConfig.load(name), s.timing_s, None, progress=stage(name, label), record=record
+        )
+        for name, label in runs.items()
+    }
+    timing, measured, fast = timings["seed"], timings["measured"], timings["fast"]
     seed_cfg = SystemConfig.load("seed")
-    timing = lockstep_timing(
-        seed_cfg,
-        s.timing_s,
-        None,
-        progress=stage("timing", "servo timing, seed Table 1"),
-        record=record,
-    )
-    measured = lockstep_timing(
-        SystemConfig.load("measured"),
-        s.timing_s,
-        None,
-        progress=stage("measured", "servo timing, this host's times"),
-        record=record,
-    )
-    fast = lockstep_timing(
-        SystemConfig.load("fast"),
-        s.timing_s,
-        None,
-        progress=stage("fast", "servo timing, 1 ms period"),
-        record=record,
-    )
     contact = run_contact(
         ContactSettings(), None, progress=stage("contact", "table contact"), record=record
     )
