@@ -670,7 +670,7 @@ def contact(
             from jtservo.experiments.tracking import run_tracking
 
             s["free_space_tracking"] = [
-                run_tracking(t, config=config) for t in ("trapezoid", "quintic")
+                run_tracking(t, config=config, record=rec) for t in ("trapezoid", "quintic")
             ]
         summary = _finish(rec, s, out, pr)
     _emit(summary, as_json, _print_contact)

@@ -14,8 +14,9 @@ import numpy as np
 
 from jtservo.primitive.motion import Dwell, Motion, Step
 from jtservo.primitive.runner import Operator
+from jtservo.record.system import RunRecord, recording
 from jtservo.robot import k1607
-from jtservo.servo.system import ServoSystem, SystemConfig
+from jtservo.servo.system import ServoSystem, SystemConfig, held_on_interrupt
 from jtservo.sim.plant import Plant
 from jtservo.spatial import quat_from_matrix, quat_from_rotvec, quat_mul
 
@@ -30,9 +31,12 @@ def run_move(
     start_offset_m: Sequence[float] = (0.0, 0.0, 0.0),
     config: str = "seed",
     seed: int = 0,
+    record: RunRecord | None = None,
+    name: str = "move",
 ) -> dict[str, Any]:
     """Moves the tool by ``offset_m`` (and ``rotation_deg`` about ``axis``, world) from
-    the ready pose shifted by ``start_offset_m``; returns the tracking errors.
+    the ready pose shifted by ``start_offset_m``; returns the tracking errors. With
+    ``record``, the run is a ``move`` segment ``name`` of it; Ctrl-C holds the arm.
 
     Raises:
         UnreachableGoalError, UnknownObjectError: before anything moves.
@@ -49,24 +53,26 @@ def run_move(
     quat_goal = quat_mul(quat_from_rotvec(np.deg2rad(rotation_deg) * ax), quat)
     system = ServoSystem(cfg, Plant(spec.perturbed(seed, 0.02, 0.002), cfg.rcs.step_s))
     err: list[float] = []
-    recording = [False]
+    measuring = [False]
 
-    def record(t: float, plant: Plant) -> None:
-        if recording[0]:
+    def log_error(t: float, plant: Plant) -> None:
+        if measuring[0]:
             st = system.read("primitive_status")
             err.append(float(np.linalg.norm(plant.tool_position - st["p_desired"])))
 
-    system.recorders.append(record)
+    system.recorders.append(log_error)
     op = Operator(system, model)
-    system.run(0.05)
-    setup: list[Step] = [Motion(start, quat, 1.5), Dwell(1.0)]
-    move = Motion(goal, quat_goal, duration_s, contact, trajectory)
-    op.check([*setup, move])
-    for step in setup:
-        op.execute(step)
-    recording[0] = True
-    op.execute(move)
-    recording[0] = False
+    info = {"trajectory": trajectory, "offset_m": list(offset_m), "duration_s": duration_s}
+    with recording(record, system, name, "move", info), held_on_interrupt(system):
+        system.run(0.05)
+        setup: list[Step] = [Motion(start, quat, 1.5), Dwell(1.0)]
+        move = Motion(goal, quat_goal, duration_s, contact, trajectory)
+        op.check([*setup, move])
+        for step in setup:
+            op.execute(step)
+        measuring[0] = True
+        op.execute(move)
+        measuring[0] = False
     e = np.asarray(err)
     return {
         "trajectory": trajectory,
@@ -84,14 +90,21 @@ def run_move(
 
 
 def run_tracking(
-    trajectory: str, distance_m: float = 0.5, duration_s: float = 2.0, config: str = "seed"
+    trajectory: str,
+    distance_m: float = 0.5,
+    duration_s: float = 2.0,
+    config: str = "seed",
+    record: RunRecord | None = None,
 ) -> dict[str, Any]:
     """The issue's report: ``distance_m`` along y in ``duration_s``, centred on the ready
-    pose, with the seed's largest (free-space) gains."""
+    pose, with the seed's largest (free-space) gains (with ``record``, the segment
+    ``free_space_<trajectory>``)."""
     return run_move(
         (0.0, distance_m, 0.0),
         duration_s,
         trajectory,
         start_offset_m=(0.0, -distance_m / 2, 0.0),
         config=config,
+        record=record,
+        name=f"free_space_{trajectory}",
     )
