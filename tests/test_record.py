@@ -467,6 +467,9 @@ def test_merge_shifts_times_and_shares_channels(tmp_path: Path) -> None:
     topics = [c.topic for c in summary.channels.values()]
     assert sorted(topics) == ["/ball", "/other", "/rcs/joint_feedback"]  # shared, not twice
     assert len(summary.schemas) == 3
+    with open(parent, "rb") as f:  # one sequence per channel, numbered on across the merge
+        seqs = [m.sequence for _, c, m in make_reader(f).iter_messages() if c.topic != "/other"]
+    assert sorted(seqs) == [1, 1, 2, 2, 3, 3, 4]
     with RunReader(parent) as r:
         assert {k: v.count for k, v in r.topics().items()} == {
             "/rcs/joint_feedback": 4,

@@ -521,8 +521,8 @@ class RunWriter:
                         f"shifted by {offset_ns} ns is out of range"
                     )
                 ch.count += 1
-                try:
-                    self._mcap.add_message(ch.id, t, message.data, p, message.sequence)
+                try:  # numbered on from this file's channel: one sequence per channel
+                    self._mcap.add_message(ch.id, t, message.data, p, ch.count & 0xFFFFFFFF)
                 except McapError as exc:
                     raise RecordError(f"{self.path}: {exc}") from None
                 copied[channel.topic] = copied.get(channel.topic, 0) + 1
