@@ -269,3 +269,18 @@ def test_teach_writes_the_pose_file_and_records_float_mode(capsys, tmp_path):
     assert out["origin_error_mm"] < 1.0
     names = {f.split("/")[-1] for f in out["figures"]}
     assert names == {"torques_teach.png"}  # float mode: no x_d to track
+
+
+def test_a_new_run_replaces_the_figures_an_earlier_one_drew(capsys, tmp_path):
+    mine = tmp_path / "my_notes.png"
+    mine.write_bytes(b"not jtservo's")
+    assert (
+        main(["move", "--offset", "0", "0.05", "0", "--duration", "1", "--out", str(tmp_path)]) == 0
+    )
+    assert (tmp_path / "tracking_move.png").is_file()
+    task = tmp_path / "dwell.toml"
+    task.write_text('[[step]]\ntype = "dwell"\nduration_s = 0.2\n')
+    assert main(["run", str(task), "--out", str(tmp_path)]) == 0
+    capsys.readouterr()
+    assert not (tmp_path / "tracking_move.png").exists()  # the earlier run's, gone
+    assert mine.read_bytes() == b"not jtservo's"  # never a file jtservo did not draw

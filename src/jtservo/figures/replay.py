@@ -358,4 +358,25 @@ def _plot(
         from jtservo.figures.catch import catch_summary
 
         figures.append(catch_summary(series, out / "catch_outcomes.png"))
+    _replace_manifest(out, figures)
     return figures
+
+
+#: The figures last drawn into a folder (so that a new run's replace them all).
+MANIFEST = ".jtservo-figures.json"
+
+
+def _replace_manifest(out: Path, figures: list[Path]) -> None:
+    """Removes the figures an earlier run drew into ``out`` that this one did not (a
+    catch run of 3 trials after one of 20 would leave 17 stale paths), then lists this
+    run's. Only files jtservo listed are removed."""
+    manifest = out / MANIFEST
+    names = {f.name for f in figures}
+    try:
+        old = json.loads(manifest.read_text()) if manifest.is_file() else []
+    except (OSError, ValueError):
+        old = []
+    for name in old if isinstance(old, list) else []:
+        if isinstance(name, str) and name not in names and "/" not in name:
+            (out / name).unlink(missing_ok=True)
+    manifest.write_text(json.dumps(sorted(names)))
