@@ -21,6 +21,7 @@ from matplotlib.figure import Figure
 from numpy.typing import ArrayLike, NDArray
 
 from jtservo.exceptions import InvalidInputError
+from jtservo.figures._series import sample_times, save_with_time_axis, series
 
 Array = NDArray[np.float64]
 
@@ -37,15 +38,7 @@ LIMIT_COLOUR = "tab:red"
 def _torques(name: str, value: ArrayLike, n: int | None = None, need_row: bool = True) -> Array:
     """``value`` as an (n, 7) float array, N·m; NaN rows allowed, Inf not (and, if
     ``need_row``, at least one finite row)."""
-    want = f"an array of shape ({'N' if n is None else n}, {NJ}), N·m"
-    try:
-        a = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise InvalidInputError(name, "not numeric", want) from None
-    if a.ndim != 2 or a.shape[1] != NJ or (n is not None and a.shape[0] != n):
-        raise InvalidInputError(name, f"shape {a.shape}", want)
-    if np.isinf(a).any():
-        raise InvalidInputError(name, "contains Inf", "finite values, or NaN rows")
+    a = series(name, value, (n, NJ), "N·m", nan="rows")
     if need_row and not np.isfinite(a).all(axis=1).any():
         raise InvalidInputError(name, "no finite row", "at least one sample of 7 torques")
     return a
@@ -153,14 +146,7 @@ def joint_torques(
             Inf, ``t`` is not non-decreasing, a torque array has no finite row, or a limit
             is not positive. Nothing is written then.
     """
-    try:
-        ts = np.asarray(t, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise InvalidInputError("t", "not numeric", "an (N,) array of times, s") from None
-    if ts.ndim != 1 or ts.size == 0:
-        raise InvalidInputError("t", f"shape {ts.shape}", "an (N,) array of times, s, N ≥ 1")
-    if not np.isfinite(ts).all() or (np.diff(ts) < 0.0).any():
-        raise InvalidInputError("t", "not finite and non-decreasing", "sample times, s")
+    ts = sample_times(t)
     n = ts.size
     cmd = _torques("tau", tau, n)
     lim = _limits(limits)
@@ -198,13 +184,9 @@ def joint_torques(
             fontweight="bold" if flagged > 1.0 else "normal",
         )
     axes[0].legend(loc="upper right", fontsize=7, ncol=3)
-    axes[-1].set_xlabel("time (s)")
-    axes[-1].set_xlim(float(ts[0]), float(ts[-1]) if ts[-1] > ts[0] else float(ts[0]) + 1.0)
     worst = int(np.argmax(frac))
     fig.suptitle(
         f"{title or 'Joint torques'}: highest peak joint {worst + 1}, "
         f"{100 * frac[worst]:.0f} % of its limit"
     )
-    out = Path(path)
-    fig.savefig(out, format="png")
-    return out
+    return save_with_time_axis(fig, axes[-1], ts, path)

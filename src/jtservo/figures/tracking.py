@@ -23,6 +23,7 @@ from matplotlib.figure import Figure
 from numpy.typing import ArrayLike, NDArray
 
 from jtservo.exceptions import InvalidInputError
+from jtservo.figures._series import sample_times, save_with_time_axis, series
 
 Array = NDArray[np.float64]
 
@@ -30,35 +31,6 @@ Array = NDArray[np.float64]
 COMPONENT_COLOURS = ("tab:red", "tab:green", "tab:blue", "black")
 #: Fill colours of the shaded phases (cycled).
 PHASE_COLOURS = ("#deebf7", "#fee6ce", "#e5f5e0", "#efedf5", "#fde0ef")
-
-
-def _array(name: str, value: ArrayLike, shape: tuple[int | None, ...]) -> Array:
-    """``value`` as a float array of ``shape`` (None: any length); NaN allowed, Inf not."""
-    try:
-        a = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise InvalidInputError(name, "not numeric", _shape_text(shape)) from None
-    if a.ndim != len(shape) or any(
-        w is not None and n != w for n, w in zip(a.shape, shape, strict=True)
-    ):
-        raise InvalidInputError(name, f"shape {a.shape}", _shape_text(shape))
-    if np.isinf(a).any():
-        raise InvalidInputError(name, "contains Inf", "finite values, or NaN where no goal")
-    return a
-
-
-def _shape_text(shape: tuple[int | None, ...]) -> str:
-    dims = ", ".join("N" if n is None else str(n) for n in shape)
-    return f"an array of shape ({dims}{',' if len(shape) == 1 else ''})"
-
-
-def _times(t: ArrayLike) -> Array:
-    ts = _array("t", t, (None,))
-    if ts.size == 0:
-        raise InvalidInputError("t", "empty", "at least one sample time, s")
-    if not np.isfinite(ts).all() or (np.diff(ts) < 0.0).any():
-        raise InvalidInputError("t", "not finite and non-decreasing", "sample times, s")
-    return ts
 
 
 def _rms_max(x: Array) -> tuple[float, float]:
@@ -73,10 +45,10 @@ def _validated(
     t: ArrayLike, p_desired: ArrayLike, p_actual: ArrayLike, angle_error: ArrayLike | None
 ) -> tuple[Array, Array, Array | None]:
     """(t (N,), error (N, 3) m with NaN rows where no goal, angle (N,) rad or None)."""
-    ts = _times(t)
+    ts = sample_times(t)
     n = ts.size
-    pd = _array("p_desired", p_desired, (n, 3))
-    pa = _array("p_actual", p_actual, (n, 3))
+    pd = series("p_desired", p_desired, (n, 3), nan="where no goal")
+    pa = series("p_actual", p_actual, (n, 3), nan="where no goal")
     err = pa - pd
     err[~np.isfinite(err).all(axis=1)] = np.nan
     if not np.isfinite(err).any():
@@ -85,7 +57,11 @@ def _validated(
             "no row where both p_desired and p_actual are finite",
             "at least one sample with an active goal",
         )
-    ang = None if angle_error is None else _array("angle_error", angle_error, (n,))
+    ang = (
+        None
+        if angle_error is None
+        else series("angle_error", angle_error, (n,), nan="where no goal")
+    )
     return ts, err, ang
 
 
@@ -107,7 +83,7 @@ def tracking_summary(
     Raises:
         InvalidInputError: a shape is wrong, a value is Inf, or no row has both positions.
     """
-    pd = _array("p_desired", p_desired, (None, 3))
+    pd = series("p_desired", p_desired, (None, 3), nan="where no goal")
     n = pd.shape[0]
     _, err, ang = _validated(np.arange(n, dtype=float), pd, p_actual, angle_error)
     ok = np.isfinite(err).all(axis=1)
@@ -235,12 +211,8 @@ def tracking_errors(
     for axk in axes:
         axk.grid(True, alpha=0.3)
         axk.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)
-    axes[-1].set_xlabel("time (s)")
-    axes[-1].set_xlim(float(ts[0]), float(ts[-1]) if ts[-1] > ts[0] else float(ts[0]) + 1.0)
     fig.suptitle(
         f"{title or 'Tracking error'}: RMS {stats['rms_mm']:.3g} mm, max "
         f"{stats['max_mm']:.3g} mm over {stats['samples']} samples"
     )
-    out = Path(path)
-    fig.savefig(out, format="png")
-    return out
+    return save_with_time_axis(fig, axes[-1], ts, path)
