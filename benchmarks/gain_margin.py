@@ -20,7 +20,7 @@ Cartesian hold of the start pose for 0.3 s with the seed's own FREE_SPACE gains 
 every run starts from the same settled state); then a step of the goal by 2 cm along world
 x and 5° about the world axis (1, 1, 0)/√2, with the gains under test, simulated for
 ``--duration`` s (default 3 s). Recorded at every torque-interface tick: joint angles and
-applied torques (``ServoSystem.log``); every 10 ms: the true tool orientation
+applied torques (``LockstepSystem.log``); every 10 ms: the true tool orientation
 (``plant.tool_rotation``) and position.
 
 Classification (``classify``), on the interval after the step. Wrist velocities are the
@@ -70,9 +70,9 @@ from jtservo.exceptions import JtservoError
 from jtservo.robot import k1607
 from jtservo.servo.command import ServoCommand
 from jtservo.servo.gains import FREE_SPACE, Gains
-from jtservo.servo.system import ServoSystem, SystemConfig, measure_exec_times
 from jtservo.sim.plant import Plant
 from jtservo.spatial import quat_conj, quat_from_matrix, quat_from_rotvec, quat_mul, quat_to_rotvec
+from jtservo.system import LockstepSystem, SystemConfig, measure_exec_times
 
 Array = NDArray[np.float64]
 
@@ -183,7 +183,7 @@ def run_step(
     p_goal = p0 + STEP_M
     quat_goal = quat_mul(quat_from_rotvec(math.radians(STEP_DEG) * STEP_AXIS), quat0)
     wall = time.perf_counter()
-    system = ServoSystem(config, Plant(spec))
+    system = LockstepSystem(config, Plant(spec))
     system.command(ServoCommand.cartesian(p0, quat0, FREE_SPACE))
     system.run(HOLD_S)
     t_step = system.now

@@ -19,8 +19,8 @@ from jtservo.experiments.teach import (
     grip_rotation,
     teach_board,
 )
-from jtservo.primitive.board_pose import GRIPPER_TIP_RADIUS, BoardPose, BoardPoseError
 from jtservo.robot import k1607
+from jtservo.sensory.board_pose import GRIPPER_TIP_RADIUS, BoardPose, BoardPoseError
 from jtservo.sim.board import BoardScene
 from jtservo.spatial import quat_to_matrix
 

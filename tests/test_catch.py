@@ -14,7 +14,6 @@ from hypothesis import strategies as st
 
 from jtservo.exceptions import InvalidInputError
 from jtservo.experiments.catch import CatchMonitor, CatchSettings, run_trial, wilson
-from jtservo.primitive.board_pose import BoardPose
 from jtservo.primitive.catch import (
     CatchController,
     CatchPlan,
@@ -29,6 +28,7 @@ from jtservo.primitive.processes import catch_reach, reach_check
 from jtservo.rcs.config import NS
 from jtservo.rcs.trace import WRITE
 from jtservo.robot import k1607
+from jtservo.sensory.board_pose import BoardPose
 from jtservo.sensory.exceptions import InvalidVisionError
 from jtservo.sensory.settings import VisionSettings
 from jtservo.sensory.world_model import BallSample, BallTracker, predict
@@ -279,22 +279,22 @@ def test_controller_waits_in_the_middle_of_the_line_facing_the_board() -> None:
 def test_a_trial_is_deterministic_and_the_vision_keeps_the_seeds_timing() -> None:
     """The same seed gives the same trial; the ball's position reaches common memory
     every 66.7 ms, 103 ms after its first image's exposure (from the trace)."""
-    import jtservo.servo.system as system_module
+    import jtservo.system.lockstep as system_module
 
     systems = []
-    orig = system_module.ServoSystem.__init__
+    orig = system_module.LockstepSystem.__init__
 
     def keep(self, *a, **k):  # type: ignore[no-untyped-def]
         orig(self, *a, **k)
         systems.append(self)
 
     s = CatchSettings()
-    system_module.ServoSystem.__init__ = keep  # type: ignore[method-assign]
+    system_module.LockstepSystem.__init__ = keep  # type: ignore[method-assign]
     try:
         a = run_trial(s, 3, 1)
         b = run_trial(s, 3, 1)
     finally:
-        system_module.ServoSystem.__init__ = orig  # type: ignore[method-assign]
+        system_module.LockstepSystem.__init__ = orig  # type: ignore[method-assign]
     assert a.outcome == b.outcome and a.detail == b.detail
     assert a.exit_u == b.exit_u and a.miss_m == b.miss_m and a.sim_s == b.sim_s
     ev = [e for e in systems[0].trace.events if e[1] == WRITE and e[2] == "ball_image"]

@@ -14,23 +14,23 @@ import pytest
 
 from jtservo.robot import k1607
 from jtservo.servo import FREE_SPACE, Gains, ServoCommand
-from jtservo.servo.system import ServoSystem, SystemConfig
 from jtservo.sim import Plant
 from jtservo.spatial import quat_conj, quat_from_rotvec, quat_mul, quat_to_rotvec
+from jtservo.system import LockstepSystem, SystemConfig
 
 pytestmark = pytest.mark.slow
 SPEC = k1607.spec()
 MODEL = k1607.nominal(with_gripper=True)
 
 
-def _system(q0: np.ndarray | None = None) -> tuple[Plant, ServoSystem]:
+def _system(q0: np.ndarray | None = None) -> tuple[Plant, LockstepSystem]:
     plant = Plant(SPEC)
     if q0 is not None:
         plant.reset(q0)  # before the controller engages its brakes there
-    return plant, ServoSystem(SystemConfig.load("seed"), plant)
+    return plant, LockstepSystem(SystemConfig.load("seed"), plant)
 
 
-def _released(system: ServoSystem) -> int:
+def _released(system: LockstepSystem) -> int:
     """Index of the first controller tick with the brakes off."""
     braked = system.log.arrays()["braked"]
     return int(np.argmin(braked))

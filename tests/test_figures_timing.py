@@ -10,15 +10,15 @@ from jtservo.rcs.trace import Trace
 from jtservo.robot import k1607
 from jtservo.servo.command import ServoCommand
 from jtservo.servo.gains import FREE_SPACE
-from jtservo.servo.system import ServoSystem, SystemConfig
 from jtservo.spatial import quat_from_matrix
+from jtservo.system import LockstepSystem, SystemConfig
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
 @pytest.fixture(scope="module")
 def trace() -> Trace:
-    s = ServoSystem(SystemConfig.load("seed"))
+    s = LockstepSystem(SystemConfig.load("seed"))
     m = k1607.nominal(True)
     p, R = m.pose(k1607.spec().ready_q)
     s.command(ServoCommand.cartesian(p, quat_from_matrix(R), FREE_SPACE))

@@ -22,13 +22,13 @@ from jtservo.servo import buffers as bufs
 from jtservo.servo.command import Mode, ServoCommand
 from jtservo.servo.gains import FREE_SPACE, Gains
 from jtservo.servo.processes import OUTPUT
-from jtservo.servo.system import ServoSystem, SystemConfig
 from jtservo.sim.controller import ControllerState
 from jtservo.sim.plant import Plant
 from jtservo.spatial import quat_from_matrix
+from jtservo.system import LockstepSystem, SystemConfig
 
 CFG = SystemConfig.load("seed")
-NO_BLEND = dataclasses.replace(CFG, settings=dataclasses.replace(CFG.settings, switch_blend_s=0.0))
+NO_BLEND = dataclasses.replace(CFG, servo=dataclasses.replace(CFG.servo, switch_blend_s=0.0))
 SPEC = k1607.spec()
 MODEL = k1607.nominal(True)
 P0, R0 = MODEL.pose(SPEC.ready_q)
@@ -38,7 +38,7 @@ JOINT_GAINS = Gains.diagonal([800, 800, 400, 400, 100, 100, 50], [80, 80, 40, 40
 ELBOW_GAINS = Gains.diagonal(
     [4000, 4000, 4000, 700, 700, 700, 100], [200, 200, 200, 30, 30, 30, 10]
 )
-TICK_S = CFG.settings.interface().tick_s
+TICK_S = CFG.servo.interface().tick_s
 EXEC_NS = {n: to_ns(p.exec_s) for n, p in CFG.rcs.processes.items()}
 #: Torque-step bounds: the largest tick-to-tick change after a switch command may be at
 #: most twice the largest one in the same time before it plus REL_SLACK_NM, and never
@@ -47,49 +47,49 @@ REL_SLACK_NM = 0.25
 ABS_BOUND_NM = 20.0
 WINDOW_S = 0.3  # covers the switch (≤ 50 ms here) and the 0.1 s blend, with margin
 
-CommandFn = Callable[[ServoSystem], ServoCommand]
+CommandFn = Callable[[LockstepSystem], ServoCommand]
 
 
-def _q(system: ServoSystem) -> np.ndarray:
+def _q(system: LockstepSystem) -> np.ndarray:
     return system.read("joint_feedback")["q"].copy()
 
 
-def joint_here(system: ServoSystem) -> ServoCommand:
+def joint_here(system: LockstepSystem) -> ServoCommand:
     return ServoCommand.joint(_q(system), JOINT_GAINS)
 
 
-def tool_same_pose(system: ServoSystem) -> ServoCommand:
+def tool_same_pose(system: LockstepSystem) -> ServoCommand:
     return ServoCommand.cartesian(P0, QUAT0, FREE_SPACE, frame="tool")
 
 
-def world_here(system: ServoSystem) -> ServoCommand:
+def world_here(system: LockstepSystem) -> ServoCommand:
     p, R = MODEL.pose(_q(system))
     return ServoCommand.cartesian(p, quat_from_matrix(R), FREE_SPACE)
 
 
-def elbow_here(system: ServoSystem) -> ServoCommand:
+def elbow_here(system: LockstepSystem) -> ServoCommand:
     return ServoCommand.elbow(P0, QUAT0, MODEL.elbow_angle(_q(system)), ELBOW_GAINS)
 
 
-def floating(system: ServoSystem) -> ServoCommand:
+def floating(system: LockstepSystem) -> ServoCommand:
     return ServoCommand.float_mode()
 
 
-def joint6_away(system: ServoSystem) -> ServoCommand:
+def joint6_away(system: LockstepSystem) -> ServoCommand:
     """Joint mode, K1 = JᵀKpJ from the 6×6 gains, θ_d 1° away on joints 2 and 4."""
     q = _q(system)
     q[[1, 3]] += np.deg2rad(1.0)
     return ServoCommand.joint(q, FREE_SPACE)
 
 
-def joint7_away(system: ServoSystem) -> ServoCommand:
+def joint7_away(system: LockstepSystem) -> ServoCommand:
     """Joint mode with 7×7 joint gains, θ_d 1° away on joints 2 and 4."""
     q = _q(system)
     q[[1, 3]] += np.deg2rad(1.0)
     return ServoCommand.joint(q, JOINT_GAINS)
 
 
-def joint6_same_goal(system: ServoSystem) -> ServoCommand:
+def joint6_same_goal(system: LockstepSystem) -> ServoCommand:
     """The same joint goal with 6×6 gains: still joint mode, but now J and P are needed."""
     return ServoCommand.joint(system.read("excmd")["q_desired"].copy(), FREE_SPACE)
 
@@ -114,7 +114,7 @@ SWITCHES = [*MODE_SWITCHES, "joint7-joint6"]
 class Switch:
     """One switch, observed: the system afterwards and what happened around it."""
 
-    system: ServoSystem
+    system: LockstepSystem
     old: ServoCommand
     new: ServoCommand
     t_cmd_ns: int
@@ -127,7 +127,7 @@ class Switch:
 @functools.cache
 def run_switch(case: str, blend: bool = True) -> Switch:
     prelude, second = CASES[case]
-    system = ServoSystem(CFG if blend else NO_BLEND, Plant(SPEC.perturbed(0, 0.02, 0.002)))
+    system = LockstepSystem(CFG if blend else NO_BLEND, Plant(SPEC.perturbed(0, 0.02, 0.002)))
     old = None
     for make, duration in prelude:
         old = make(system)
@@ -288,7 +288,7 @@ def relative_bound(before: float) -> float:
 @pytest.mark.parametrize("case", SWITCHES)
 def test_a_mode_switch_does_not_make_the_torque_jump(case):
     sw = run_switch(case)
-    blend_ns = to_ns(CFG.settings.switch_blend_s)
+    blend_ns = to_ns(CFG.servo.switch_blend_s)
     assert sw.t_switch_ns + blend_ns < sw.t_cmd_ns + to_ns(WINDOW_S)  # the window covers it
     assert np.isfinite(sw.system.log.arrays()["tau"]).all()
     before, around = torque_steps(sw)
@@ -322,7 +322,7 @@ def test_without_the_blend_the_same_switch_jumps_past_the_bound(case, bound):
 
 
 def test_going_back_mid_switch_switches_the_extra_processes_off_again():
-    system = ServoSystem(CFG, Plant(SPEC.perturbed(0, 0.02, 0.002)))
+    system = LockstepSystem(CFG, Plant(SPEC.perturbed(0, 0.02, 0.002)))
     system.command(HOLD_WORLD)
     system.run(1.0)
     system.command(tool_same_pose(system))
@@ -336,12 +336,12 @@ def test_going_back_mid_switch_switches_the_extra_processes_off_again():
 
 
 def test_a_switch_whose_process_never_answers_is_abandoned_and_the_old_mode_stays():
-    system = ServoSystem(CFG, Plant(SPEC.perturbed(0, 0.02, 0.002)))
+    system = LockstepSystem(CFG, Plant(SPEC.perturbed(0, 0.02, 0.002)))
     system.command(HOLD_WORLD)
     system.run(1.0)
     system.kill_process("jacobian_tool")
     system.command(tool_same_pose(system))
-    system.run(CFG.settings.max_switch_s + 0.1)
+    system.run(CFG.servo.max_switch_s + 0.1)
     st = system.read("ja_status")
     assert st["abandoned"] == 1 and st["pending"] == -1
     assert st["mode"] == bufs.MODES.index(Mode.WORLD)

@@ -29,9 +29,9 @@ from jtservo.robot import k1607
 from jtservo.servo import FREE_SPACE, ServoCommand
 from jtservo.servo.buffers import MODES
 from jtservo.servo.command import Mode
-from jtservo.servo.system import ServoSystem, SystemConfig
 from jtservo.sim.plant import Plant
 from jtservo.spatial import quat_from_matrix, quat_from_rotvec, quat_mul, quat_to_matrix
+from jtservo.system import LockstepSystem, SystemConfig
 
 pytestmark = pytest.mark.slow
 
@@ -45,7 +45,7 @@ TAPED = ("primitive_status", "servo_command", "cartesian_feedback", "joint_feedb
 class Tape:
     """Every new record of some buffers, read at each controller tick."""
 
-    def __init__(self, system: ServoSystem, buffers: Iterable[str] = TAPED) -> None:
+    def __init__(self, system: LockstepSystem, buffers: Iterable[str] = TAPED) -> None:
         self.system = system
         self.records: dict[str, list[Record]] = {b: [] for b in buffers}
         system.recorders.append(self)
@@ -83,7 +83,7 @@ class Tape:
 class Run:
     """A system with its plant, operator and tape, and the results of the steps run."""
 
-    system: ServoSystem
+    system: LockstepSystem
     plant: Plant
     op: Operator
     tape: Tape
@@ -109,7 +109,7 @@ class Run:
 
 def _start(scene: str = "none") -> Run:
     plant = Plant(SPEC.perturbed(0, 0.02, 0.002), CONFIG.rcs.step_s, scene_named(scene))
-    system = ServoSystem(CONFIG, plant)
+    system = LockstepSystem(CONFIG, plant)
     tape = Tape(system)
     system.run(0.05)  # joint feedback for the operator
     return Run(system, plant, Operator(system, MODEL), tape)
@@ -133,7 +133,7 @@ def _move(run: Run, offset: Iterable[float], duration_s: float, **kw: Any) -> Mo
     return Motion(p + np.asarray(list(offset), float), quat, duration_s, **kw)
 
 
-def _primitive_writes(system: ServoSystem) -> int:
+def _primitive_writes(system: LockstepSystem) -> int:
     return len(system.trace.writes("primitive_command"))
 
 
@@ -236,7 +236,7 @@ def test_first_x_d_is_the_cartesian_feedback_and_last_is_the_goal(held: Run) -> 
     s = held.tape.status(1)
     t_read = held.cycle_start(s[0])
     fk = held.tape.latest_before("cartesian_feedback", t_read)
-    assert t_read - fk.t_sample <= CONFIG.settings.max_kinematics_age_s  # fresh: it is used
+    assert t_read - fk.t_sample <= CONFIG.servo.max_kinematics_age_s  # fresh: it is used
     np.testing.assert_allclose(s[0]["p_desired"], fk["p"], rtol=0, atol=1e-9)
     np.testing.assert_allclose(s[0]["R_desired"], fk["R"], rtol=0, atol=1e-9)
     # The feedback is not the pose the operator planned from: it is the arm's, measured.

@@ -16,10 +16,10 @@ from jtservo.primitive.motion import Dwell, JointMotion, Motion
 from jtservo.primitive.planning import GainsTable
 from jtservo.primitive.runner import Operator
 from jtservo.robot import k1607
-from jtservo.servo.system import ServoSystem, SystemConfig
 from jtservo.sim.plant import Plant
 from jtservo.sim.scenes import FT_FORCE
 from jtservo.spatial import quat_from_matrix
+from jtservo.system import LockstepSystem, SystemConfig
 
 pytestmark = pytest.mark.slow
 SPEC = k1607.spec()
@@ -30,7 +30,7 @@ Q0 = quat_from_matrix(R0)
 
 def _system(scene=None, config=None):
     cfg = config or SystemConfig.load("seed")
-    s = ServoSystem(cfg, Plant(SPEC.perturbed(0, 0.02, 0.002), cfg.rcs.step_s, scene))
+    s = LockstepSystem(cfg, Plant(SPEC.perturbed(0, 0.02, 0.002), cfg.rcs.step_s, scene))
     s.run(0.05)
     return s
 
@@ -139,7 +139,7 @@ def test_the_operator_checks_objects_against_the_configured_gains_file(tmp_path)
     assert seed
     from importlib import resources
 
-    text = resources.files("jtservo.servo").joinpath("data/processes/seed.toml").read_text()
+    text = resources.files("jtservo.system").joinpath("data/seed.toml").read_text()
     cfg.write_text(text + f'\n[primitive]\ngains_file = "{gains}"\n')
     s = _system(config=SystemConfig.load(str(cfg)))
     op = Operator(s)

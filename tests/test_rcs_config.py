@@ -14,13 +14,13 @@ from jtservo.rcs import config as rc
 from jtservo.rcs.exceptions import ConfigError
 from jtservo.rcs.process import Free, OnNew, Period
 from jtservo.servo import buffers
-from jtservo.servo.system import PRESETS, SystemConfig
+from jtservo.system import PRESETS, SystemConfig
 
 STEP = 0.0005
 
 
 def seed_table() -> dict:
-    ref = resources.files("jtservo.servo").joinpath("data/processes/seed.toml")
+    ref = resources.files("jtservo.system").joinpath("data/seed.toml")
     return tomllib.loads(ref.read_text())
 
 
@@ -116,7 +116,7 @@ def test_seed_table_round_trips_through_from_table():
 
 
 def test_a_toml_file_loads(tmp_path):
-    text = resources.files("jtservo.servo").joinpath("data/processes/seed.toml").read_text()
+    text = resources.files("jtservo.system").joinpath("data/seed.toml").read_text()
     path = tmp_path / "mine.toml"
     path.write_text(text.replace('name = "seed"', 'name = "mine"'))
     cfg = SystemConfig.load(path)
@@ -361,7 +361,7 @@ def test_invalid_toml_is_rejected(tmp_path):
 
 
 def test_a_file_with_a_bad_entry_names_the_entry(tmp_path):
-    text = resources.files("jtservo.servo").joinpath("data/processes/seed.toml").read_text()
+    text = resources.files("jtservo.system").joinpath("data/seed.toml").read_text()
     path = tmp_path / "bad_period.toml"
     path.write_text("servo_period_s = 0.00525\n" + text.replace("servo_period_s", "#"))
     with pytest.raises(ConfigError) as err:

@@ -11,15 +11,15 @@ import time
 import numpy as np
 import pytest
 
+from jtservo.experiments.timing import ready_hold
 from jtservo.rcs.config import parse
 from jtservo.rcs.exceptions import ProcessFailedError, StartTimeoutError
 from jtservo.rcs.process import CyclicProcess, Io
 from jtservo.rcs.realtime import RealtimeExecutor
 from jtservo.rcs.schema import Field, RecordSchema
 from jtservo.rcs.store import Store
-from jtservo.servo.realtime import RealtimeServoSystem
-from jtservo.servo.scenarios import ready_hold, real_arm
-from jtservo.servo.system import SystemConfig
+from jtservo.sim.plant import real_arm
+from jtservo.system import RealtimeSystem, SystemConfig
 
 pytestmark = pytest.mark.slow
 
@@ -107,7 +107,7 @@ def test_a_child_that_is_not_ready_in_time_fails_the_start():
 @pytest.mark.parametrize("method", ["fork", "spawn"])
 def test_the_servo_processes_hold_a_pose_in_real_time(method):
     goal, cmd = ready_hold()
-    system = RealtimeServoSystem(SystemConfig.load("realtime"), real_arm(), start_method=method)
+    system = RealtimeSystem(SystemConfig.load("realtime"), real_arm(), start_method=method)
     system.start()
     try:
         system.command(cmd)
@@ -129,7 +129,7 @@ def test_the_servo_processes_hold_a_pose_in_real_time(method):
 
 def test_killing_the_execution_board_brings_the_watchdog_hold():
     _, cmd = ready_hold()
-    system = RealtimeServoSystem(SystemConfig.load("realtime"), real_arm(), start_method="fork")
+    system = RealtimeSystem(SystemConfig.load("realtime"), real_arm(), start_method="fork")
     system.start()
     try:
         system.command(cmd)
@@ -142,7 +142,7 @@ def test_killing_the_execution_board_brings_the_watchdog_hold():
     ctl = system.report()["controller"]
     log = system.plant_log()
     assert ctl["state"] == "HELD" and "watchdog" in ctl["hold_reason"]
-    watchdog = system.config.settings.interface().watchdog_s
+    watchdog = system.config.servo.interface().watchdog_s
     assert t_kill < ctl["hold_time_s"] < t_kill + watchdog + 0.05
     before = log["tool"][np.searchsorted(log["t"], t_kill) - 1]
     after = log["tool"][log["t"] >= t_kill]

@@ -10,18 +10,18 @@ from collections import Counter
 import numpy as np
 import pytest
 
+from jtservo.experiments.timing import ready_hold
 from jtservo.record.reader import RunReader
 from jtservo.record.system import RunRecord, recording
-from jtservo.servo.scenarios import ready_hold, real_arm
-from jtservo.servo.system import ServoSystem, SystemConfig
-from jtservo.sim.plant import Plant
+from jtservo.sim.plant import Plant, real_arm
+from jtservo.system import LockstepSystem, SystemConfig
 
 
 @pytest.fixture(scope="module")
 def hold_record(tmp_path_factory):
     path = tmp_path_factory.mktemp("rec") / "run.mcap"
     config = SystemConfig.load("seed")
-    system = ServoSystem(config, Plant(real_arm(), config.rcs.step_s))
+    system = LockstepSystem(config, Plant(real_arm(), config.rcs.step_s))
     writes: Counter[str] = Counter()
     last: dict[str, np.ndarray] = {}
 
@@ -139,7 +139,7 @@ def test_a_catch_trial_records_its_camera_frames_and_paths(tmp_path):
 
 @pytest.mark.slow
 def test_a_real_time_run_records_every_os_processs_writes(tmp_path):
-    from jtservo.servo.scenarios import realtime_hold
+    from jtservo.experiments.timing import realtime_hold
 
     record = RunRecord(tmp_path / "run.mcap", "test")
     out = realtime_hold(SystemConfig.load("realtime"), 1.5, "fork", settle_s=0.5, record=record)

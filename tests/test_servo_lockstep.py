@@ -11,8 +11,8 @@ from jtservo.rcs.trace import APPLY, FINISH, START, WRITE
 from jtservo.robot import k1607
 from jtservo.servo.command import ServoCommand
 from jtservo.servo.gains import FREE_SPACE
-from jtservo.servo.system import ServoSystem, SystemConfig
 from jtservo.sim.plant import Plant
+from jtservo.system import LockstepSystem, SystemConfig
 
 SPEC = k1607.spec()
 MODEL = k1607.nominal(True)
@@ -30,16 +30,16 @@ TABLE_1_MS = {
 }
 
 
-def holding(preset: str, duration: float) -> ServoSystem:
+def holding(preset: str, duration: float) -> LockstepSystem:
     """A fresh system holding the ready pose in the world frame for ``duration`` s."""
-    system = ServoSystem(SystemConfig.load(preset), Plant(SPEC))
+    system = LockstepSystem(SystemConfig.load(preset), Plant(SPEC))
     system.command(ServoCommand.cartesian(P0, QUAT0, FREE_SPACE))
     system.run(duration)
     return system
 
 
 @pytest.fixture(scope="module")
-def seed() -> ServoSystem:
+def seed() -> LockstepSystem:
     return holding("seed", 0.5)
 
 

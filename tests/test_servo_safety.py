@@ -19,11 +19,12 @@ from jtservo.robot import k1607
 from jtservo.servo import buffers as bufs
 from jtservo.servo.command import Mode, ServoCommand
 from jtservo.servo.gains import FREE_SPACE, Gains
-from jtservo.servo.processes import OUTPUT, Execution, ServoSettings
-from jtservo.servo.system import ServoSystem, SystemConfig
+from jtservo.servo.processes import OUTPUT, Execution
+from jtservo.servo.settings import ServoSettings
 from jtservo.sim.controller import ControllerState
 from jtservo.sim.plant import Plant
 from jtservo.spatial import quat_from_matrix
+from jtservo.system import LockstepSystem, SystemConfig
 
 CFG = SystemConfig.load("seed")
 SPEC = k1607.spec()
@@ -32,8 +33,8 @@ P0, R0 = MODEL.pose(SPEC.ready_q)
 QUAT0 = quat_from_matrix(R0)
 HOLD_WORLD = ServoCommand.cartesian(P0, QUAT0, FREE_SPACE)
 JOINT_GAINS = Gains.diagonal([800, 800, 400, 400, 100, 100, 50], [80, 80, 40, 40, 10, 10, 5])
-WATCHDOG_S = CFG.settings.interface().watchdog_s
-TICK_S = CFG.settings.interface().tick_s
+WATCHDOG_S = CFG.servo.interface().watchdog_s
+TICK_S = CFG.servo.interface().tick_s
 SAG_LIMIT_M = 0.01
 
 
@@ -42,9 +43,9 @@ def real_arm() -> Plant:
     return Plant(SPEC.perturbed(0, 0.02, 0.002), CFG.rcs.step_s)
 
 
-def holding_system(settle_s: float = 1.0) -> ServoSystem:
+def holding_system(settle_s: float = 1.0) -> LockstepSystem:
     """A system that has held the ready pose in world mode for ``settle_s``."""
-    system = ServoSystem(CFG, real_arm())
+    system = LockstepSystem(CFG, real_arm())
     system.command(HOLD_WORLD)
     system.run(settle_s)
     assert system.controller.state is ControllerState.RUNNING
@@ -53,7 +54,7 @@ def holding_system(settle_s: float = 1.0) -> ServoSystem:
     return system
 
 
-def sag_after(system: ServoSystem, t_kill: float) -> float:
+def sag_after(system: LockstepSystem, t_kill: float) -> float:
     """Largest distance of the tool, after ``t_kill``, from where it was just before it, m."""
     log = system.log.arrays()
     before, after = log["t"] < t_kill, log["t"] >= t_kill
@@ -61,7 +62,7 @@ def sag_after(system: ServoSystem, t_kill: float) -> float:
     return float(np.linalg.norm(log["tool"][after] - p_kill, axis=1).max())
 
 
-def braked_after(system: ServoSystem, t: float) -> np.ndarray:
+def braked_after(system: LockstepSystem, t: float) -> np.ndarray:
     log = system.log.arrays()
     return log["braked"][log["t"] >= t]
 
@@ -124,7 +125,7 @@ def test_a_dead_modelling_board_is_caught_by_the_age_of_its_outputs():
     # The model outputs age from their last write (before the kill) past max_model_age_s;
     # the hold then needs one servo cycle and the link to reach the controller.
     assert c.hold_time is not None
-    max_age = CFG.settings.max_model_age_s
+    max_age = CFG.servo.max_model_age_s
     assert t_kill < c.hold_time <= t_kill + max_age + 2 * CFG.period_s + 1e-9
     assert braked_after(system, c.hold_time + TICK_S).all()
     assert sag_after(system, t_kill) < SAG_LIMIT_M
@@ -144,7 +145,7 @@ def test_execution_sends_no_torque_from_old_feedback_once_the_rrc_stops():
     assert len(late) <= 1  # at most the cycle that already had the last feedback
     ages = (late[:, 0] - late[:, 2]) / NS
     assert (late[:, 2] >= 0).all()
-    assert (ages <= CFG.settings.max_feedback_age_s).all()
+    assert (ages <= CFG.servo.max_feedback_age_s).all()
     assert system.controller.state is ControllerState.HELD
 
 
@@ -157,7 +158,7 @@ def test_feedback_that_arrives_old_makes_execution_hold_in_the_running_system():
     system.run(0.01)  # before the watchdog: the controller is still running
     assert system.controller.state is ControllerState.RUNNING
     jf = system.read("joint_feedback")
-    old = system.now - 2 * CFG.settings.max_feedback_age_s
+    old = system.now - 2 * CFG.servo.max_feedback_age_s
     values = {"q": jf["q"], "qd": jf["qd"], "state": jf["state"]}
     seq_before = system.store.seq("torque")
     system.store.write("joint_feedback", values, system.now, old)
@@ -244,7 +245,7 @@ def test_execution_holds_on_joint_feedback_older_than_the_limit():
 
 
 def test_without_a_command_the_brakes_stay_on_and_no_torque_is_written():
-    system = ServoSystem(CFG, real_arm())
+    system = LockstepSystem(CFG, real_arm())
     system.run(0.5)
 
     log = system.log.arrays()
@@ -318,7 +319,7 @@ INVALID = [
 ]
 
 
-def _check_holding(system: ServoSystem, n0: int, p_ref: np.ndarray) -> None:
+def _check_holding(system: LockstepSystem, n0: int, p_ref: np.ndarray) -> None:
     log = system.log.arrays()
     tau = log["tau"][n0:]
     assert np.isfinite(tau).all()
@@ -381,7 +382,7 @@ def test_a_dead_job_assigner_is_caught_by_the_age_of_the_excmd():
     tq = system.read("torque")
     assert tq["hold"] == 1 and bufs.FAULTS[int(tq["fault"])] == "stale excmd"
     assert system.controller.state is ControllerState.HELD
-    assert system.controller.hold_time < t_kill + CFG.settings.max_excmd_age_s + 0.02
+    assert system.controller.hold_time < t_kill + CFG.servo.max_excmd_age_s + 0.02
     assert sag_after(system, t_kill) < 0.01
 
 

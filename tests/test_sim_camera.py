@@ -16,7 +16,6 @@ import pytest
 from jtservo.sensory import InvalidVisionError
 from jtservo.sensory.calibration import CameraCalibration
 from jtservo.sensory.image import DEFAULT_LEVEL, locate, polygon_mask
-from jtservo.sensory.pinhole import PinholeCamera
 from jtservo.sim.board import BALL, BALL_RADIUS, BOARD_SIZE, BoardScene, PinLayout
 from jtservo.sim.camera import (
     BallShading,
@@ -24,6 +23,7 @@ from jtservo.sim.camera import (
     RenderedCamera,
     calibrate_scene,
     hide_ball,
+    pinhole_of,
 )
 
 #: Frames of the same field are one video frame apart: 1/30 s, in 0.5 ms steps.
@@ -76,10 +76,10 @@ def test_pinhole_from_the_model_is_the_scene_camera(clear: Rig) -> None:
     assert (cam.width, cam.height, cam.fovy_deg) == (240, 240, clear.scene.camera_fovy)
     assert np.allclose(cam.p_world_cam, p) and np.allclose(cam.R_world_cam, R)
     with pytest.raises(InvalidVisionError) as err:
-        PinholeCamera.from_model(clear.model, clear.data, "nope", 240, 240)
+        pinhole_of(clear.model, clear.data, "nope", 240, 240)
     assert err.value.field == "camera"
     with pytest.raises(InvalidVisionError) as err:
-        PinholeCamera.from_model(clear.model, mujoco.MjData(clear.model), "board_camera", 9, 9)
+        pinhole_of(clear.model, mujoco.MjData(clear.model), "board_camera", 9, 9)
     assert err.value.field == "data"  # before mj_forward
 
 

@@ -49,9 +49,9 @@ from jtservo.servo import FREE_SPACE, JacobianTransposeServo, ServoCommand, Serv
 from jtservo.servo.cartesian_error import world_error
 from jtservo.servo.gains import Gains
 from jtservo.servo.law import ServoOutput, WorldModel, world_model
-from jtservo.servo.system import SystemConfig
 from jtservo.servo.terms import nullspace_torque
 from jtservo.spatial import quat_from_matrix, quat_from_rotvec, quat_mul
+from jtservo.system import SystemConfig
 
 Array = NDArray[np.float64]
 
@@ -85,7 +85,7 @@ def seed_table1_ms(terms: Sequence[str]) -> dict[str, float]:
     """Seed Table 1, "Servo Process Execution Times", ms per cycle, for those of ``terms``
     that are seed processes.
 
-    Read from the seed preset's modelled execution times (``servo/data/processes/
+    Read from the seed preset's modelled execution times (``system/data/
     seed.toml``, one source for the numbers), keyed by this benchmark's term names
     (``job_assignment_planning`` for the Job Assigner). Of :func:`term_benchmarks`' terms,
     the seven of Table 1 have a time.

@@ -350,14 +350,14 @@ def timing(
     process's execution time and the around-the-loop time measured from the trace
     (feedback sample to the torque computed from it reaching the plant).
     """
-    from jtservo.servo.scenarios import lockstep_timing
-    from jtservo.servo.system import SystemConfig
+    from jtservo.experiments.timing import lockstep_timing
+    from jtservo.system import SystemConfig
 
     _check_duration(duration)
     cfg = SystemConfig.load(config)
     out = _out_dir(out)
     with _Progress(not as_json) as pr, _recorded("timing", out) as rec:
-        s = lockstep_timing(cfg, duration, None, progress=pr.stage("simulated s", 100), record=rec)
+        s = lockstep_timing(cfg, duration, progress=pr.stage("simulated s", 100), record=rec)
         summary = _finish(rec, s, out, pr, figures=not no_figures)
     _emit(summary, as_json, _print_timing)
 
@@ -421,8 +421,8 @@ def run(
     one, the arm holds the ready pose in world mode with the seed's free-space gains. With
     --realtime each processor and the plant are OS processes on shared memory.
     """
-    from jtservo.servo.scenarios import lockstep_timing, realtime_hold
-    from jtservo.servo.system import SystemConfig
+    from jtservo.experiments.timing import lockstep_timing, realtime_hold
+    from jtservo.system import SystemConfig
 
     _check_duration(duration)
     out = _out_dir(out)
@@ -450,9 +450,7 @@ def run(
             )
         else:
             cfg = SystemConfig.load(config or "seed")
-            s = lockstep_timing(
-                cfg, duration, None, progress=pr.stage("simulated s", 100), record=rec
-            )
+            s = lockstep_timing(cfg, duration, progress=pr.stage("simulated s", 100), record=rec)
         summary = _finish(rec, s, out, pr)
     _emit(summary, as_json, _print_run)
 
@@ -665,7 +663,7 @@ def contact(
     )
     out = _out_dir(out)
     with _Progress(not as_json) as pr, _recorded("contact", out) as rec:
-        s = run_contact(settings, None, progress=pr.stage("contact, simulated s", 100), record=rec)
+        s = run_contact(settings, progress=pr.stage("contact, simulated s", 100), record=rec)
         if tracking:
             from jtservo.experiments.tracking import run_tracking
 

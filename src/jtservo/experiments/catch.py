@@ -37,19 +37,18 @@ import numpy as np
 from numpy.typing import NDArray
 
 from jtservo._json import json_safe
-from jtservo.primitive.board_pose import BoardPose
 from jtservo.primitive.buffers import REASONS, STATES
-from jtservo.primitive.catch import STRATEGIES, CatchController, CatchPlan
+from jtservo.primitive.catch import STRATEGIES, CatchController
+from jtservo.primitive.catch_plan import CatchPlan
 from jtservo.primitive.motion import CatchMotion, JointMotion
 from jtservo.primitive.processes import reach_check
 from jtservo.primitive.runner import Operator
 from jtservo.robot import k1607
+from jtservo.sensory.board_pose import BoardPose
 from jtservo.sensory.processes import board_pose_path
 from jtservo.sensory.settings import VisionSettings
 from jtservo.servo.command import ServoCommand
 from jtservo.servo.gains import FREE_SPACE
-from jtservo.servo.scenarios import real_arm
-from jtservo.servo.system import ServoSystem, SystemConfig, held_on_interrupt
 from jtservo.sim.board import (
     BALL,
     BALL_RADIUS,
@@ -62,8 +61,9 @@ from jtservo.sim.board import (
     ball_in_cup,
 )
 from jtservo.sim.catching import CatchScene
-from jtservo.sim.plant import Plant
+from jtservo.sim.plant import Plant, real_arm
 from jtservo.spatial import quat_from_matrix, quat_from_rotvec, quat_to_matrix
+from jtservo.system import LockstepSystem, SystemConfig, held_on_interrupt
 
 if TYPE_CHECKING:
     from jtservo.record.system import RunRecord
@@ -235,7 +235,7 @@ def check_settings(settings: CatchSettings) -> tuple[SystemConfig, CatchPlan, Bo
     vision = config.vision
     assert vision is not None
     load_calibration(vision)
-    plan = CatchPlan.load(config.settings.catch_file)
+    plan = CatchPlan.load(config.primitive.catch_file)
     pose = BoardPose.load(board_pose_path(vision))
     if abs(pose.tilt_deg - settings.tilt_deg) > 0.5:
         raise InvalidInputError(
@@ -418,7 +418,7 @@ def run_trial(settings: CatchSettings, seed: int, index: int) -> TrialResult:
     plant = Plant(real_arm(arm_seed), config.rcs.step_s, scene=scene)
     plant.reset(q0)
     camera = _camera(settings, plant.model, plant.data)
-    system = ServoSystem(
+    system = LockstepSystem(
         config,
         plant,
         log_plant=False,
@@ -511,7 +511,7 @@ def run_trial(settings: CatchSettings, seed: int, index: int) -> TrialResult:
     )
 
 
-def _trial_recorder(path: str | None, system: ServoSystem) -> Any:
+def _trial_recorder(path: str | None, system: LockstepSystem) -> Any:
     """A recorder of the trial into its own file (a worker's; the parent merges it)."""
     if path is None:
         return None
@@ -547,7 +547,7 @@ def _joint_time(q0: Array, q1: Array, margin: float = 0.8) -> float:
 
 
 def _dump_and_return(
-    system: ServoSystem, operator: Operator, board: BoardScene, mon: CatchMonitor, q_start: Array
+    system: LockstepSystem, operator: Operator, board: BoardScene, mon: CatchMonitor, q_start: Array
 ) -> tuple[bool, bool]:
     """The seed's after-catch (§4.2): joint quintics with high-gain joint PD carry the
     cup over the chute, tip the ball in, and return fast to the start.
@@ -557,7 +557,7 @@ def _dump_and_return(
     """
     model = k1607.nominal(with_gripper=True)
     reach = reach_check(model)
-    plan = CatchPlan.load(system.config.settings.catch_file)
+    plan = CatchPlan.load(system.config.primitive.catch_file)
     mouth = np.array(plan.mouth_in_tool)
     R = board.rotation
     e_h = -R[:, 1].copy()

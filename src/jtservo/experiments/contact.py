@@ -19,7 +19,6 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -32,10 +31,10 @@ from jtservo.primitive.planning import GainsTable
 from jtservo.primitive.runner import Operator
 from jtservo.record.system import RunRecord, recording
 from jtservo.robot import k1607
-from jtservo.servo.system import ServoSystem, SystemConfig, held_on_interrupt
 from jtservo.sim.plant import Plant
 from jtservo.sim.scenes import FT_FORCE, TableScene
 from jtservo.spatial import quat_from_matrix
+from jtservo.system import LockstepSystem, SystemConfig, held_on_interrupt
 
 Array = NDArray[np.float64]
 Progress = Callable[[float, float], None]
@@ -126,7 +125,6 @@ def _first(mask: NDArray[np.bool_]) -> int | None:
 
 def run_contact(
     settings: ContactSettings | None = None,
-    out_dir: Path | None = None,
     progress: Progress | None = None,
     record: RunRecord | None = None,
 ) -> dict[str, Any]:
@@ -136,29 +134,22 @@ def run_contact(
     safe hold.
 
     Returns a JSON-ready dict with at least ``steady_force_n``, ``expected_force_n``,
-    ``ratio``, ``peak_impact_force_n``, ``impact_speed_m_s``, ``contact_delay_s`` and,
-    with ``out_dir``, ``figure``.
+    ``ratio``, ``peak_impact_force_n``, ``impact_speed_m_s`` and ``contact_delay_s``
+    (Figure 5 is drawn from the record).
     """
     s = settings or ContactSettings()
     if not 0.0 <= s.slide_m <= MAX_SLIDE_M:
         raise InvalidInputError("slide_m", f"{s.slide_m} m", f"0 to {MAX_SLIDE_M} m (the plate)")
-    if out_dir is not None:
-        try:
-            out_dir.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise InvalidInputError(
-                "out_dir", f"cannot create {out_dir} ({exc.strerror})", "a writable folder"
-            ) from None
     config = SystemConfig.load(s.config)
     if not s.command_velocity:
-        config = replace(config, settings=replace(config.settings, command_velocity=False))
+        config = replace(config, primitive=replace(config.primitive, command_velocity=False))
     spec = k1607.spec()
     model = k1607.nominal(with_gripper=True)
     p_start, R_start = model.pose(spec.ready_q)
     table = ready_table(s.clearance_m, s.sensor_thickness_m)
     surface_z = table.surface_z
     plant = Plant(spec.perturbed(s.seed, s.mass_error, s.com_error), config.rcs.step_s, table)
-    system = ServoSystem(config, plant)
+    system = LockstepSystem(config, plant)
     log = _Log([], [], [], [], [])
 
     def log_tick(t: float, plant: Plant) -> None:
@@ -186,7 +177,7 @@ def run_contact(
     else:
         up_goal = p_start
     steps.append(Motion(up_goal, quat, s.up_s, contact="table"))
-    kp_z = float(GainsTable.load(config.settings.gains_file).lookup("table").Kp[2, 2])
+    kp_z = float(GainsTable.load(config.primitive.gains_file).lookup("table").Kp[2, 2])
     info = {
         "settings": asdict(s),
         "config": config.describe(),
@@ -209,18 +200,6 @@ def run_contact(
         out = _measure(s, log.arrays(), results, kp_z, surface_z, goal)
         if rec is not None:
             rec.result.update(out)
-    if out_dir is not None:
-        from jtservo.figures.contact import contact_forces
-
-        fig = contact_forces(
-            log.arrays(),
-            kp_z,
-            surface_z,
-            out_dir / "fig5_contact_forces.png",
-            expected_contact_s=out["expected_contact_s"],
-            actual_contact_s=out["actual_contact_s"],
-        )
-        out["figure"] = str(fig)
     return out
 
 

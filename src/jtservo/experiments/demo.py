@@ -16,9 +16,9 @@ from typing import Any
 from jtservo.exceptions import InvalidInputError
 from jtservo.experiments.catch import CatchSettings, run_catch
 from jtservo.experiments.contact import ContactSettings, run_contact
+from jtservo.experiments.timing import lockstep_timing
 from jtservo.record.system import RunRecord
-from jtservo.servo.scenarios import lockstep_timing
-from jtservo.servo.system import SystemConfig
+from jtservo.system import SystemConfig
 
 #: A stage's progress callback, given its label: (done, total) in the stage's units.
 StageProgress = Callable[[str, str], Callable[[float, float], None] | None]
@@ -82,14 +82,14 @@ def run_demo(
     }
     timings = {
         name: lockstep_timing(
-            SystemConfig.load(name), s.timing_s, None, progress=stage(name, label), record=record
+            SystemConfig.load(name), s.timing_s, progress=stage(name, label), record=record
         )
         for name, label in runs.items()
     }
     timing, measured, fast = timings["seed"], timings["measured"], timings["fast"]
     seed_cfg = SystemConfig.load("seed")
     contact = run_contact(
-        ContactSettings(), None, progress=stage("contact", "table contact"), record=record
+        ContactSettings(), progress=stage("contact", "table contact"), record=record
     )
     catch = run_catch(
         CatchSettings(),

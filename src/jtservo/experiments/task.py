@@ -15,8 +15,8 @@ from jtservo.primitive.runner import Operator
 from jtservo.primitive.task import Task
 from jtservo.record.system import RunRecord, recording
 from jtservo.robot import k1607
-from jtservo.servo.system import ServoSystem, SystemConfig, held_on_interrupt
 from jtservo.sim.plant import Plant, Scene
+from jtservo.system import LockstepSystem, SystemConfig, held_on_interrupt
 
 SCENES = ("none", "table")
 Progress = Callable[[float, float], None]
@@ -58,7 +58,7 @@ def run_task(
     sc = scene_named(scene)
     system: Any
     if realtime:
-        from jtservo.servo.realtime import RealtimeServoSystem
+        from jtservo.system import RealtimeSystem
 
         if sc is not None:
             raise InvalidInputError(
@@ -67,10 +67,10 @@ def run_task(
         from jtservo.record.system import parts_folder
 
         parts = None if record is None else parts_folder(record)
-        system = RealtimeServoSystem(cfg, arm, start_method=start_method, record_dir=parts)
+        system = RealtimeSystem(cfg, arm, start_method=start_method, record_dir=parts)
         system.start()
     else:
-        system = ServoSystem(cfg, Plant(arm, cfg.rcs.step_s, sc))
+        system = LockstepSystem(cfg, Plant(arm, cfg.rcs.step_s, sc))
     info = {"task": task.name, "source": task.source, "steps": list(task.steps), "scene": scene}
     try:
         with (
@@ -119,7 +119,7 @@ def run_task(
                 system.stop()
             finally:
                 if record is not None and parts is not None:
-                    from jtservo.servo.scenarios import record_realtime
+                    from jtservo.experiments.timing import record_realtime
 
                     rt = {**info, "config": cfg.describe(), "settle_s": 1.0, "window_s": 0.03}
                     name = f"realtime_{cfg.name}"

@@ -4,7 +4,7 @@
 only, allowing it to 'float'. The gripper is then manually moved to the desired
 position, and the manipulator joint or Cartesian position is recorded by reading the
 common memory buffers." :func:`teach_board` does that through the whole process system
-(:class:`ServoSystem`, the emulated K-1607 and the MuJoCo arm with a
+(:class:`LockstepSystem`, the emulated K-1607 and the MuJoCo arm with a
 :class:`BoardScene`): it holds the ready pose, switches to float mode
 (:meth:`ServoCommand.float_mode`), and for each mark on the board a simulated hand
 guides the gripper there, sets it down on the surface and lets go of the push; once the
@@ -60,17 +60,17 @@ import numpy as np
 from numpy.typing import NDArray
 
 from jtservo.exceptions import InvalidInputError
-from jtservo.primitive.board_pose import GRIPPER_TIP_RADIUS, BoardPose
+from jtservo.experiments.timing import ready_hold
 from jtservo.primitive.exceptions import PrimitiveError, UnreachableGoalError
 from jtservo.primitive.reach import ReachCheck
 from jtservo.robot import k1607
 from jtservo.robot.spec import NJ
+from jtservo.sensory.board_pose import GRIPPER_TIP_RADIUS, BoardPose
 from jtservo.servo.command import ServoCommand
-from jtservo.servo.scenarios import ready_hold, real_arm
-from jtservo.servo.system import ServoSystem, SystemConfig, held_on_interrupt
 from jtservo.sim.board import BOARD_BODY, BOARD_SIZE, BoardScene
-from jtservo.sim.plant import Plant
+from jtservo.sim.plant import Plant, real_arm
 from jtservo.spatial import quat_from_matrix, quat_from_rotvec, quat_to_matrix, quat_to_rotvec
+from jtservo.system import LockstepSystem, SystemConfig, held_on_interrupt
 
 if TYPE_CHECKING:
     from jtservo.record.system import RunRecord
@@ -621,7 +621,7 @@ def teach_board(
     uv = check_marks(scene, marks, R_grip, s.approach_m)
     cfg = SystemConfig.load(config)
     plant = Plant(real_arm(seed), cfg.rcs.step_s, scene=scene)
-    system = ServoSystem(cfg, plant, log_plant=False)
+    system = LockstepSystem(cfg, plant, log_plant=False)
     hand = _Hand(plant, scene, s)
     board_geom, gripper_geom = plant.model.geom(BOARD_BODY).id, plant.model.geom("gripper").id
     n = scene.rotation[:, 2]
@@ -641,7 +641,7 @@ def teach_board(
 
     system.recorders += [watch, hand]
 
-    world_model = cfg.settings.model()
+    world_model = cfg.servo.model()
 
     def feedback() -> tuple[Array, Array, Array]:
         """The tool pose (p, R) from the joint_feedback buffer's q, and q. In float mode
@@ -743,7 +743,7 @@ def teach_board(
                 c_b = scene.to_board(hand.tip[0])
                 contact_uv = (float(c_b[0]), float(c_b[1]))
             # The mean over the still wait (the contact flickers).
-            window = forces[-max(1, round(s.still_s / cfg.settings.interface().tick_s)) :]
+            window = forces[-max(1, round(s.still_s / cfg.servo.interface().tick_s)) :]
             force = float(np.mean(window))
             forces.clear()
             true_p = plant.tool_position

@@ -16,9 +16,9 @@ from jtservo.primitive.motion import Dwell, Motion, Step
 from jtservo.primitive.runner import Operator
 from jtservo.record.system import RunRecord, recording
 from jtservo.robot import k1607
-from jtservo.servo.system import ServoSystem, SystemConfig, held_on_interrupt
 from jtservo.sim.plant import Plant
 from jtservo.spatial import quat_from_matrix, quat_from_rotvec, quat_mul
+from jtservo.system import LockstepSystem, SystemConfig, held_on_interrupt
 
 
 def run_move(
@@ -51,7 +51,7 @@ def run_move(
     ax = np.asarray(axis, float)
     ax = ax / np.linalg.norm(ax)
     quat_goal = quat_mul(quat_from_rotvec(np.deg2rad(rotation_deg) * ax), quat)
-    system = ServoSystem(cfg, Plant(spec.perturbed(seed, 0.02, 0.002), cfg.rcs.step_s))
+    system = LockstepSystem(cfg, Plant(spec.perturbed(seed, 0.02, 0.002), cfg.rcs.step_s))
     err: list[float] = []
     measuring = [False]
 

@@ -9,22 +9,17 @@ from __future__ import annotations
 import numpy as np
 
 from jtservo.exceptions import InvalidInputError
+from jtservo.primitive.catch_plan import record_fields
+from jtservo.primitive.codes import MotionKind, MotionState, Reason, Trajectory
 from jtservo.rcs.schema import Field, RecordSchema
 
 NAME_BYTES = 32  # a contact-object name, UTF-8, zero padded
-KINDS = ("cartesian", "joint", "catch")  # a motion's kind code is its index here
-TRAJECTORIES = ("trapezoid", "quintic")
-STATES = ("idle", "running", "done", "rejected")
+#: Code tables: a record's code is the member's index (:mod:`jtservo.primitive.codes`).
+KINDS = tuple(MotionKind)
+TRAJECTORIES = tuple(Trajectory)
+STATES = tuple(MotionState)
 #: Why Planning or Execution rejected a motion (the status's ``reason`` indexes it).
-REASONS = (
-    "none",
-    "malformed command",
-    "unknown contact object",
-    "outside the workspace",
-    "too fast",
-    "no joint feedback",
-    "no vision",
-)
+REASONS = tuple(Reason)
 
 _MOTION = (
     Field("motion_id", (), "i8", "operator's id of the motion, > 0"),
@@ -68,21 +63,18 @@ PRIMITIVE_STATUS = RecordSchema(
 )
 
 
-def _catch_plan() -> RecordSchema:
-    from jtservo.primitive.catch import CATCH_PLAN
-
-    return RecordSchema(
-        CATCH_PLAN.name,
-        (
-            *CATCH_PLAN.fields,
-            Field("board_origin", (3,), "f8", "taught board origin, world, m"),
-            Field("board_R", (3, 3), "f8", "taught R_world_board"),
-        ),
-        CATCH_PLAN.doc,
-    )
-
-
-CATCH_PLAN = _catch_plan()
+CATCH_PLAN = RecordSchema(
+    "catch_plan",
+    (
+        Field("motion_id", (), "i8", "the catch motion"),
+        Field("strategy", (), "i8", "index into jtservo.primitive.catch.STRATEGIES"),
+        Field("duration_s", (), "f8", "the longest the catch may run, s"),
+        *(Field(name, shape, "f8", "see catch.toml") for name, shape in record_fields()),
+        Field("board_origin", (3,), "f8", "taught board origin, world, m"),
+        Field("board_R", (3, 3), "f8", "taught R_world_board"),
+    ),
+    "Primitive Planning → Primitive Execution: the catch plan and the taught board pose",
+)
 SCHEMAS = (PRIMITIVE_COMMAND, PRIMITIVE_PLAN, PRIMITIVE_STATUS, CATCH_PLAN)
 PROCESSES = ("primitive_planning", "primitive_execution")
 

@@ -27,185 +27,28 @@ surface, origin at the bottom edge's centre), the tool frame.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields
-from pathlib import Path
-from typing import Any
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from jtservo.primitive.catch_plan import CatchPlan
+from jtservo.primitive.codes import Strategy
 from jtservo.primitive.exceptions import PlanningFileError
-from jtservo.rcs.schema import Field, RecordSchema
 from jtservo.sensory.world_model import predict
 from jtservo.spatial import quat_from_matrix, quat_from_rotvec, quat_to_matrix, quat_to_rotvec
+from jtservo.workcell import workcell
 
 Array = NDArray[np.float64]
 
-STRATEGIES = ("gain-schedule", "accel-limit", "replan")
+STRATEGIES = tuple(Strategy)  # a catch_plan record's strategy code indexes it
 GRAVITY = 9.80665
 #: A thin spherical shell rolling: a = g sin θ / (1 + I/(m r²)), I = 2/3 m r².
 ROLLING_FACTOR = 1.0 / (1.0 + 2.0 / 3.0)
-#: Where a released ball starts: the top of the board (v, m) (jtservo.sim.board.RELEASE_V).
-TOP_V = 0.6096 - 0.020 - 0.005
-BALL_RADIUS = 0.020
-
-_SECTIONS: dict[str, tuple[str, ...]] = {
-    "cup": ("mouth_in_tool",),
-    "line": ("drop_m", "back_m", "u_limit_m", "cup_tilt_deg", "aim_out_m"),
-    "gains": ("Kp_min", "Kp_max", "Kv_min", "Kv_max"),
-    "limits": ("force_max_n", "torque_max_nm"),
-    "pivot": ("gain_rad_per_m", "max_deg"),
-    "prediction": ("w", "pullback", "feedforward"),
-    "match": ("fraction", "time_s"),
-    "accel_limit": ("accel_max", "speed_max"),
-    "replan": ("min_time_s",),
-    "end": ("done_after_s",),
-}
-
-
-def _num(file: str, key: str, value: Any, lo: float, hi: float) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise PlanningFileError.at(file, key, f"{value!r}", f"a number, {lo} to {hi}")
-    if not lo <= value <= hi:
-        raise PlanningFileError.at(file, key, f"{value}", f"{lo} to {hi}")
-    return float(value)
-
-
-def _vec(file: str, key: str, value: Any, n: int, lo: float, hi: float) -> tuple[float, ...]:
-    if not isinstance(value, (list, tuple)) or len(value) != n:
-        raise PlanningFileError.at(file, key, f"{value!r}", f"a list of {n} numbers")
-    return tuple(_num(file, f"{key}[{i}]", v, lo, hi) for i, v in enumerate(value))
-
-
-@dataclass(frozen=True)
-class CatchPlan:
-    """The catch's parameters (the packaged ``catch.toml`` documents each).
-
-    Gains are diagonals, translation first. Lengths m, angles deg, times s.
-    """
-
-    mouth_in_tool: tuple[float, float, float] = (-0.0851, 0.0, -0.075)
-    drop_m: float = 0.06
-    back_m: float = 0.08
-    u_limit_m: float = 0.27
-    cup_tilt_deg: float = 10.0
-    aim_out_m: float = 0.0
-    Kp_min: tuple[float, ...] = (1500.0, 1500.0, 1500.0, 300.0, 300.0, 300.0)
-    Kp_max: tuple[float, ...] = (4000.0, 4000.0, 4000.0, 700.0, 700.0, 700.0)
-    Kv_min: tuple[float, ...] = (100.0, 100.0, 100.0, 20.0, 20.0, 20.0)
-    Kv_max: tuple[float, ...] = (200.0, 200.0, 200.0, 30.0, 30.0, 30.0)
-    force_max_n: float = 250.0
-    torque_max_nm: float = 40.0
-    gain_rad_per_m: float = 1.5
-    max_deg: float = 20.0
-    w: float = 1.0
-    pullback: bool = True
-    feedforward: bool = True
-    fraction: float = 0.0
-    time_s: float = 0.2
-    accel_max: float = 4.0
-    speed_max: float = 1.0
-    min_time_s: float = 0.08
-    done_after_s: float = 0.6
-    source: str = field(default="", compare=False)
-
-    def __post_init__(self) -> None:
-        f, put = self.source or "catch plan", object.__setattr__
-        put(self, "mouth_in_tool", _vec(f, "cup.mouth_in_tool", self.mouth_in_tool, 3, -0.5, 0.5))
-        put(self, "drop_m", _num(f, "line.drop_m", self.drop_m, 0.0, 0.3))
-        put(self, "back_m", _num(f, "line.back_m", self.back_m, 0.0, 0.3))
-        put(self, "u_limit_m", _num(f, "line.u_limit_m", self.u_limit_m, 0.0, 0.6))
-        put(self, "cup_tilt_deg", _num(f, "line.cup_tilt_deg", self.cup_tilt_deg, -45.0, 45.0))
-        put(self, "aim_out_m", _num(f, "line.aim_out_m", self.aim_out_m, -0.1, 0.1))
-        for k in ("Kp_min", "Kp_max", "Kv_min", "Kv_max"):
-            put(self, k, _vec(f, f"gains.{k}", getattr(self, k), 6, 0.0, 1e5))
-        for lo, hi in (("Kp_min", "Kp_max"), ("Kv_min", "Kv_max")):
-            if any(a > b for a, b in zip(getattr(self, lo), getattr(self, hi), strict=True)):
-                raise PlanningFileError.at(f, f"gains.{lo}", "above the maximum", f"≤ gains.{hi}")
-        if min(self.Kp_min) <= 0.0:
-            raise PlanningFileError.at(f, "gains.Kp_min", "not positive", "> 0 (definite)")
-        put(self, "force_max_n", _num(f, "limits.force_max_n", self.force_max_n, 1.0, 5000.0))
-        put(self, "torque_max_nm", _num(f, "limits.torque_max_nm", self.torque_max_nm, 0.1, 500))
-        put(self, "gain_rad_per_m", _num(f, "pivot.gain_rad_per_m", self.gain_rad_per_m, 0, 50))
-        put(self, "max_deg", _num(f, "pivot.max_deg", self.max_deg, 0.0, 60.0))
-        put(self, "w", _num(f, "prediction.w", self.w, 0.0, 5.0))
-        for key in ("pullback", "feedforward"):
-            if not isinstance(getattr(self, key), bool):
-                raise PlanningFileError.at(
-                    f, f"prediction.{key}", repr(getattr(self, key)), "true or false"
-                )
-        put(self, "fraction", _num(f, "match.fraction", self.fraction, 0.0, 1.5))
-        put(self, "time_s", _num(f, "match.time_s", self.time_s, 0.0, 1.0))
-        put(self, "accel_max", _num(f, "accel_limit.accel_max", self.accel_max, 0.01, 100.0))
-        put(self, "speed_max", _num(f, "accel_limit.speed_max", self.speed_max, 0.01, 10.0))
-        put(self, "min_time_s", _num(f, "replan.min_time_s", self.min_time_s, 0.005, 2.0))
-        put(self, "done_after_s", _num(f, "end.done_after_s", self.done_after_s, 0.05, 10.0))
-
-    @classmethod
-    def load(cls, path: str | Path | None = None) -> CatchPlan:
-        """The packaged ``catch.toml``, or ``path``.
-
-        Raises:
-            PlanningFileError: unreadable, not TOML, an unknown section or key, a bad value.
-        """
-        from jtservo.primitive.planning import read_data_file
-
-        name, table = read_data_file(path, "catch.toml")
-        values: dict[str, Any] = {}
-        for sec, body in table.items():
-            if sec not in _SECTIONS or not isinstance(body, dict):
-                raise PlanningFileError.at(name, sec, "unknown section", ", ".join(_SECTIONS))
-            for key, value in body.items():
-                if key not in _SECTIONS[sec]:
-                    raise PlanningFileError.at(
-                        name, f"{sec}.{key}", "unknown key", ", ".join(_SECTIONS[sec])
-                    )
-                values[key] = value
-        return cls(**values, source=name)
-
-    # -- common memory: Primitive Planning sends the plan to Execution (seed §4.2) -----
-    def record(self) -> dict[str, Any]:
-        """The plan as ``catch_plan`` record values."""
-        return {
-            f.name: np.asarray(getattr(self, f.name), dtype=np.float64)
-            for f in fields(self)
-            if f.name != "source"
-        }
-
-    @classmethod
-    def from_record(cls, rec: Any) -> CatchPlan:
-        """The plan from a ``catch_plan`` record (checked again)."""
-        out: dict[str, Any] = {}
-        for f in fields(cls):
-            if f.name == "source":
-                continue
-            v = np.asarray(rec[f.name])
-            if f.name in ("pullback", "feedforward"):
-                out[f.name] = bool(v > 0.5)
-            elif v.shape == ():
-                out[f.name] = float(v)
-            else:
-                out[f.name] = tuple(float(x) for x in v)
-        return cls(**out, source="catch_plan record")
-
-
-def _schema() -> RecordSchema:
-    plan = CatchPlan()
-    fs = [
-        Field("motion_id", (), "i8", "the catch motion"),
-        Field("strategy", (), "i8", "index into STRATEGIES"),
-        Field("duration_s", (), "f8", "the longest the catch may run, s"),
-    ]
-    for f in fields(CatchPlan):
-        if f.name == "source":
-            continue
-        shape = np.shape(getattr(plan, f.name))
-        fs.append(Field(f.name, shape, "f8", "see catch.toml"))
-    return RecordSchema("catch_plan", tuple(fs), "Primitive Planning → Primitive Execution")
-
-
-CATCH_PLAN = _schema()
-
+#: Where a released ball starts: the top of the board (v, m), and the ball's radius (m),
+#: from the work cell's data (the simulator builds the same board).
+TOP_V = workcell().release_v_m
+BALL_RADIUS = workcell().ball.radius_m
 
 # --------------------------------------------------------------------------- helpers
 

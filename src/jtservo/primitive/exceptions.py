@@ -34,6 +34,8 @@ class PlanningFileError(InvalidInputError, PrimitiveError):
         file: str | None = None,
         key: str | None = None,
     ) -> None:
+        if file is None and key is None and ": " in field:  # "<file>: <key>"
+            file, key = field.split(": ", 1)
         self.file = file
         self.key = key
         super().__init__(field, problem, allowed)

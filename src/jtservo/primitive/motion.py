@@ -15,6 +15,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from jtservo._validate import finite_array
 from jtservo.primitive.buffers import TRAJECTORIES
+from jtservo.primitive.codes import Strategy
 from jtservo.primitive.exceptions import InvalidMotionError
 from jtservo.spatial import quat_to_matrix, unit_quaternion
 
@@ -119,10 +120,8 @@ class CatchMotion:
     duration_s: float = 6.0
 
     def __post_init__(self) -> None:
-        from jtservo.primitive.catch import STRATEGIES
-
-        if self.strategy not in STRATEGIES:
-            raise InvalidMotionError("strategy", repr(self.strategy), ", ".join(STRATEGIES))
+        if self.strategy not in tuple(Strategy):
+            raise InvalidMotionError("strategy", repr(self.strategy), ", ".join(Strategy))
         object.__setattr__(self, "duration_s", duration(self.duration_s))
 
 

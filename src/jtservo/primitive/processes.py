@@ -14,20 +14,22 @@ from numpy.typing import NDArray
 from jtservo._validate import rotation_matrix
 from jtservo.exceptions import InvalidInputError
 from jtservo.primitive import buffers as pb
-from jtservo.primitive.catch import STRATEGIES, BallObservation, CatchController, CatchPlan
+from jtservo.primitive.catch import STRATEGIES, BallObservation, CatchController
+from jtservo.primitive.catch_plan import CatchPlan
 from jtservo.primitive.motion import duration
 from jtservo.primitive.planning import GainsTable, PlanningSettings, gains_for_motion
 from jtservo.primitive.profile import QuinticProfile, TrapezoidProfile
 from jtservo.primitive.reach import ReachCheck
+from jtservo.primitive.settings import PrimitiveSettings
 from jtservo.primitive.trajectory import CartesianTrajectory, JointTrajectory
 from jtservo.rcs.process import CyclicProcess, Io
 from jtservo.rcs.store import Record
 from jtservo.robot import k1607
 from jtservo.robot.model import ArmModel
+from jtservo.sensory.board_pose import BoardPose
 from jtservo.servo import buffers as bufs
 from jtservo.servo.command import Mode, ServoCommand
 from jtservo.servo.gains import Gains
-from jtservo.servo.processes import ServoSettings
 
 Array = NDArray[np.float64]
 
@@ -53,7 +55,7 @@ class PrimitivePlanning(CyclicProcess):
     reads = ("primitive_command",)
     writes = ("primitive_plan", "catch_plan")
 
-    def __init__(self, settings: ServoSettings) -> None:
+    def __init__(self, settings: PrimitiveSettings) -> None:
         self.settings = settings
         self.rejected = 0
 
@@ -62,12 +64,8 @@ class PrimitivePlanning(CyclicProcess):
         self.planning = PlanningSettings.load(self.settings.planning_file)
         self.reach = reach_check(self.settings.model())
         self.catch_plan = CatchPlan.load(self.settings.catch_file)
-        self.board = None
-        if self.settings.vision is not None:
-            from jtservo.primitive.board_pose import BoardPose
-            from jtservo.sensory.processes import board_pose_path
-
-            self.board = BoardPose.load(board_pose_path(self.settings.vision))
+        # Catches plan with the taught board pose, in a system that sees the ball.
+        self.board = BoardPose.load(self.settings.board_path()) if self.settings.catches else None
 
     def _plan(self, rec: Record) -> tuple[Gains | None, int]:
         """The gains, or None and a REASONS index."""
@@ -188,7 +186,7 @@ class PrimitiveExecution(CyclicProcess):
     reads = ("primitive_plan", "cartesian_feedback", "joint_feedback", "catch_plan", "ball_state")
     writes = ("servo_command", "primitive_status")
 
-    def __init__(self, settings: ServoSettings) -> None:
+    def __init__(self, settings: PrimitiveSettings) -> None:
         self.settings = settings
         self._id = 0
         self._state = "idle"

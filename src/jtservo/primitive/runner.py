@@ -1,8 +1,8 @@
 """The operator's end of the Primitive Level: send motions, wait for them, check them first.
 
-Works with either executor's system (lockstep :class:`~jtservo.servo.system.ServoSystem`
-or :class:`~jtservo.servo.realtime.RealtimeServoSystem`): it only writes the
-``primitive_command`` buffer, reads ``primitive_status`` and lets time pass.
+Works with either executor's system (:class:`jtservo.system.LockstepSystem` or
+:class:`jtservo.system.RealtimeSystem`): it only writes the ``primitive_command``
+buffer, reads ``primitive_status`` and lets time pass.
 """
 
 from __future__ import annotations
@@ -15,13 +15,18 @@ from numpy.typing import NDArray
 
 from jtservo.exceptions import InvalidInputError
 from jtservo.primitive import buffers as pb
+from jtservo.primitive.catch import STRATEGIES
+from jtservo.primitive.catch_plan import CatchPlan
 from jtservo.primitive.exceptions import PrimitiveError
 from jtservo.primitive.motion import CatchMotion, Dwell, JointMotion, Motion, Step
 from jtservo.primitive.planning import GainsTable, PlanningSettings, gains_for_motion
+from jtservo.primitive.processes import catch_reach
 from jtservo.primitive.reach import ReachCheck
+from jtservo.primitive.settings import PrimitiveSettings
 from jtservo.primitive.trajectory import CartesianTrajectory
 from jtservo.robot import k1607
 from jtservo.robot.model import ArmModel
+from jtservo.sensory.board_pose import BoardPose
 
 Array = NDArray[np.float64]
 
@@ -64,6 +69,8 @@ class Operator:
         reach: the workspace check (default: the K-1607's limits).
         gains: the gains table Primitive Planning uses (to refuse unknown objects early).
         poll_s: how often to look at the status while waiting, s.
+        settings: the Primitive Level's settings the system runs with (its files, whether
+            it can catch); default: the system's ``config.primitive``.
     """
 
     def __init__(
@@ -73,16 +80,18 @@ class Operator:
         reach: ReachCheck | None = None,
         gains: GainsTable | None = None,
         poll_s: float = 0.005,
+        settings: PrimitiveSettings | None = None,
     ) -> None:
         self.system = system
         self.model = model or k1607.nominal(with_gripper=True)
         lim = k1607.spec().limits
         self.reach = reach or ReachCheck(self.model, lim.lower, lim.upper, joint_speed=lim.velocity)
-        # The gains Primitive Planning will use: the system's configured file.
-        config = getattr(system, "config", None)
-        settings = getattr(config, "settings", None)
-        self.gains = gains or GainsTable.load(getattr(settings, "gains_file", None))
-        self.planning = PlanningSettings.load(getattr(settings, "planning_file", None))
+        # The files Primitive Planning will use: the system's configured ones.
+        if settings is None:
+            settings = getattr(getattr(system, "config", None), "primitive", None)
+        self.settings = settings if settings is not None else PrimitiveSettings()
+        self.gains = gains or GainsTable.load(self.settings.gains_file)
+        self.planning = PlanningSettings.load(self.settings.planning_file)
         self.poll_s = poll_s
 
     def pose_now(self) -> tuple[Array, Array, Array]:
@@ -131,17 +140,10 @@ class Operator:
 
     def _check_catch(self) -> None:
         """The system must run the vision, and the cup must reach the whole goal line."""
-        from jtservo.primitive.board_pose import BoardPose
-        from jtservo.primitive.catch import CatchPlan
-        from jtservo.primitive.processes import catch_reach
-        from jtservo.sensory.processes import board_pose_path
-
-        settings = getattr(getattr(self.system, "config", None), "settings", None)
-        vision = getattr(settings, "vision", None)
-        if vision is None:
+        if not self.settings.catches:
             raise PrimitiveError("a catch needs the vision: this system does not run it")
-        pose = BoardPose.load(board_pose_path(vision))
-        plan = CatchPlan.load(getattr(settings, "catch_file", None))
+        pose = BoardPose.load(self.settings.board_path())
+        plan = CatchPlan.load(self.settings.catch_file)
         catch_reach(self.reach, plan, pose.origin, pose.R_world_board)
 
     def send(self, step: Motion | JointMotion | CatchMotion) -> int:
@@ -155,8 +157,6 @@ class Operator:
         mid = last + 1
         trajectory = 0
         if isinstance(step, CatchMotion):
-            from jtservo.primitive.catch import STRATEGIES
-
             values = {
                 "kind": pb.KINDS.index("catch"),
                 "p_goal": np.zeros(3),

@@ -191,7 +191,7 @@ class RunRecord:
         self.writer.add_attachment(f"{name}.json", "application/json", data)
 
     def add_system_config(self, name: str, config: Any) -> None:
-        """Keeps a :class:`~jtservo.servo.system.SystemConfig` as ``config_<name>.json``:
+        """Keeps a :class:`~jtservo.system.SystemConfig` as ``config_<name>.json``:
         its table (what its TOML said), its source, the allocation it gave and the
         vision's settings, if it runs the vision."""
         from dataclasses import asdict
@@ -206,9 +206,13 @@ class RunRecord:
                 "vision": vision,
             },
         )
-        st = config.settings
-        for key in ("servo_file", "gains_file", "planning_file", "catch_file"):
-            f = getattr(st, key, None)  # None: the packaged file of this version
+        files = {
+            "servo_file": config.servo.servo_file,
+            "gains_file": config.primitive.gains_file,
+            "planning_file": config.primitive.planning_file,
+            "catch_file": config.primitive.catch_file,
+        }
+        for key, f in files.items():  # None: the packaged file of this version
             if f is not None and Path(f).is_file() and f"{key}_{name}" not in self._files:
                 self._files.add(f"{key}_{name}")
                 self.add_file(f"{name}_{key}_{Path(f).name}", f)
@@ -392,7 +396,7 @@ class SystemRecorder:
     Args:
         writer: the file.
         segment: where on the file's clock (``Segment.log_time``).
-        system: a :class:`~jtservo.servo.system.ServoSystem` (its store and recorders
+        system: a :class:`~jtservo.system.LockstepSystem` (its store and recorders
             are hooked here).
         truth: record the plant's state every controller tick.
     """

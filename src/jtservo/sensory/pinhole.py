@@ -21,16 +21,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from jtservo._validate import rotation_matrix
 from jtservo.sensory.exceptions import InvalidVisionError
-
-if TYPE_CHECKING:
-    import mujoco
 
 Array = NDArray[np.float64]
 
@@ -168,38 +164,3 @@ class PinholeCamera:
             a = sin_a * np.sqrt(1.0 - sin_a**2) / den
             b = sin_a / np.sqrt(den)
             return np.where(ok, self.focal_px * np.sqrt(a * b), np.nan)
-
-    @classmethod
-    def from_model(
-        cls,
-        model: mujoco.MjModel,
-        data: mujoco.MjData,
-        camera: str,
-        width: int,
-        height: int,
-    ) -> PinholeCamera:
-        """The pinhole of a MuJoCo camera as rendered at ``width`` × ``height``.
-
-        Reads ``cam_xpos``, ``cam_xmat`` and ``cam_fovy``, so ``data`` must be after
-        ``mj_forward`` (or a step) of ``model``.
-
-        Raises:
-            InvalidVisionError: no camera of that name, a camera with a sensor size
-                (MuJoCo's intrinsic-matrix cameras), or a ``data`` whose camera pose is
-                not yet computed.
-        """
-        try:
-            cid = int(model.camera(camera).id)
-        except KeyError:
-            names = [model.camera(i).name for i in range(model.ncam)]
-            raise InvalidVisionError("camera", repr(camera), f"one of {names}") from None
-        if np.any(np.asarray(model.cam_sensorsize[cid]) > 0.0):
-            raise InvalidVisionError(
-                "camera", f"{camera!r} has a sensor size", "a camera given by fovy only"
-            )
-        R = np.asarray(data.cam_xmat[cid], dtype=np.float64).reshape(3, 3)
-        if not np.any(R):
-            raise InvalidVisionError(
-                "data", "the camera's pose is all zeros", "data after mujoco.mj_forward"
-            )
-        return cls(width, height, float(model.cam_fovy[cid]), np.array(data.cam_xpos[cid]), R)

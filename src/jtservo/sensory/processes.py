@@ -1,6 +1,6 @@
 """Image Processing and the Ball World Model as processes on the runtime (seed Figure 8).
 
-The frame grabber (:class:`jtservo.sim.framegrabber.FrameGrabber`, a device) writes a
+A frame grabber (the simulator's is :class:`jtservo.sim.framegrabber.FrameGrabber`) writes a
 pair of images of the same field every update period. Image Processing differences
 them, thresholds, takes the cumulative x and y histograms and the centroid, inside the
 board's playing area. The Ball World Model gates the centroid, maps it to the board and
@@ -15,10 +15,13 @@ from pathlib import Path
 import numpy as np
 
 from jtservo.rcs.process import CyclicProcess, Io
+from jtservo.sensory.board_pose import BoardPose
 from jtservo.sensory.calibration import CameraCalibration
 from jtservo.sensory.exceptions import InvalidVisionError
+from jtservo.sensory.image import locate, polygon_mask
 from jtservo.sensory.settings import VisionSettings
 from jtservo.sensory.world_model import BallSample, BallTracker
+from jtservo.workcell import workcell
 
 
 def calibration_path(settings: VisionSettings) -> Path:
@@ -32,8 +35,6 @@ def board_pose_path(settings: VisionSettings) -> Path:
     """The taught board pose file the settings name (or the packaged one)."""
     if settings.board_file is not None:
         return Path(settings.board_file)
-    from jtservo.primitive.board_pose import BoardPose
-
     return Path(BoardPose.default_path())
 
 
@@ -43,8 +44,6 @@ def load_calibration(settings: VisionSettings) -> CameraCalibration:
     Raises:
         InvalidVisionError: unreadable or malformed, or made for another image size.
     """
-    from jtservo.sensory.calibration import CameraCalibration
-
     calib = CameraCalibration.load(calibration_path(settings))
     if (calib.width, calib.height) != (settings.width, settings.height):
         raise InvalidVisionError(
@@ -55,11 +54,6 @@ def load_calibration(settings: VisionSettings) -> CameraCalibration:
     return calib
 
 
-def _vision(settings: object) -> VisionSettings:
-    vision = getattr(settings, "vision", None)
-    return vision if isinstance(vision, VisionSettings) else VisionSettings()
-
-
 class ImageProcessing(CyclicProcess):
     """The centroid of the moving ball in each image pair (seed §4.2)."""
 
@@ -67,22 +61,18 @@ class ImageProcessing(CyclicProcess):
     reads = ("camera_pair",)
     writes = ("ball_image",)
 
-    def __init__(self, settings: object) -> None:
-        self.vision = _vision(settings)
+    def __init__(self, settings: VisionSettings) -> None:
+        self.vision = settings
 
     def setup(self) -> None:
-        from jtservo.sensory.image import polygon_mask
-        from jtservo.sim.board import BOARD_SIZE
-
         v = self.vision
+        size = workcell().board.size_m
         calib = load_calibration(v)
-        h, m, b = 0.5 * BOARD_SIZE - v.roi_margin_m, v.roi_margin_m, v.roi_bottom_m
-        corners = np.array([(-h, b), (h, b), (h, BOARD_SIZE - m), (-h, BOARD_SIZE - m)])
+        h, m, b = 0.5 * size - v.roi_margin_m, v.roi_margin_m, v.roi_bottom_m
+        corners = np.array([(-h, b), (h, b), (h, size - m), (-h, size - m)])
         self.roi = polygon_mask(v.width, v.height, calib.board_to_image(corners))
 
     def run(self, io: Io) -> None:
-        from jtservo.sensory.image import locate
-
         rec = io.read("camera_pair")
         if rec.empty:
             return
@@ -107,20 +97,18 @@ class BallWorldModel(CyclicProcess):
     reads = ("ball_image",)
     writes = ("ball_state",)
 
-    def __init__(self, settings: object) -> None:
-        self.vision = _vision(settings)
+    def __init__(self, settings: VisionSettings) -> None:
+        self.vision = settings
 
     def setup(self) -> None:
-        from jtservo.primitive.board_pose import BoardPose
-
         self.calib = load_calibration(self.vision)
         self.pose = BoardPose.load(board_pose_path(self.vision))
         self.tracker = BallTracker(self.vision.max_speed_m_s)
 
     def _world(self, uv: tuple[float, float]) -> np.ndarray:
-        from jtservo.sim.board import BALL_RADIUS
-
-        return np.asarray(self.pose.to_world((uv[0], uv[1], BALL_RADIUS)), dtype=np.float64)
+        # The ball's centre rides one radius above the surface.
+        r = workcell().ball.radius_m
+        return np.asarray(self.pose.to_world((uv[0], uv[1], r)), dtype=np.float64)
 
     def run(self, io: Io) -> None:
         rec = io.read("ball_image")

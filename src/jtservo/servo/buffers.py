@@ -18,7 +18,7 @@ from jtservo.rcs.store import Record, Store
 from jtservo.servo.command import Mode, ServoCommand
 from jtservo.servo.exceptions import InvalidCommandError
 from jtservo.servo.gains import Gains
-from jtservo.sim import link
+from jtservo.servo.link import SCHEMAS as LINK_SCHEMAS
 
 MODES: tuple[Mode, ...] = tuple(Mode)  # a mode's code is its index here
 
@@ -155,7 +155,7 @@ SCHEMAS: tuple[RecordSchema, ...] = (
     ACTIVATION,
     JA_STATUS,
     TORQUE,
-    *link.SCHEMAS,
+    *LINK_SCHEMAS,
 )
 BUFFERS = frozenset(s.name for s in SCHEMAS)
 

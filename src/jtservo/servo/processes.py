@@ -9,7 +9,6 @@ needs the fresh q̇ (for its damping), so Execution does that last product.
 from __future__ import annotations
 
 from collections.abc import Generator, Mapping
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -20,15 +19,14 @@ from jtservo.exceptions import InvalidInputError
 from jtservo.rcs.process import Await, CyclicProcess, Io
 from jtservo.rcs.store import LocalStore, Record
 from jtservo.robot import k1607
-from jtservo.robot.interface import Interface, interface
-from jtservo.robot.model import ArmModel, nullspace_projector_of
+from jtservo.robot.model import nullspace_projector_of
 from jtservo.servo import buffers as bufs
 from jtservo.servo.command import Mode, ServoCommand
 from jtservo.servo.exceptions import NonFiniteTorqueError
 from jtservo.servo.gains import FREE_SPACE
 from jtservo.servo.law import JacobianTransposeServo, WorldModel
-from jtservo.servo.params import ServoParams
-from jtservo.sim.link import SerialLink
+from jtservo.servo.link import LinkEnd
+from jtservo.servo.settings import ServoSettings
 
 Array = NDArray[np.float64]
 
@@ -51,65 +49,6 @@ _STALE = {
 }
 
 
-@dataclass(frozen=True)
-class ServoSettings:
-    """What the processes need to build themselves (picklable, for spawned children).
-
-    Attributes:
-        servo_file: servo parameter file (None: the packaged one).
-        period_s: the servo period (the RRC cycle), s; sets the compensator's sampling.
-        max_feedback_age_s: Execution holds the arm if the joint feedback it would use
-            was sampled longer ago than this.
-        max_kinematics_age_s: the same for the Cartesian feedback.
-        max_model_age_s: the most a Jacobian, gravity or projector value may age, s.
-        max_excmd_age_s: the most the Job Assigner's Excmd may age (it is reissued every
-            cycle, so an old one means the Job Assigner is dead), s.
-        max_switch_s: a mode switch whose processes have not all produced output by
-            then is abandoned (the old mode stays), s.
-        switch_blend_s: a mode switch fades the torque difference out over this time.
-        reply_timeout_s: how long RRC Communications waits for the controller's reply;
-            then it sends again (a lost packet) and counts a timeout.
-        gains_file, planning_file: the Primitive Level's files (None: the packaged ones).
-        command_velocity: Primitive Execution sends ẋ_d with x_d (the seed sent only x_d;
-            its §4.1 notes the velocity "would not be difficult").
-        interface_overrides: timing changes to the K-1607 interface data.
-        servo_overrides: ServoParams fields to override.
-        vision: the ball-catching vision's settings (None: no vision processes).
-        catch_file: the catch plan's parameters (None: the packaged ``catch.toml``).
-    """
-
-    servo_file: str | None = None
-    period_s: float = 0.005
-    max_feedback_age_s: float = 0.02
-    max_kinematics_age_s: float = 0.03
-    max_model_age_s: float = 0.1
-    max_excmd_age_s: float = 0.02
-    max_switch_s: float = 1.0
-    switch_blend_s: float = 0.1
-    reply_timeout_s: float = 0.02
-    gains_file: str | None = None
-    planning_file: str | None = None
-    command_velocity: bool = True
-    interface_overrides: tuple[tuple[str, float], ...] = ()
-    servo_overrides: tuple[tuple[str, Any], ...] = ()
-    vision: Any = None  # jtservo.sensory.settings.VisionSettings for ball catching
-    catch_file: str | None = None
-
-    def interface(self) -> Interface:
-        """The K-1607 interface data with this config's overrides."""
-        base = interface()
-        return base.replace(**dict(self.interface_overrides)) if self.interface_overrides else base
-
-    def model(self) -> ArmModel:
-        """The controller's world model: nominal K-1607 data with the gripper."""
-        return k1607.nominal(with_gripper=True)
-
-    def servo_params(self) -> ServoParams:
-        """The servo law's parameters at this period."""
-        over = {"period": self.period_s, **dict(self.servo_overrides)}
-        return ServoParams.load(k1607.spec(), self.servo_file, **over)
-
-
 class RrcCommunications(CyclicProcess):
     """Sends the newest torque to the K-1607, then writes its raw feedback (seed §3).
 
@@ -127,7 +66,7 @@ class RrcCommunications(CyclicProcess):
         self.timeouts = 0
 
     def run(self, io: Io) -> Generator[Await, Any, None]:
-        link: SerialLink = io.device("serial_link")
+        link: LinkEnd = io.device("serial_link")
         tq = io.read("torque")
         packet = link.send_command(io.now, tq.seq, tq["tau"], bool(tq["hold"]), tq.t_sample)
         reply = yield Await(lambda now: link.reply(packet, now), self.settings.reply_timeout_s)
@@ -513,17 +452,3 @@ FACTORIES: Mapping[str, type[CyclicProcess]] = {
     )
 }
 assert tuple(sorted(FACTORIES)) == tuple(sorted(bufs.PROCESSES))
-
-
-def factories() -> dict[str, type[CyclicProcess]]:
-    """Every process the system can run: the Servo, Primitive and Sensory levels'."""
-    from jtservo.primitive.processes import FACTORIES as PRIMITIVE
-    from jtservo.sensory.processes import FACTORIES as SENSORY
-
-    return {**FACTORIES, **PRIMITIVE, **SENSORY}
-
-
-def build(names: tuple[str, ...] | list[str], settings: ServoSettings) -> dict[str, CyclicProcess]:
-    """The process objects for the configured names (not yet set up)."""
-    known = factories()
-    return {n: known[n](settings) for n in names}  # type: ignore[call-arg]

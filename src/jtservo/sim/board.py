@@ -49,50 +49,47 @@ from numpy.typing import ArrayLike, NDArray
 from jtservo.sim.mjcf import GRIPPER_CONAFFINITY, GRIPPER_CONTYPE, SCENE_CONAFFINITY, SCENE_CONTYPE
 from jtservo.sim.scenes import InvalidSceneError, _finite, _pair, _positive
 from jtservo.spatial import quat_from_matrix
+from jtservo.workcell import workcell
 
 Array = NDArray[np.float64]
 
+#: The work cell's nominal objects (``jtservo/workcell/data/workcell.toml``), which the
+#: controller reads too; this module builds them in MuJoCo.
+_CELL = workcell()
 #: The board's side (2 ft square), m, and its thickness (1/2 in plywood), m.
-BOARD_SIZE = 0.6096
-BOARD_THICKNESS = 0.0127
+BOARD_SIZE = _CELL.board.size_m
+BOARD_THICKNESS = _CELL.board.thickness_m
 #: A regulation ping-pong ball: 40 mm, 2.7 g, a thin shell (I = 2/3 m r²).
-BALL_RADIUS = 0.020
-BALL_MASS = 0.0027
+BALL_RADIUS = _CELL.ball.radius_m
+BALL_MASS = _CELL.ball.mass_kg
 BALL_INERTIA = 2.0 / 3.0 * BALL_MASS * BALL_RADIUS**2
 #: Released balls start this far below the top rail (centre at :data:`RELEASE_V`), m.
-RELEASE_GAP = 0.005
-RELEASE_V = BOARD_SIZE - BALL_RADIUS - RELEASE_GAP
-#: Pins: defaults of random layouts, chosen with ``benchmarks/board_exits.py``
-#: (1/4 in dowels, 30 mm tall so the ball always meets their side).
-DEFAULT_PIN_RADIUS = 0.00635
-DEFAULT_PIN_COUNT = 16
-DEFAULT_PIN_HEIGHT = 0.03
+RELEASE_GAP = _CELL.ball.release_gap_m
+RELEASE_V = _CELL.release_v_m
+#: Pins: defaults of random layouts.
+DEFAULT_PIN_RADIUS = _CELL.pins.radius_m
+DEFAULT_PIN_COUNT = _CELL.pins.count
+DEFAULT_PIN_HEIGHT = _CELL.pins.height_m
 #: Free space kept by random layouts between two pins, and between a pin and a side
-#: rail: the ball's diameter and 5 mm, so the ball can pass through every gap and never
-#: wedges between two pins.
-PIN_CLEARANCE = 2.0 * BALL_RADIUS + 0.005
+#: rail: the ball's diameter and a gap, so the ball passes through every gap.
+PIN_CLEARANCE = 2.0 * BALL_RADIUS + _CELL.pins.gap_m
 #: Random layouts keep pins out of the release strip at the top and this close to the
 #: bottom edge, m.
-RELEASE_STRIP = 0.08
-BOTTOM_MARGIN = 0.04
-#: Rails along the sides and the top (the bottom is open), m; taller than the ball's
-#: radius so the ball meets their face.
-RAIL_WIDTH = 0.012
-RAIL_HEIGHT = 0.03
-#: The top rail is a backstop, taller: the chute's ball arrives moving up the slope.
-TOP_RAIL_HEIGHT = 0.08
-#: The default tilt: a 1.0 s roll from rest at :data:`RELEASE_V` to the bottom edge with
-#: no pins (0.585 m at (3/5)·g·sinθ gives 11.47°; air drag asks for a little more).
-DEFAULT_TILT_DEG = 11.6
+RELEASE_STRIP = _CELL.pins.release_strip_m
+BOTTOM_MARGIN = _CELL.pins.bottom_margin_m
+#: Rails along the sides and the top (the bottom is open), m.
+RAIL_WIDTH = _CELL.board.rail_width_m
+RAIL_HEIGHT = _CELL.board.rail_height_m
+TOP_RAIL_HEIGHT = _CELL.board.top_rail_height_m
+#: The default tilt (a 1.0 s roll from rest to the bottom edge with no pins), deg.
+DEFAULT_TILT_DEG = _CELL.board.tilt_deg
 #: Gravity of the bare spec, m/s² (the K-1607 data file's).
 GRAVITY = 9.80665
-#: An 8 oz measuring cup, 3 in inner diameter. 8 US fl oz (236.6 mL) fills 51.9 mm of a
-#: 76.2 mm bore; a common 1-cup measuring cup has its 1-cup line about two-thirds of the
-#: way up (about 3.5 in tall outside), so the bore is taken 75 mm deep (assumed).
-CUP_INNER_DIAMETER = 0.0762
-CUP_DEPTH = 0.075
-CUP_WALL = 0.003
-CUP_MASS = 0.05
+#: The 8 oz measuring cup.
+CUP_INNER_DIAMETER = _CELL.cup.inner_diameter_m
+CUP_DEPTH = _CELL.cup.depth_m
+CUP_WALL = _CELL.cup.wall_m
+CUP_MASS = _CELL.cup.mass_kg
 
 #: Names of what the scene adds.
 BOARD_BODY = "board"
@@ -563,20 +560,20 @@ class BoardScene:
     """
 
     tilt_deg: float = DEFAULT_TILT_DEG
-    edge_centre: tuple[float, float, float] = (0.95, 0.0, 0.55)
+    edge_centre: tuple[float, float, float] = _CELL.board.edge_centre_m
     yaw_deg: float = 0.0
     pins: PinLayout = field(default_factory=PinLayout.fig7)
     pin_height: float = DEFAULT_PIN_HEIGHT
     rails: bool = True
     chute: bool = True
-    chute_inlet: tuple[float, float, float] = (-0.36, -0.20, 0.21)
-    chute_outlet: tuple[float, float, float] = (-0.27, 0.35, 0.05)
+    chute_inlet: tuple[float, float, float] = _CELL.chute.inlet_m
+    chute_outlet: tuple[float, float, float] = _CELL.chute.outlet_m
     floor_z: float | None = -0.77
     air: bool = True
     ball_friction: float = BALL_FRICTION
     ball_solref: tuple[float, float] = BALL_SOLREF
-    camera_distance: float = 0.9
-    camera_fovy: float = 45.0
+    camera_distance: float = _CELL.board.camera_distance_m
+    camera_fovy: float = _CELL.board.camera_fovy_deg
     release_u_range: tuple[float, float] = (-0.25, 0.25)
     release_speed_range: tuple[float, float] = (0.0, 0.10)
     release_lateral_speed: float = 0.05
@@ -804,7 +801,7 @@ class BoardScene:
         z = _unit(up - (up @ x) * x)  # the floor is level across the channel
         Rc = np.column_stack((x, np.cross(z, x), z))
         chute = board.add_body(name=CHUTE, pos=a, quat=quat_from_matrix(Rc))
-        width, wall_h, tw = 0.07, 0.04, 0.006
+        width, wall_h, tw = _CELL.chute.width_m, _CELL.chute.wall_height_m, _CELL.chute.wall_m
         style = {"type": _BOX, "rgba": [0.7, 0.7, 0.72, 1.0], **contact}
         chute.add_geom(
             name=f"{CHUTE}_floor",

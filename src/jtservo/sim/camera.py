@@ -86,6 +86,40 @@ def _egl_if_headless() -> Iterator[None]:
         ctx.GLContext = chosen
 
 
+def pinhole_of(
+    model: mujoco.MjModel,
+    data: mujoco.MjData,
+    camera: str,
+    width: int,
+    height: int,
+) -> PinholeCamera:
+    """The pinhole of a MuJoCo camera as rendered at ``width`` × ``height``.
+
+    Reads ``cam_xpos``, ``cam_xmat`` and ``cam_fovy``, so ``data`` must be after
+    ``mj_forward`` (or a step) of ``model``.
+
+    Raises:
+        InvalidVisionError: no camera of that name, a camera with a sensor size
+            (MuJoCo's intrinsic-matrix cameras), or a ``data`` whose camera pose is
+            not yet computed.
+    """
+    try:
+        cid = int(model.camera(camera).id)
+    except KeyError:
+        names = [model.camera(i).name for i in range(model.ncam)]
+        raise InvalidVisionError("camera", repr(camera), f"one of {names}") from None
+    if np.any(np.asarray(model.cam_sensorsize[cid]) > 0.0):
+        raise InvalidVisionError(
+            "camera", f"{camera!r} has a sensor size", "a camera given by fovy only"
+        )
+    R = np.asarray(data.cam_xmat[cid], dtype=np.float64).reshape(3, 3)
+    if not np.any(R):
+        raise InvalidVisionError(
+            "data", "the camera's pose is all zeros", "data after mujoco.mj_forward"
+        )
+    return PinholeCamera(width, height, float(model.cam_fovy[cid]), np.array(data.cam_xpos[cid]), R)
+
+
 class RenderedCamera:
     """A MuJoCo camera rendered offscreen, as grey images.
 
@@ -147,7 +181,7 @@ class RenderedCamera:
 
     def pinhole(self, data: mujoco.MjData) -> PinholeCamera:
         """The camera's pinhole at its pose in ``data`` (after ``mj_forward``)."""
-        return PinholeCamera.from_model(self.model, data, self.camera, self.width, self.height)
+        return pinhole_of(self.model, data, self.camera, self.width, self.height)
 
     def close(self) -> None:
         """Frees the renderer (and its GL context); grabbing afterwards raises."""
@@ -389,7 +423,7 @@ class RasterCamera:
         """The fast camera mode with no GL at all: the model's camera and lights (the
         ball shaded as :class:`BallShading` models them) on the measured uniform
         :data:`BOARD_GRAY` board. ``data`` must have been through ``mj_forward``."""
-        pinhole = PinholeCamera.from_model(model, data, camera, width, height)
+        pinhole = pinhole_of(model, data, camera, width, height)
         shading = BallShading.from_model(model, data, camera)
         look = pinhole.p_world_cam - 0.9 * pinhole.R_world_cam[:, 2]
         kwargs.setdefault("ball_gray", round(shading.brightest(look)))

@@ -24,11 +24,12 @@ from jtservo.sim.board import (
     BoardScene,
     add_cup,
 )
+from jtservo.workcell import workcell
 
 Array = NDArray[np.float64]
 
 #: The gap between the gripper's side and the cup's wall, m.
-CUP_GAP = 0.004
+CUP_GAP = workcell().cup.gap_m
 
 
 def _cup_offset() -> tuple[float, float, float]:

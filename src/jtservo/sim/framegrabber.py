@@ -15,7 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from jtservo.rcs.config import NS, to_ns
-from jtservo.rcs.store import LocalStore
+from jtservo.rcs.store import Store
 from jtservo.sensory.settings import VisionSettings
 
 #: grab() → (grey image (H, W) uint8, the time it shows, s)
@@ -35,7 +35,7 @@ class FrameGrabber:
 
     def __init__(
         self,
-        store: LocalStore,
+        store: Store,
         settings: VisionSettings,
         grab: Grab,
         on_write: Callable[[str, int, int, float], None] | None = None,

@@ -1,9 +1,11 @@
-"""The serial link between the RRC Communications board and the K-1607 controller.
+"""The emulated serial link between RRC Communications and the K-1607 controller.
 
-Each direction is a latest-value packet record in a :class:`~jtservo.rcs.store.Store`
-(local in lockstep, shared memory in real time). A packet is delivered when the
-receiver's clock passes its send stamp plus the link's transfer time, so the link's
-bandwidth shows up as delay on either executor, without sleeping.
+It implements the link protocol (:mod:`jtservo.servo.link`: the packets, and the RRC
+end's two calls) for the simulator. Each direction is a latest-value packet record in a
+:class:`~jtservo.rcs.store.Store` (local in lockstep, shared memory in real time). A
+packet is delivered when the receiver's clock passes its send stamp plus the link's
+transfer time, so the link's bandwidth shows up as delay on either executor, without
+sleeping.
 """
 
 from __future__ import annotations
@@ -16,29 +18,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from jtservo.rcs.config import to_ns
-from jtservo.rcs.schema import Field, RecordSchema
 from jtservo.rcs.store import Record, Store
-
-COMMAND = RecordSchema(
-    "link_command",
-    (
-        Field("cmd_seq", (), "i8", "seq of the torque record sent (0: none yet)"),
-        Field("tau", (7,), "f8", "joint torques, N·m"),
-        Field("hold", (), "u1", "1: Execution asks the controller to hold the arm"),
-    ),
-    "RRC → controller packet",
-)
-FEEDBACK = RecordSchema(
-    "link_feedback",
-    (
-        Field("reply_to", (), "i8", "seq of the command packet this answers"),
-        Field("counts", (7,), "i8", "encoder counts"),
-        Field("volts", (7,), "f8", "tachometer volts"),
-        Field("state", (), "u1", "controller state code"),
-    ),
-    "controller → RRC packet; t_sample is when the feedback was latched",
-)
-SCHEMAS = (COMMAND, FEEDBACK)
+from jtservo.servo.link import COMMAND, FEEDBACK
 
 
 def _arrived(rec: Record, transfer_s: float, now: float) -> bool:

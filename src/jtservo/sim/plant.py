@@ -9,11 +9,19 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from jtservo._validate import finite_array
+from jtservo.robot import k1607
 from jtservo.robot.spec import NJ, ArmSpec
 from jtservo.sim.exceptions import SimulationError
 from jtservo.sim.mjcf import arm_spec
 
 Array = NDArray[np.float64]
+
+
+def real_arm(seed: int = 0, mass_error: float = 0.02, com_error: float = 0.002) -> ArmSpec:
+    """The simulated "real" arm: the nominal K-1607 data with seeded mass and CG errors
+    (relative mass error, CG error m), so the controller is never handed the truth."""
+    return k1607.spec().perturbed(seed, mass_error, com_error)
+
 
 #: A scene adds bodies (a table, a board) to the arm's MjSpec before it is compiled.
 Scene = Callable[[mujoco.MjSpec], None]

@@ -38,6 +38,7 @@ from numpy.typing import NDArray
 from jtservo.exceptions import InvalidInputError
 from jtservo.sim.exceptions import SimulationError
 from jtservo.sim.mjcf import SCENE_CONAFFINITY, SCENE_CONTYPE
+from jtservo.workcell import workcell
 
 GRIPPER_GEOM = "gripper"  # the gripper's collision geom and body (jtservo.sim.mjcf)
 
@@ -52,6 +53,8 @@ FT_TORQUE = "ft_torque"
 #: Thickness of the table top (a slab), m. It is rigid and fixed to the world, so only
 #: its top face matters.
 TABLE_SLAB = 0.05
+#: The contact experiment's table (``jtservo/workcell/data/workcell.toml``).
+_TABLE = workcell().table
 #: Torsional and rolling friction of the scene's contacts (MuJoCo's defaults).
 _SPIN_ROLL_FRICTION = (0.005, 0.0001)
 
@@ -120,11 +123,11 @@ class TableScene:
         InvalidSceneError: a setting is out of range (``field`` names it).
     """
 
-    top_z: float = 0.39
-    centre_xy: tuple[float, float] = (0.72, 0.0)
-    size_xy: tuple[float, float] = (0.8, 1.2)
-    sensor_thickness: float = 0.025
-    sensor_size_xy: tuple[float, float] = (0.6, 0.6)
+    top_z: float = _TABLE.top_z_m
+    centre_xy: tuple[float, float] = _TABLE.centre_xy_m
+    size_xy: tuple[float, float] = _TABLE.size_xy_m
+    sensor_thickness: float = _TABLE.sensor_thickness_m
+    sensor_size_xy: tuple[float, float] = _TABLE.sensor_size_xy_m
     friction: float = 0.3
     solref: tuple[float, float] = (0.002, 1.0)
     friction_solref: tuple[float, float] = (0.1, 1.0)

@@ -1,7 +1,7 @@
 """Videos of a simulation: MuJoCo's offscreen renderer into an H.264 MP4.
 
 :class:`VideoRecorder` is a ``(t, plant)`` callable for
-:attr:`jtservo.servo.system.ServoSystem.recorders` (called every controller tick): each
+:attr:`jtservo.system.LockstepSystem.recorders` (called every controller tick): each
 time the simulated time passes the next frame's time it renders the scene and hands the
 frame to ffmpeg (through ``imageio-ffmpeg``, which ships its own ffmpeg binary). By
 default a free camera gives a 3/4 view of the board, its bottom edge and the cup, from

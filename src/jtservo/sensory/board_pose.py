@@ -2,7 +2,8 @@
 
 "The board position is determined by teaching three points on the board surface; the
 board position and orientation is then stored in a data file." The Primitive Planning
-process reads it from there. :class:`BoardPose` is that data: the board frame of
+process and the Ball World Model read it from there (it is the world model's knowledge
+of the board). :class:`BoardPose` is that data: the board frame of
 :class:`jtservo.sim.board.BoardScene` (origin at the bottom-edge centre on the playing
 surface, ``u`` across, ``v`` up the slope, ``n`` out of the surface) as estimated from
 the taught points, with the points themselves and the fit's residual.
@@ -46,7 +47,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from jtservo.exceptions import InvalidInputError
-from jtservo.primitive.exceptions import PrimitiveError
+from jtservo.sensory.exceptions import SensoryError
 
 Array = NDArray[np.float64]
 
@@ -59,12 +60,12 @@ SPACING_TOLERANCE = 0.01
 MIN_SPREAD = 0.02
 #: How far from a rotation a stored R_world_board may be (max |RᵀR − I|).
 ROTATION_TOLERANCE = 1e-6
-#: The packaged data file, in :mod:`jtservo.primitive`'s ``data`` folder.
+#: The packaged data file, in :mod:`jtservo.sensory`'s ``data`` folder.
 DATA_FILE = "board_pose.toml"
 _KEYS = ("source", "residual_m", "origin_m", "R_world_board", "point")
 
 
-class BoardPoseError(InvalidInputError, PrimitiveError):
+class BoardPoseError(InvalidInputError, SensoryError):
     """A board pose, its taught points or its data file is malformed or inconsistent.
 
     ``field`` names the input (``marks_uv``, ``points_world[2]``) or the file's key
@@ -393,8 +394,8 @@ class BoardPose:
 
     @staticmethod
     def default_path() -> Path:
-        """The packaged board pose file (``jtservo/primitive/data/board_pose.toml``)."""
-        return Path(str(resources.files("jtservo.primitive").joinpath(f"data/{DATA_FILE}")))
+        """The packaged board pose file (``jtservo/sensory/data/board_pose.toml``)."""
+        return Path(str(resources.files("jtservo.sensory").joinpath(f"data/{DATA_FILE}")))
 
     @classmethod
     def default(cls) -> BoardPose:
@@ -438,7 +439,7 @@ class BoardPose:
             raise err(extra[0], f"unknown keys {extra}", ", ".join(_KEYS))
         for key in _KEYS[1:]:
             if key not in table:
-                raise err(key, "missing", "see jtservo.primitive.board_pose")
+                raise err(key, "missing", "see jtservo.sensory.board_pose")
 
         def numbers(key: str, value: Any, shape: tuple[int, ...], unit: str) -> Array:
             allowed = f"{'×'.join(map(str, shape))} numbers, {unit}"

@@ -1,7 +1,7 @@
-"""The Servo Level in real time: each processor an OS process, the plant in its own.
+"""The real-time system: each processor an OS process, the plant in its own.
 
-The processes are the same objects as in lockstep (:mod:`jtservo.servo.processes`);
-only the executor differs. The plant process runs the emulated K-1607 on the wall
+The processes are the same objects as in lockstep (built by :mod:`jtservo.system.
+registry`); only the executor differs. The plant process runs the emulated K-1607 on the wall
 clock: every tick it takes the newest command packet, latches and sends feedback, and
 advances the MuJoCo arm by one tick of physics.
 """
@@ -24,44 +24,51 @@ from jtservo.rcs.process import CyclicProcess, Period
 from jtservo.rcs.realtime import ParentWatch, RealtimeExecutor, await_start, child_session
 from jtservo.rcs.store import SharedLayout, Store
 from jtservo.rcs.trace import APPLY, WRITE, Trace
+from jtservo.record.system import store_recording
 from jtservo.robot import k1607
 from jtservo.robot.spec import ArmSpec
 from jtservo.servo import buffers as bufs
 from jtservo.servo.command import ServoCommand
-from jtservo.servo.processes import ServoSettings, build
-from jtservo.servo.system import SCHEMAS, PlantLog, SystemConfig
+from jtservo.servo.settings import ServoSettings
 from jtservo.sim.controller import K1607Controller
 from jtservo.sim.link import SerialLink
 from jtservo.sim.plant import Plant
+from jtservo.sim.plant_log import PlantLog
+from jtservo.system import registry
+from jtservo.system.config import SystemConfig
+from jtservo.system.registry import LevelSettings
 
 
 @dataclass(frozen=True)
-class ServoFactory:
-    """Builds the servo processes and the link endpoint inside a child process."""
+class SystemFactory:
+    """Builds a board's processes and the link endpoint inside its child process."""
 
-    settings: ServoSettings
+    levels: LevelSettings
     record_dir: str | None = None
 
     def recording(self, store: Store, who: str) -> AbstractContextManager[None]:
         """Records the child's writes to ``record_dir/who.mcap`` (nothing without one)."""
-        if self.record_dir is None:
-            return nullcontext()
-        from jtservo.record.system import store_recording
-
-        return store_recording(store, Path(self.record_dir) / f"{who}.mcap")
+        return _recording(self.record_dir, store, who)
 
     def processes(self, names: tuple[str, ...]) -> dict[str, CyclicProcess]:
-        return build(list(names), self.settings)
+        return registry.build(names, self.levels)
 
     def activation(self, store: Store) -> Callable[[str], bool]:
-        return bufs.ActivationTable(store)
+        return registry.activation(store)
 
     def endpoints(
         self, store: Store, on_write: Callable[[str, int, float, float], None]
     ) -> Mapping[str, Any]:
-        i = self.settings.interface()
+        i = self.levels.servo.interface()
         link = SerialLink(store, i.command_transfer_s, i.feedback_transfer_s, on_write)
         return {"serial_link": link}
+
+
+def _recording(record_dir: str | None, store: Store, who: str) -> AbstractContextManager[None]:
+    """Records ``store``'s writes in this OS process to ``record_dir/who.mcap``."""
+    if record_dir is None:
+        return nullcontext()
+    return store_recording(store, Path(record_dir) / f"{who}.mcap")
 
 
 def plant_main(
@@ -95,7 +102,7 @@ def plant_main(
         lateness: list[int] = []
         k = 0
         cpu0 = time.process_time()
-        with ServoFactory(settings, record_dir).recording(store, "plant"):
+        with _recording(record_dir, store, "plant"):
             while not stop.is_set() and not parent.gone():
                 t_tick = k * tick
                 clock.sleep_until(t_tick)  # late ticks run back to back: physics keeps pace
@@ -128,8 +135,8 @@ def _pct(values: list[int] | np.ndarray, q: float) -> float | None:
     return float(np.percentile(np.asarray(values) / 1e6, q)) if len(values) else None
 
 
-class RealtimeServoSystem:
-    """The servo processes as OS processes on shared memory, with the plant in real time.
+class RealtimeSystem:
+    """Every processor as an OS process on shared memory, with the plant in real time.
 
     Use as a context manager, or call :meth:`start` and :meth:`stop`.
 
@@ -151,11 +158,11 @@ class RealtimeServoSystem:
         #: Where every OS process (and this one) records its common-memory writes, a
         #: file each (``board1.mcap`` ... ``plant.mcap``, ``operator.mcap``), or None.
         self.record_dir = None if record_dir is None else str(record_dir)
-        extra = {"plant": (plant_main, (arm, config.settings, config.rcs.step_s, self.record_dir))}
+        extra = {"plant": (plant_main, (arm, config.servo, config.rcs.step_s, self.record_dir))}
         self.executor = RealtimeExecutor(
             config.rcs,
-            SCHEMAS,
-            ServoFactory(config.settings, self.record_dir),
+            config.schemas(),
+            SystemFactory(config.levels, self.record_dir),
             extra,
             start_method,
         )
@@ -164,7 +171,7 @@ class RealtimeServoSystem:
         self.final: dict[str, Any] = {}
         self._trace = Trace()  # the parent's own writes (servo commands)
 
-    def __enter__(self) -> RealtimeServoSystem:
+    def __enter__(self) -> RealtimeSystem:
         self.start()
         return self
 
@@ -176,8 +183,7 @@ class RealtimeServoSystem:
         """Starts the children and waits until all are ready (raises on timeout/failure)."""
         self.executor.start()
         if self.record_dir is not None and self.executor.store is not None:
-            factory = ServoFactory(self.config.settings, self.record_dir)
-            self._recording = factory.recording(self.executor.store, "operator")
+            self._recording = _recording(self.record_dir, self.executor.store, "operator")
             self._recording.__enter__()
 
     @property
@@ -207,6 +213,12 @@ class RealtimeServoSystem:
         """Lets the system run, raising if a child fails."""
         self.executor.sleep(duration)
 
+    def safe_hold(self, settle_s: float = 1.0) -> None:
+        """Stops every process; the controller's watchdog then sets the brakes within its
+        time, and the arm stays where it is (``settle_s`` is not used: nothing runs on)."""
+        if self.executor.state.value == "running":
+            self.stop()
+
     def kill_processor(self, name: str) -> None:
         """SIGKILLs a processor's OS process."""
         self.executor.kill(name)
@@ -226,8 +238,9 @@ class RealtimeServoSystem:
         self.results = self.executor.stop()
         return self.results
 
+    @property
     def trace(self) -> Trace:
-        """Every child's trace events, merged in time order."""
+        """Every child's trace events, merged in time order (after the stop)."""
         out = Trace()
         out.merge(self._trace)
         for r in self.results.values():
@@ -259,9 +272,9 @@ class RealtimeServoSystem:
                     }
         late = self.results["plant"]["lateness_ns"]
         jitter["plant_tick"] = {"p50_ms": _pct(late, 50), "p99_ms": _pct(late, 99)}
-        tick = self.config.settings.interface().tick_s
+        tick = self.config.servo.interface().tick_s
         plant_overruns = int(sum(1 for x in late if x > tick * NS))
-        tr = self.trace()
+        tr = self.trace
         period = self.config.period_s * 1e3
         for proc in ("rrc_communications", "execution"):
             starts = tr.spans(proc)[:, 0]

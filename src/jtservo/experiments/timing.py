@@ -1,4 +1,5 @@
-"""Standard runs of the Servo Level, shared by the command line, tests and benchmarks.
+"""The Servo Level's timing (seed §3, Table 1, Figure 3): the ready pose held through
+every process, in lockstep or in real time.
 
 Each holds the K-1607's ready pose in world mode with the seed's free-space gains, on a
 "real" arm whose masses differ from the controller's model, and reports what the trace
@@ -7,31 +8,31 @@ and the plant measured.
 
 from __future__ import annotations
 
+import shutil
 from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from jtservo.record.system import (
+    RunRecord,
+    merge_parts,
+    parts_folder,
+    recording,
+    write_plant_log,
+    write_trace,
+)
 from jtservo.robot import k1607
-from jtservo.robot.spec import ArmSpec
 from jtservo.servo.command import ServoCommand
 from jtservo.servo.gains import FREE_SPACE
-from jtservo.servo.system import ServoSystem, SystemConfig, held_on_interrupt
-from jtservo.sim.plant import Plant
+from jtservo.sim.plant import Plant, real_arm
 from jtservo.spatial import quat_from_matrix
-
-if TYPE_CHECKING:
-    from jtservo.record.system import RunRecord
+from jtservo.system import LockstepSystem, RealtimeSystem, SystemConfig, held_on_interrupt
 
 Array = NDArray[np.float64]
 Progress = Callable[[float, float], None]  # (done s, total s)
-
-
-def real_arm(seed: int = 0, mass_error: float = 0.02, com_error: float = 0.002) -> ArmSpec:
-    """The simulated "real" arm: the nominal data with seeded mass and CG errors."""
-    return k1607.spec().perturbed(seed, mass_error, com_error)
 
 
 def ready_hold() -> tuple[Array, ServoCommand]:
@@ -55,7 +56,6 @@ def hold_errors(t: Array, tool: Array, goal: Array, settle_s: float) -> dict[str
 def lockstep_timing(
     config: SystemConfig,
     duration_s: float = 1.0,
-    out_dir: Path | None = None,
     window_s: float = 0.03,
     progress: Progress | None = None,
     record: RunRecord | None = None,
@@ -64,12 +64,10 @@ def lockstep_timing(
 
     The figures come from the trace: execution times are finish − start of each run,
     and the around-the-loop time is from the feedback sample to the application at the
-    plant of the torque computed from it. With ``out_dir``, draws Figure 3 there; with
-    ``record``, the run is a ``timing`` segment of it.
+    plant of the torque computed from it. With ``record``, the run is a ``timing``
+    segment of it (Figure 3 is drawn from the record, ``window_s`` wide).
     """
-    from jtservo.record.system import recording
-
-    system = ServoSystem(config, Plant(real_arm(), config.rcs.step_s))
+    system = LockstepSystem(config, Plant(real_arm(), config.rcs.step_s))
     goal, cmd = ready_hold()
     settle = min(0.2, duration_s / 2)
     info = {
@@ -99,22 +97,6 @@ def lockstep_timing(
         out["executor"] = "lockstep"
         if rec is not None:
             rec.result.update(out)
-    if out_dir is not None:
-        from jtservo.figures.timing import around_the_loop_histogram, timing_diagram
-
-        out_dir.mkdir(parents=True, exist_ok=True)
-        t0 = settle
-        fig = timing_diagram(
-            system.trace,
-            out_dir / f"fig3_timing_{config.name}.png",
-            t0,
-            window_s,
-            title=f"Servo timing ({config.name}): {config.description}",
-        )
-        hist = around_the_loop_histogram(
-            system.trace, out_dir / f"around_the_loop_{config.name}.png", since_s=settle
-        )
-        out["figures"] = [str(fig), str(hist)]
     return out
 
 
@@ -134,15 +116,9 @@ def realtime_hold(
     ``timing`` segment of it, written after the stop: the merged trace, the plant's log
     and every OS process's common-memory writes (each recorded its own).
     """
-    from jtservo.servo.realtime import RealtimeServoSystem
-
     goal, cmd = ready_hold()
-    parts = None
-    if record is not None:
-        from jtservo.record.system import parts_folder
-
-        parts = parts_folder(record)
-    system = RealtimeServoSystem(config, real_arm(), start_method=start_method, record_dir=parts)
+    parts = None if record is None else parts_folder(record)
+    system = RealtimeSystem(config, real_arm(), start_method=start_method, record_dir=parts)
     interrupted = False
     info = {"config": config.describe(), "settle_s": settle_s, "window_s": 0.03}
     out: dict[str, Any] = {}
@@ -195,15 +171,11 @@ def record_realtime(
     the merged trace, the plant's log and every OS process's common-memory writes. A run
     that never started leaves none; a process killed before it closed its file is named
     in the segment's end (``lost_processes``)."""
-    import shutil
-
-    from jtservo.record.system import merge_parts, write_plant_log, write_trace
-
     results = getattr(system, "results", {}) or {}
     if "plant" not in results:
         shutil.rmtree(parts, ignore_errors=True)
         return
-    trace = system.trace()
+    trace = system.trace
     seg = record.begin(name, kind, {**info, "realtime": True})
     write_trace(record.writer, seg, trace)
     write_plant_log(record.writer, seg, system.plant_log())

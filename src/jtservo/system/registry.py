@@ -1,0 +1,82 @@
+"""Every process the system can run, each level's, and the common memory they share.
+
+Each level keeps its own registry of process classes (:data:`jtservo.servo.processes.
+FACTORIES`, the Primitive's and the vision's) and its own settings; this module is where
+they meet: which settings each level's processes are built from, and which records a
+system with (or without) the vision holds.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+from jtservo.primitive import buffers as primitive_buffers
+from jtservo.primitive.processes import FACTORIES as PRIMITIVE
+from jtservo.primitive.settings import PrimitiveSettings
+from jtservo.rcs.process import CyclicProcess
+from jtservo.rcs.schema import RecordSchema
+from jtservo.rcs.store import Store
+from jtservo.sensory import buffers as vision_buffers
+from jtservo.sensory.processes import FACTORIES as VISION
+from jtservo.sensory.settings import VisionSettings
+from jtservo.servo import buffers as servo_buffers
+from jtservo.servo.processes import FACTORIES as SERVO
+from jtservo.servo.settings import ServoSettings
+
+#: The levels, and their process classes by name.
+LEVELS: Mapping[str, Mapping[str, type[CyclicProcess]]] = {
+    "servo": SERVO,
+    "primitive": PRIMITIVE,
+    "vision": VISION,
+}
+#: Every process name → its level.
+LEVEL_OF: Mapping[str, str] = {n: lvl for lvl, procs in LEVELS.items() for n in procs}
+#: Every common-memory record of a system without the vision: the Servo Level's (with
+#: the link's packets) and the Primitive Level's.
+SCHEMAS: tuple[RecordSchema, ...] = (*servo_buffers.SCHEMAS, *primitive_buffers.SCHEMAS)
+#: Every buffer a trigger may name (the vision's included).
+BUFFERS = frozenset(s.name for s in SCHEMAS) | frozenset(vision_buffers.NAMES)
+
+
+@dataclass(frozen=True)
+class LevelSettings:
+    """Each level's settings, composed (picklable: a spawned child builds from it).
+
+    Attributes:
+        servo: the Servo Level's.
+        primitive: the Primitive Level's.
+        vision: the vision's, or None when the system does not run it.
+    """
+
+    servo: ServoSettings
+    primitive: PrimitiveSettings
+    vision: VisionSettings | None = None
+
+    def of(self, level: str) -> Any:
+        """The settings of ``level`` ("servo", "primitive", "vision")."""
+        return getattr(self, level)
+
+
+def schemas(vision: VisionSettings | None) -> tuple[RecordSchema, ...]:
+    """Every record of a system, with the vision's for its camera when it runs one."""
+    if vision is None:
+        return SCHEMAS
+    return (*SCHEMAS, *vision_buffers.schemas(vision.width, vision.height))
+
+
+def build(names: Iterable[str], settings: LevelSettings) -> dict[str, CyclicProcess]:
+    """The process objects for the configured names (not yet set up), each built from
+    its level's settings."""
+    out: dict[str, CyclicProcess] = {}
+    for n in names:
+        level = LEVEL_OF[n]
+        out[n] = LEVELS[level][n](settings.of(level))  # type: ignore[call-arg]
+    return out
+
+
+def activation(store: Store) -> Callable[[str], bool]:
+    """Which processes are active now: the Job Assigner's table for the servo's world
+    modelling, always for the other levels' processes."""
+    return servo_buffers.ActivationTable(store)
