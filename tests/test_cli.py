@@ -162,6 +162,23 @@ def test_timing_json_reports_the_seed_loop_and_records_it(capsys, tmp_path):
     assert (tmp_path / "run.mcap").is_file() and out["record"].endswith("run.mcap")
 
 
+@pytest.mark.slow
+def test_a_realtime_run_on_the_board_runs_the_vision_and_records_it(capsys, tmp_path):
+    argv = ["run", "--realtime", "--scene", "board", "--duration", "3", "--json"]
+    assert main([*argv, "--start-method", "fork", "--out", str(tmp_path)]) == 0
+    out = json.loads(capsys.readouterr().out)
+    v = out["vision"]
+    # 3 s at 66.7 ms: about 45 pairs; the ball, released at 0.5 s, is seen as it rolls.
+    assert v["camera_pairs"] > 30 and v["ball_positions"] >= 5 and v["ball_releases"] == 1
+    assert out["controller"]["state"] == "RUNNING"
+    from jtservo.record.reader import RunReader
+
+    with RunReader(tmp_path / "run.mcap") as r:
+        topics = set(r.topics())
+    # The vision's records reached the run record from their OS processes.
+    assert {"/rcs/camera_pair", "/rcs/ball_image", "/rcs/ball_state", "/ball"} <= topics
+
+
 def test_move_reports_its_error_at_the_end(capsys, tmp_path):
     argv = ["move", "--offset", "0", "0.05", "0", "--duration", "1", "--json"]
     assert main([*argv, "--out", str(tmp_path)]) == 0

@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from jtservo.experiments.task import scene_named
+from jtservo.experiments.scenes import scene_named
 from jtservo.primitive import buffers as pb
 from jtservo.primitive.exceptions import (
     PrimitiveError,

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from jtservo.experiments.contact import ready_table
+from jtservo.experiments.scenes import ready_table
 from jtservo.primitive import buffers as pb
 from jtservo.primitive.exceptions import PlanningFileError, UnknownObjectError, UnreachableGoalError
 from jtservo.primitive.motion import Dwell, JointMotion, Motion

@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import math
 import multiprocessing as mp
+import threading
+import time
 
 import numpy as np
 import pytest
 
 from jtservo.exceptions import InvalidInputError
-from jtservo.rcs.exceptions import BufferUsageError, ConfigError, ReadTimeoutError
+from jtservo.rcs.clock import ClockDomain
+from jtservo.rcs.exceptions import BufferUsageError, ClockDomainError, ConfigError, ReadTimeoutError
 from jtservo.rcs.schema import HEADER, Field, RecordSchema
 from jtservo.rcs.store import LocalStore, SharedStore
 
@@ -32,19 +35,20 @@ OTHER = RecordSchema("other", (Field("v", (2,), "f8"),))
 
 def test_layout_is_generated_from_the_fields():
     dt = SAMPLE.dtype
-    assert dt.names == ("seq", "stamp", "t_sample", "x", "n", "m", "flag")
-    assert [h for h, _ in HEADER] == ["seq", "stamp", "t_sample"]
+    assert dt.names == ("seq", "stamp", "t_sample", "clock", "x", "n", "m", "flag")
+    assert [h for h, _ in HEADER] == ["seq", "stamp", "t_sample", "clock"]
     assert dt["seq"] == np.dtype("<u8")
     assert dt["stamp"] == np.dtype("<f8")
     assert dt["t_sample"] == np.dtype("<f8")
+    assert dt["clock"] == np.dtype("<u8")
     assert dt["x"].shape == (N,) and dt["x"].base == np.dtype("<f8")
     assert dt["n"].shape == () and dt["n"] == np.dtype("<i8")
     assert dt["m"].shape == (3, 3) and dt["m"].base == np.dtype("<f8")
     assert dt["flag"] == np.dtype("u1")
     assert SAMPLE.field_names() == ("x", "n", "m", "flag")
     assert SAMPLE.nbytes == dt.itemsize
-    # 3 header words, 64 + 1 + 9 words of fields, one byte padded to a word (aligned)
-    assert SAMPLE.nbytes == 8 * (3 + N + 1 + 9 + 1)
+    # 4 header words, 64 + 1 + 9 words of fields, one byte padded to a word (aligned)
+    assert SAMPLE.nbytes == 8 * (4 + N + 1 + 9 + 1)
 
 
 @pytest.mark.parametrize(
@@ -55,8 +59,9 @@ def test_layout_is_generated_from_the_fields():
         (Field("seq"),),
         (Field("stamp", (2,)),),
         (Field("t_sample"),),
+        (Field("clock"),),
     ],
-    ids=["twice", "thrice-apart", "header-seq", "header-stamp", "header-t_sample"],
+    ids=["twice", "thrice-apart", "header-seq", "header-stamp", "header-t_sample", "header-clock"],
 )
 def test_repeated_field_names_are_rejected(fields):
     with pytest.raises(ConfigError) as err:
@@ -113,8 +118,8 @@ def test_unwritten_record_is_empty(store):
     assert rec.empty and rec.seq == 0 and store.seq("sample") == 0
     assert rec.stamp == 0.0
     assert np.array_equal(rec["x"], np.zeros(N)) and rec["n"] == 0
-    assert rec.age(10.0) == math.inf
-    assert rec.sample_age(10.0) == math.inf
+    assert rec.age(10.0, store.clock) == math.inf
+    assert rec.sample_age(10.0, store.clock) == math.inf
 
 
 def test_write_read_round_trip(store):
@@ -129,8 +134,8 @@ def test_write_read_round_trip(store):
     assert rec["n"] == 3
     assert np.array_equal(rec["m"], np.full((3, 3), 1.5))
     assert rec["flag"] == 3
-    assert rec.age(2.0) == pytest.approx(0.75)
-    assert rec.sample_age(2.0) == pytest.approx(1.0)
+    assert rec.age(2.0, store.clock) == pytest.approx(0.75)
+    assert rec.sample_age(2.0, store.clock) == pytest.approx(1.0)
     # The other record is untouched.
     assert store.read("other").empty and store.seq("other") == 0
 
@@ -157,8 +162,8 @@ def test_t_sample_defaults_to_nan_and_sample_age_is_then_inf(store):
     store.write("sample", values(1), stamp=2.0)
     rec = store.read("sample")
     assert math.isnan(rec.t_sample)
-    assert rec.age(2.5) == pytest.approx(0.5)
-    assert rec.sample_age(2.5) == math.inf
+    assert rec.age(2.5, store.clock) == pytest.approx(0.5)
+    assert rec.sample_age(2.5, store.clock) == math.inf
 
 
 def test_a_read_is_a_private_copy(store):
@@ -203,6 +208,51 @@ def test_wrong_shape_raises(store, field, value):
     with pytest.raises(BufferUsageError, match=field):
         store.write("sample", {field: value}, stamp=0.0)
     assert store.seq("sample") == 0  # nothing was written
+
+
+def test_a_write_carries_the_writers_clock_and_an_age_on_another_clock_is_refused(store):
+    store.clock = ClockDomain("host-a")
+    store.write("sample", values(1), stamp=1.0, t_sample=0.5)
+    rec = store.read("sample")
+    assert rec.clock == ClockDomain("host-a").id != 0
+    assert rec.age(1.5, ClockDomain("host-a")) == pytest.approx(0.5)
+    with pytest.raises(ClockDomainError, match="sample"):
+        rec.age(1.5, ClockDomain("host-b"))
+    with pytest.raises(ClockDomainError):
+        rec.sample_age(1.5, ClockDomain("host-b"))
+    store.clock = ClockDomain("host-b")
+    store.write("other", {"v": [1.0, 2.0]}, stamp=2.0)
+    with pytest.raises(ClockDomainError):
+        store.read("other").written_after(rec)
+    assert store.read("other").written_after(store.read("other")) is False
+
+
+def test_wait_new_returns_at_once_for_a_newer_value_and_times_out_otherwise(store):
+    assert store.wait_new("sample", 0, 0.0) == 0
+    store.write("sample", values(1), stamp=0.0)
+    t0 = time.monotonic()
+    assert store.wait_new("sample", 0, 5.0) == 1  # already newer: no wait
+    assert time.monotonic() - t0 < 0.5
+    t0 = time.monotonic()
+    assert store.wait_new("sample", 1, 0.05) == 1  # nothing newer: the timeout
+    assert 0.04 <= time.monotonic() - t0 < 1.0
+    with pytest.raises(BufferUsageError):
+        store.wait_new("nope", 0, 0.0)
+
+
+def test_wait_new_wakes_when_another_thread_writes(store):
+    def later() -> None:
+        time.sleep(0.05)
+        store.write("other", {"v": [1.0, 2.0]}, stamp=0.0)
+
+    t = threading.Thread(target=later)
+    t0 = time.monotonic()
+    t.start()
+    try:
+        assert store.wait_new("other", 0, 5.0) == 1
+        assert time.monotonic() - t0 < 2.0  # woken by the write, not the 5 s timeout
+    finally:
+        t.join()
 
 
 # -- the shared store across OS processes ---------------------------------------------
@@ -350,6 +400,33 @@ def test_a_writer_dead_mid_write_times_reads_out_and_a_new_write_recovers():
         assert int(store._ctr["sample"][0]) % 2 == 0
         # And the store keeps counting from there.
         assert store.write("sample", values(3), stamp=3.0) == seq + 1
+    finally:
+        store.close()
+
+
+def _write_later(transport, delay_s):
+    store = transport.connect()
+    try:
+        time.sleep(delay_s)
+        store.write("other", {"v": [time.monotonic(), 0.0]}, stamp=0.0)
+    finally:
+        store.close()
+
+
+@pytest.mark.parametrize("method", ["fork", "spawn"])
+def test_wait_new_wakes_when_another_process_writes(method):
+    """A child opens the segment from the transport spec; the parent, asleep in
+    wait_new, wakes when the child writes (on Linux in the kernel, by a futex)."""
+    ctx = mp.get_context(method)
+    store = SharedStore.create([SAMPLE, OTHER])
+    try:
+        p = ctx.Process(target=_write_later, args=(store.transport(), 0.3), name="child")
+        p.start()
+        seq = store.wait_new("other", 0, 30.0)
+        woke = time.monotonic()
+        _join_all([p])
+        assert seq == 1
+        assert woke - store.read("other")["v"][0] < 0.05  # woken by the write
     finally:
         store.close()
 

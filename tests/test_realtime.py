@@ -67,7 +67,9 @@ def _counter_config():
 
 @pytest.mark.parametrize("method", ["fork", "spawn"])
 def test_periodic_process_runs_on_absolute_deadlines(method):
-    ex = RealtimeExecutor(_counter_config(), (COUNTER,), _Factory(), start_method=method)
+    ex = RealtimeExecutor.on_shared_memory(
+        _counter_config(), (COUNTER,), _Factory(), start_method=method
+    )
     ex.start()
     try:
         ex.sleep(0.5)
@@ -83,17 +85,22 @@ def test_periodic_process_runs_on_absolute_deadlines(method):
 
 
 def test_an_error_in_a_child_reaches_the_parent_with_its_traceback():
-    ex = RealtimeExecutor(_counter_config(), (COUNTER,), _Factory(fail_at=5), start_method="fork")
+    ex = RealtimeExecutor.on_shared_memory(
+        _counter_config(), (COUNTER,), _Factory(fail_at=5), start_method="fork"
+    )
     ex.start()
     with pytest.raises(ProcessFailedError, match="boom in the counter") as info:
         ex.sleep(2.0)
         ex.stop()
     assert "Traceback" in info.value.remote_traceback
+    # The child's error keeps its type, not only its text.
+    assert info.value.error_type == "builtins.ValueError"
+    assert info.value.message == "boom in the counter"
     ex._teardown()
 
 
 def test_a_child_that_is_not_ready_in_time_fails_the_start():
-    ex = RealtimeExecutor(
+    ex = RealtimeExecutor.on_shared_memory(
         _counter_config(),
         (COUNTER,),
         _Factory(setup_s=2.0),
@@ -153,11 +160,59 @@ def test_killing_the_execution_board_brings_the_watchdog_hold():
 def test_a_child_killed_without_a_word_is_reported_and_the_memory_released():
     import os
 
-    ex = RealtimeExecutor(_counter_config(), (COUNTER,), _Factory(), start_method="fork")
+    ex = RealtimeExecutor.on_shared_memory(
+        _counter_config(), (COUNTER,), _Factory(), start_method="fork"
+    )
     ex.start()
     assert ex.store is not None
     segment = ex.store.layout.segment
-    ex.children["cpu0"].process.kill()  # as the OOM killer or a segfault would
+    ex.supervisor.children["cpu0"].process.kill()  # as the OOM killer or a segfault would
     with pytest.raises(ProcessFailedError, match="died without a word"):
         ex.sleep(1.0)
     assert not os.path.exists(f"/dev/shm/{segment}")
+
+
+def test_the_vision_runs_in_real_time_with_the_camera_in_the_plants_process():
+    """The board's camera (its frame grabber in the plant's OS process), Image Processing
+    and the Ball World Model as OS processes: a rolling ball's positions reach common
+    memory at the camera's rate, and their latency is measured from the trace."""
+    from jtservo.experiments.scenes import scene_named
+    from jtservo.sensory.settings import VisionSettings
+    from jtservo.sim.board import BallRolls
+
+    _, cmd = ready_hold()
+    config = SystemConfig.load("realtime").with_vision(VisionSettings.load())
+    assert {"vision", "world_model"} <= {p.name for p in config.rcs.processors}
+    system = RealtimeSystem(
+        config,
+        real_arm(),
+        start_method="fork",
+        scene=scene_named("board"),
+        rolls=BallRolls(first_s=0.3, every_s=3.0),
+    )
+    system.start()
+    try:
+        system.command(cmd)
+        system.run(2.5)
+    finally:
+        system.stop()
+    rep = system.report(since_s=0.5)
+    v = rep["vision"]
+    assert v["ball_releases"] == 1
+    # 2.5 s at 66.7 ms: about 37 image pairs, and a position from each while it rolls.
+    assert v["camera_pairs"] >= 25
+    assert v["ball_positions"] >= 5
+    assert v["update_period_ms"] == pytest.approx(66.7, abs=10.0)
+    # The pair is in the frame grabber 50 ms after the first exposure; the processes add
+    # their own time on this host (no modelled 103 ms here).
+    assert 45.0 < v["latency_p50_ms"] < 400.0
+    assert rep["controller"]["state"] == "RUNNING"
+
+
+def test_a_vision_config_needs_the_board_in_the_scene():
+    from jtservo.rcs.exceptions import ConfigError
+    from jtservo.sensory.settings import VisionSettings
+
+    config = SystemConfig.load("realtime").with_vision(VisionSettings.load())
+    with pytest.raises(ConfigError, match="board"):
+        RealtimeSystem(config, real_arm())

@@ -178,7 +178,7 @@ def test_json_schema_follows_the_typed_schema() -> None:
     js = json_schema(SERVO_COMMAND)
     assert js["$schema"] == "https://json-schema.org/draft/2020-12/schema"
     assert js["title"] == "servo_command" and js["description"] == SERVO_COMMAND.doc
-    assert js["required"] == ["seq", "stamp", "t_sample", *SERVO_COMMAND.field_names()]
+    assert js["required"] == ["seq", "stamp", "t_sample", "clock", *SERVO_COMMAND.field_names()]
     assert js["additionalProperties"] is False
     p = js["properties"]
     assert p["seq"]["type"] == "integer" and p["t_sample"]["type"] == ["number", "null"]

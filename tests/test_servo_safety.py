@@ -178,6 +178,7 @@ class FakeIo:
     def __init__(self, store: LocalStore, now: float) -> None:
         self.store = store
         self.now = now
+        self.clock = store.clock  # the same clock the inputs were stamped on
         self.writes: list[tuple[str, float, dict[str, Any]]] = []
 
     def read(self, name: str) -> Record:

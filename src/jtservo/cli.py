@@ -20,13 +20,16 @@ import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
-from enum import StrEnum
 from pathlib import Path
 from typing import Annotated, Any
 
 import typer
 
 from jtservo.exceptions import InvalidInputError, JtservoError
+from jtservo.experiments.scenes import SceneName
+from jtservo.primitive.codes import Strategy, Trajectory
+from jtservo.rcs.supervisor import StartMethod
+from jtservo.sensory.settings import Camera
 
 EXIT_BAD_INPUT = 2
 EXIT_FAILURE = 1  # the run itself failed (a child process died, a start timed out)
@@ -51,43 +54,6 @@ app = typer.Typer(
 _ARGV: list[str] = []
 
 JsonOpt = Annotated[bool, typer.Option("--json", help="print JSON only (no progress)")]
-
-
-class Strategy(StrEnum):
-    """The catch strategies (jtservo.primitive.catch.STRATEGIES)."""
-
-    GAIN_SCHEDULE = "gain-schedule"
-    ACCEL_LIMIT = "accel-limit"
-    REPLAN = "replan"
-
-
-class Camera(StrEnum):
-    """The catch camera: raster (no GL) or MuJoCo's renderer."""
-
-    RASTER = "raster"
-    RENDERED = "rendered"
-
-
-class SceneName(StrEnum):
-    """What is around the arm."""
-
-    NONE = "none"
-    TABLE = "table"
-
-
-class StartMethod(StrEnum):
-    """How real-time processes start."""
-
-    SPAWN = "spawn"
-    FORK = "fork"
-    FORKSERVER = "forkserver"
-
-
-class Trajectory(StrEnum):
-    """The Primitive Level's trajectory shapes."""
-
-    TRAPEZOID = "trapezoid"
-    QUINTIC = "quintic"
 
 
 # -- shared pieces ---------------------------------------------------------------------
@@ -399,6 +365,7 @@ def _print_timing(s: dict[str, Any]) -> None:
         "jtservo run configs/tasks/free_space.toml",
         "jtservo run configs/tasks/table_contact.toml --scene table",
         "jtservo run --realtime --duration 10 --json",
+        "jtservo run --realtime --scene board --duration 10",
     )
 )
 def run(
@@ -419,7 +386,9 @@ def run(
 
     A task file is checked whole before anything moves (reach, gains, objects). Without
     one, the arm holds the ready pose in world mode with the seed's free-space gains. With
-    --realtime each processor and the plant are OS processes on shared memory.
+    --realtime each processor and the plant are OS processes on shared memory. With
+    --scene board the board's camera, Image Processing and the Ball World Model run
+    too, and a ball rolls down the board every 3 s.
     """
     from jtservo.experiments.timing import lockstep_timing, realtime_hold
     from jtservo.system import SystemConfig
@@ -447,6 +416,7 @@ def run(
                 start_method.value,
                 progress=pr.stage("real time, s", 100),
                 record=rec,
+                scene=scene.value,
             )
         else:
             cfg = SystemConfig.load(config or "seed")
@@ -488,6 +458,18 @@ def _print_hold(s: dict[str, Any]) -> None:
     if "controller" in s:
         c = s["controller"]
         print(f"  controller          {c['state']} ({c['hold_reason']})")
+    if "vision" in s:
+        v = s["vision"]
+        period, p50, p99 = v["update_period_ms"], v["latency_p50_ms"], v["latency_p99_ms"]
+        print(
+            f"  vision              {v['camera_pairs']} image pairs, {v['ball_positions']} ball "
+            f"positions from {v['ball_releases']} rolls"
+        )
+        if period is not None:
+            print(
+                f"  vision timing       a position every {period:.1f} ms, "
+                f"{p50:.1f} ms (p99 {p99:.1f} ms) after the first exposure (seed: 66.7, 103)"
+            )
     if s.get("execution_fault", "none") != "none":
         print(f"  execution fault     {s['execution_fault']}")
     _print_outputs(s)

@@ -32,7 +32,6 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
@@ -60,6 +59,7 @@ from jtservo.sim.board import (
     PinLayout,
     ball_in_cup,
 )
+from jtservo.sim.camera import board_camera
 from jtservo.sim.catching import CatchScene
 from jtservo.sim.plant import Plant, real_arm
 from jtservo.spatial import quat_from_matrix, quat_from_rotvec, quat_to_matrix
@@ -266,18 +266,6 @@ def start_pose(plan: CatchPlan, pose: BoardPose) -> tuple[Array, Array, Array]:
     return p, ctl.R_nom, q
 
 
-def _camera(settings: CatchSettings, model: mujoco.MjModel, data: mujoco.MjData) -> Any:
-    """The trial's camera: rendered, or the fast raster mode (no GL)."""
-    vision = settings.vision()
-    if settings.vision().camera == "rendered":
-        from jtservo.sim.camera import RenderedCamera
-
-        return RenderedCamera(model, width=vision.width, height=vision.height)
-    from jtservo.sim.camera import RasterCamera
-
-    return RasterCamera.fast(model, data, width=vision.width, height=vision.height)
-
-
 class CatchMonitor:
     """Reads the truth every tick: the ball, the cup, their contact."""
 
@@ -417,7 +405,7 @@ def run_trial(settings: CatchSettings, seed: int, index: int) -> TrialResult:
     p0, R0, q0 = start_pose(plan, pose)
     plant = Plant(real_arm(arm_seed), config.rcs.step_s, scene=scene)
     plant.reset(q0)
-    camera = _camera(settings, plant.model, plant.data)
+    camera = board_camera(settings.vision(), plant.model, plant.data)
     system = LockstepSystem(
         config,
         plant,

@@ -25,6 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from jtservo.exceptions import InvalidInputError
+from jtservo.experiments.scenes import ready_table
 from jtservo.primitive.exceptions import PrimitiveError
 from jtservo.primitive.motion import Dwell, Motion
 from jtservo.primitive.planning import GainsTable
@@ -32,7 +33,7 @@ from jtservo.primitive.runner import Operator
 from jtservo.record.system import RunRecord, recording
 from jtservo.robot import k1607
 from jtservo.sim.plant import Plant
-from jtservo.sim.scenes import FT_FORCE, TableScene
+from jtservo.sim.scenes import FT_FORCE
 from jtservo.spatial import quat_from_matrix
 from jtservo.system import LockstepSystem, SystemConfig, held_on_interrupt
 
@@ -93,18 +94,6 @@ class _Log:
 
 
 MAX_SLIDE_M = 0.25  # the sensor plate is 0.6 m across, centred under the start
-
-
-def ready_table(clearance_m: float = 0.1, sensor_thickness_m: float = 0.025) -> TableScene:
-    """The table with its sensor plate's top ``clearance_m`` under the ready pose's tool
-    point, centred there."""
-    p, _ = k1607.nominal(with_gripper=True).pose(k1607.spec().ready_q)
-    surface_z = float(p[2]) - clearance_m
-    return TableScene(
-        top_z=surface_z - sensor_thickness_m,
-        centre_xy=(float(p[0]), float(p[1])),
-        sensor_thickness=sensor_thickness_m,
-    )
 
 
 def low_pass(x: Array, dt: float, cutoff_hz: float) -> Array:

@@ -9,29 +9,17 @@ from typing import Any
 
 import numpy as np
 
-from jtservo.exceptions import InvalidInputError
+from jtservo.experiments.scenes import SceneName, scene_named
 from jtservo.primitive.motion import Dwell, JointMotion, Motion
 from jtservo.primitive.runner import Operator
 from jtservo.primitive.task import Task
-from jtservo.record.system import RunRecord, recording
+from jtservo.record.system import RunRecord, parts_folder, recording
 from jtservo.robot import k1607
-from jtservo.sim.plant import Plant, Scene
-from jtservo.system import LockstepSystem, SystemConfig, held_on_interrupt
+from jtservo.sensory.settings import VisionSettings
+from jtservo.sim.plant import Plant
+from jtservo.system import LockstepSystem, RealtimeSystem, SystemConfig, held_on_interrupt
 
-SCENES = ("none", "table")
 Progress = Callable[[float, float], None]
-
-
-def scene_named(name: str) -> Scene | None:
-    """The scene for a name: "none", or "table" (the contact experiment's table, its
-    sensor's top 0.1 m under the ready pose's tool point)."""
-    if name == "none":
-        return None
-    if name == "table":
-        from jtservo.experiments.contact import ready_table
-
-        return ready_table()
-    raise InvalidInputError("scene", f"'{name}'", ", ".join(SCENES))
 
 
 def run_task(
@@ -56,18 +44,12 @@ def run_task(
     spec = k1607.spec()
     arm = spec.perturbed(0, 0.02, 0.002)
     sc = scene_named(scene)
+    if scene == SceneName.BOARD and cfg.vision is None:
+        cfg = cfg.with_vision(VisionSettings.load())  # the board is watched by its camera
     system: Any
     if realtime:
-        from jtservo.system import RealtimeSystem
-
-        if sc is not None:
-            raise InvalidInputError(
-                "--scene", f"'{scene}' with --realtime", "no scene in real time (not supported yet)"
-            )
-        from jtservo.record.system import parts_folder
-
         parts = None if record is None else parts_folder(record)
-        system = RealtimeSystem(cfg, arm, start_method=start_method, record_dir=parts)
+        system = RealtimeSystem(cfg, arm, start_method=start_method, record_dir=parts, scene=sc)
         system.start()
     else:
         system = LockstepSystem(cfg, Plant(arm, cfg.rcs.step_s, sc))

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from jtservo.experiments.scenes import scene_named
 from jtservo.record.system import (
     RunRecord,
     merge_parts,
@@ -25,8 +26,10 @@ from jtservo.record.system import (
     write_trace,
 )
 from jtservo.robot import k1607
+from jtservo.sensory.settings import VisionSettings
 from jtservo.servo.command import ServoCommand
 from jtservo.servo.gains import FREE_SPACE
+from jtservo.sim.board import BallRolls
 from jtservo.sim.plant import Plant, real_arm
 from jtservo.spatial import quat_from_matrix
 from jtservo.system import LockstepSystem, RealtimeSystem, SystemConfig, held_on_interrupt
@@ -107,6 +110,7 @@ def realtime_hold(
     settle_s: float = 2.0,
     progress: Progress | None = None,
     record: RunRecord | None = None,
+    scene: str = "none",
 ) -> dict[str, Any]:
     """Runs the hold with every processor and the plant as OS processes, in real time.
 
@@ -115,12 +119,30 @@ def realtime_hold(
     around-the-loop latency measured from the trace. With ``record``, the run is a
     ``timing`` segment of it, written after the stop: the merged trace, the plant's log
     and every OS process's common-memory writes (each recorded its own).
+
+    With ``scene="board"`` the board, its camera and the cup are there and the system
+    runs the vision (the frame grabber in the plant's process, Image Processing and the
+    Ball World Model on their own processors): a ball is released from the top every
+    3 s, and the report has the vision's update period and latency as measured.
     """
     goal, cmd = ready_hold()
+    sc = scene_named(scene)
+    rolls = None
+    if scene == "board":
+        if config.vision is None:
+            config = config.with_vision(VisionSettings.load())
+        rolls = BallRolls()
     parts = None if record is None else parts_folder(record)
-    system = RealtimeSystem(config, real_arm(), start_method=start_method, record_dir=parts)
+    system = RealtimeSystem(
+        config, real_arm(), start_method=start_method, record_dir=parts, scene=sc, rolls=rolls
+    )
     interrupted = False
-    info = {"config": config.describe(), "settle_s": settle_s, "window_s": 0.03}
+    info = {
+        "config": config.describe(),
+        "settle_s": settle_s,
+        "window_s": 0.03,
+        "scene": scene,
+    }
     out: dict[str, Any] = {}
     try:
         try:

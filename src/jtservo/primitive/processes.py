@@ -212,7 +212,7 @@ class PrimitiveExecution(CyclicProcess):
             return None
         q = jf["q"].copy()
         fk = io.read("cartesian_feedback")
-        if not fk.empty and fk.sample_age(io.now) <= self.settings.max_kinematics_age_s:
+        if not fk.empty and fk.sample_age(io.now, io.clock) <= self.settings.max_kinematics_age_s:
             return fk["p"].copy(), fk["R"].copy(), q
         p, R = self.model.pose(q)
         return p, R, q

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 from jtservo.rcs import interrupt
+from jtservo.rcs.clock import ClockDomain
 from jtservo.rcs.config import NS, RcsConfig, to_ns
 from jtservo.rcs.exceptions import BufferUsageError, ProcessFailedError
 from jtservo.rcs.process import Await, CyclicProcess
@@ -50,6 +51,10 @@ class _Io:
     @property
     def now(self) -> float:
         return self._ex.now_ns / NS
+
+    @property
+    def clock(self) -> ClockDomain:
+        return self._ex.store.clock
 
     def read(self, name: str) -> Record:
         return self._ex.store.read(name)

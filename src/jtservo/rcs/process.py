@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from enum import StrEnum
 from typing import Any, Protocol
 
+from jtservo.rcs.clock import ClockDomain
 from jtservo.rcs.store import Record
 
 
@@ -61,6 +62,12 @@ class Io(Protocol):
     @property
     def now(self) -> float:
         """The executor's clock, s (simulated in lockstep, monotonic in real time)."""
+        ...
+
+    @property
+    def clock(self) -> ClockDomain:
+        """The domain of :attr:`now`: a record's age is taken on it (``rec.age(io.now,
+        io.clock)``), and refused for a record stamped on another clock."""
         ...
 
     def read(self, name: str) -> Record:

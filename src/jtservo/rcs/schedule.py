@@ -125,12 +125,14 @@ class ProcessorSchedule:
         if deadline is not None and now > deadline:
             self.stats[name].overruns += 1
 
-    def polls(self) -> bool:
-        """True if an active process waits on new data (so the processor must poll)."""
-        return any(
-            not isinstance(self._trig[n], Period) and n not in self.killed and self.active(n)
+    def waiting(self) -> list[tuple[str, int]]:
+        """(buffer, the write count last seen) of each active process that waits for new
+        data, in round-robin order: what an idle processor may sleep on."""
+        return [
+            (trig.buffer, self._seen[n])
             for n in self.members
-        )
+            if isinstance(trig := self._trig[n], OnNew) and n not in self.killed and self.active(n)
+        ]
 
     def next_release(self, now: int) -> int | None:
         """The earliest future release of an active periodic process, ns, or None."""

@@ -11,6 +11,8 @@ Header fields (every record):
     t_sample: when the joint feedback this value derives from was sampled, s (NaN if
         none). Carried along the data path, it lets the trace measure the
         around-the-loop time from the data themselves.
+    clock: the :class:`~jtservo.rcs.clock.ClockDomain` id of the writer's clock, which
+        ``stamp`` and ``t_sample`` are on (0 before the first write).
 """
 
 from __future__ import annotations
@@ -23,8 +25,14 @@ import numpy as np
 
 from jtservo.rcs.exceptions import BufferUsageError, ConfigError
 
-HEADER: tuple[tuple[str, str], ...] = (("seq", "<u8"), ("stamp", "<f8"), ("t_sample", "<f8"))
-HEADER_BYTES = 24  # the header's size; the fields start after it
+HEADER: tuple[tuple[str, str], ...] = (
+    ("seq", "<u8"),
+    ("stamp", "<f8"),
+    ("t_sample", "<f8"),
+    ("clock", "<u8"),
+)
+HEADER_BYTES = 32  # the header's size; the fields start after it
+HEADER_NAMES = frozenset(n for n, _ in HEADER)
 _KINDS = {"f8": "<f8", "i8": "<i8", "u1": "u1"}
 
 
@@ -73,7 +81,7 @@ class RecordSchema:
             raise ConfigError(f"record {self.name}", f"repeated fields {sorted(clash)}", "unique")
         spec = list(HEADER) + [(f.name, _KINDS[f.dtype], f.shape) for f in self.fields]
         dtype = np.dtype(spec, align=True)
-        assert dtype.fields is not None and dtype.fields["t_sample"][1] + 8 == HEADER_BYTES
+        assert dtype.fields is not None and dtype.fields["clock"][1] + 8 == HEADER_BYTES
         object.__setattr__(self, "dtype", dtype)
 
     @property
@@ -88,7 +96,7 @@ class RecordSchema:
     def pack(self, out: np.ndarray, values: Mapping[str, Any]) -> None:
         """Writes ``values`` into the (1,) structured array ``out``; unknown names raise."""
         for name, value in values.items():
-            if name not in (self.dtype.names or ()) or name in ("seq", "stamp", "t_sample"):
+            if name not in (self.dtype.names or ()) or name in HEADER_NAMES:
                 raise BufferUsageError(f"{self.name}: no field '{name}'")
             try:
                 out[name][0] = value

@@ -1,32 +1,43 @@
 """Common memory: latest-value record buffers behind one interface, the transport seam.
 
 Process code sees only :class:`Store`: ``read`` returns a :class:`Record` (a private copy
-with its header), ``write`` replaces the latest value. Two stores implement it here:
+with its header), ``write`` replaces the latest value and stamps it with the store's
+clock domain, ``wait_new`` blocks until a buffer has a newer value. Two stores
+implement it here:
 
-- :class:`LocalStore`, for the lockstep executor in one OS process;
+- :class:`LocalStore`, in one OS process (the lockstep executor's, or threads');
 - :class:`SharedStore`, one ``multiprocessing.shared_memory`` segment shared by OS
-  processes, each record guarded by a seqlock so that a read is never torn.
+  processes, each record guarded by a seqlock so that a read is never torn, and a
+  futex on its counter so that a wait for new data sleeps in the kernel.
 
-A network transport (Zenoh, issue 7) implements the same two calls.
+A network transport (Zenoh) implements the same calls; :mod:`jtservo.rcs.transport`
+says how a process opens its store. ``tests/test_rcs_store.py`` runs one contract
+against every store.
 """
 
 from __future__ import annotations
 
+import ctypes
 import math
 import platform
+import sys
+import threading
 import time
 import warnings
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from multiprocessing import shared_memory
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
-from jtservo.rcs.exceptions import BufferUsageError, ReadTimeoutError
+from jtservo.rcs.clock import SIMULATED, ClockDomain
+from jtservo.rcs.exceptions import BufferUsageError, ClockDomainError, ReadTimeoutError
 from jtservo.rcs.schema import HEADER_BYTES, RecordSchema, schema_map
 
+#: The domain of writes made before a real-time run's clock is set.
+UNSTARTED = ClockDomain("unstarted")
 _ALIGN = 64  # records on their own cache lines, so two writers never share one
 _COUNTER = 8  # the seqlock word before each record
 
@@ -39,9 +50,10 @@ class Record:
         seq: write count; 0 means never written.
         stamp: when the writer wrote it, s (writer's clock).
         t_sample: when the joint feedback it derives from was sampled, s (NaN if none).
+        clock: the id of the writer's clock domain (0 if never written).
     """
 
-    __slots__ = ("_data", "name", "seq", "stamp", "t_sample")
+    __slots__ = ("_data", "clock", "name", "seq", "stamp", "t_sample")
 
     def __init__(self, name: str, data: np.ndarray) -> None:
         self.name = name
@@ -49,6 +61,7 @@ class Record:
         self.seq = int(data["seq"][0])
         self.stamp = float(data["stamp"][0])
         self.t_sample = float(data["t_sample"][0]) if self.seq else math.nan
+        self.clock = int(data["clock"][0])
 
     def __getitem__(self, field: str) -> Any:
         try:
@@ -66,20 +79,64 @@ class Record:
         """True if the buffer was never written."""
         return self.seq == 0
 
-    def age(self, now: float) -> float:
-        """How old the value is, s: now − stamp (inf if never written)."""
-        return math.inf if self.seq == 0 else now - self.stamp
+    def _same_clock(self, clock: ClockDomain) -> None:
+        if self.clock != clock.id:
+            raise ClockDomainError(
+                f"{self.name}: stamped on another clock than the reader's ({clock.name}); "
+                "an age across two clocks means nothing"
+            )
 
-    def sample_age(self, now: float) -> float:
-        """How old the feedback behind it is, s: now − t_sample (inf if unknown)."""
-        return math.inf if self.seq == 0 or math.isnan(self.t_sample) else now - self.t_sample
+    def age(self, now: float, clock: ClockDomain) -> float:
+        """How old the value is, s: now − stamp (inf if never written).
+
+        Args:
+            now: the reader's time, s.
+            clock: the reader's clock domain.
+
+        Raises:
+            ClockDomainError: the value was stamped on another clock.
+        """
+        if self.seq == 0:
+            return math.inf
+        self._same_clock(clock)
+        return now - self.stamp
+
+    def sample_age(self, now: float, clock: ClockDomain) -> float:
+        """How old the feedback behind it is, s: now − t_sample (inf if unknown).
+
+        Raises:
+            ClockDomainError: the value was stamped on another clock than ``clock``.
+        """
+        if self.seq == 0 or math.isnan(self.t_sample):
+            return math.inf
+        self._same_clock(clock)
+        return now - self.t_sample
+
+    def written_after(self, other: Record) -> bool:
+        """True if this value was written later than ``other`` was.
+
+        Raises:
+            ClockDomainError: both were written, on two clocks.
+        """
+        if self.seq and other.seq and self.clock != other.clock:
+            raise ClockDomainError(
+                f"{self.name} and {other.name} were stamped on two clocks; "
+                "their write times do not compare"
+            )
+        return self.stamp > other.stamp
 
 
 class Store(ABC):
-    """Latest-value buffers named by their schemas. One writer per buffer."""
+    """Latest-value buffers named by their schemas. One writer per buffer.
 
-    def __init__(self, schemas: Iterable[RecordSchema]) -> None:
+    Attributes:
+        clock: the clock domain this process's writes are stamped on (set by the
+            executor when the run's clock is known).
+    """
+
+    def __init__(self, schemas: Iterable[RecordSchema], clock: ClockDomain = SIMULATED) -> None:
         self.schemas = schema_map(schemas)
+        self.clock = clock
         #: Called with (buffer, record) after every write; the record is never written
         #: again, so a tap may keep it without copying (the run recorder does).
         self.taps: list[Callable[[str, np.ndarray], None]] = []
@@ -101,6 +158,7 @@ class Store(ABC):
         s.pack(rec, values)
         rec["stamp"] = stamp
         rec["t_sample"] = t_sample
+        rec["clock"] = self.clock.id
         return rec
 
     @abstractmethod
@@ -117,13 +175,25 @@ class Store(ABC):
     def seq(self, name: str) -> int:
         """The write count of ``name``, without copying the value."""
 
+    @abstractmethod
+    def wait_new(self, name: str, after_seq: int, timeout_s: float) -> int:
+        """Blocks until ``name`` has been written more than ``after_seq`` times, or for
+        ``timeout_s``; returns its write count then (still ``after_seq`` on a timeout).
+
+        The call that replaces polling ``seq``: it returns at once if the value is
+        already newer, and otherwise sleeps until a writer wakes it.
+        """
+
 
 class LocalStore(Store):
-    """Buffers in this process's memory (the lockstep executor's common memory)."""
+    """Buffers in this process's memory (the lockstep executor's common memory, or
+    threads' of one process: :meth:`wait_new` sleeps on a condition variable)."""
 
-    def __init__(self, schemas: Iterable[RecordSchema]) -> None:
-        super().__init__(schemas)
+    def __init__(self, schemas: Iterable[RecordSchema], clock: ClockDomain = SIMULATED) -> None:
+        super().__init__(schemas, clock)
         self._recs = {n: np.zeros(1, dtype=s.dtype) for n, s in self.schemas.items()}
+        self._changed = threading.Condition()
+        self._waiting = 0  # waiters in wait_new: a write notifies only when there are
 
     def read(self, name: str) -> Record:
         self.schema(name)
@@ -138,11 +208,82 @@ class LocalStore(Store):
         self._recs[name] = rec
         for tap in self.taps:
             tap(name, rec)
+        if self._waiting:
+            with self._changed:
+                self._changed.notify_all()
         return seq
 
     def seq(self, name: str) -> int:
         self.schema(name)
         return int(self._recs[name]["seq"][0])
+
+    def wait_new(self, name: str, after_seq: int, timeout_s: float) -> int:
+        seq = self.seq(name)
+        if seq > after_seq or timeout_s <= 0.0:
+            return seq
+        deadline = time.monotonic() + timeout_s
+        with self._changed:
+            self._waiting += 1
+            try:
+                while (seq := self.seq(name)) <= after_seq:
+                    left = deadline - time.monotonic()
+                    if left <= 0.0:
+                        break
+                    self._changed.wait(left)
+            finally:
+                self._waiting -= 1
+        return seq
+
+
+class _Futex:
+    """Linux futexes on a 32-bit word of shared memory: a sleep until the word changes,
+    and a wake of every sleeper. Not private futexes: the sleepers are other OS
+    processes. None where the system call is not available (then waits poll)."""
+
+    WAIT, WAKE = 0, 1
+    #: SYS_futex by machine.
+    NUMBERS: ClassVar[Mapping[str, int]] = {"x86_64": 202, "amd64": 202, "aarch64": 98}
+
+    def __init__(self, number: int) -> None:
+        libc = ctypes.CDLL(None, use_errno=True)
+        self._call = libc.syscall
+        self._call.restype = ctypes.c_long
+        self._call.argtypes = (
+            ctypes.c_long,
+            ctypes.c_void_p,
+            ctypes.c_int,
+            ctypes.c_uint32,
+            ctypes.c_void_p,
+            ctypes.c_void_p,
+            ctypes.c_uint32,
+        )
+        self._number = number
+
+    @classmethod
+    def make(cls) -> _Futex | None:
+        number = cls.NUMBERS.get(platform.machine().lower())
+        if sys.platform != "linux" or number is None:
+            return None
+        try:
+            return cls(number)
+        except (OSError, AttributeError):
+            return None
+
+    def wait(self, address: int, expected: int, timeout_s: float) -> None:
+        """Sleeps while the word at ``address`` holds ``expected``, at most ``timeout_s``
+        (returns early on a wake, a change, or a signal)."""
+        sec = int(timeout_s)
+        ts = (ctypes.c_long * 2)(sec, int((timeout_s - sec) * 1e9))
+        self._call(self._number, address, self.WAIT, expected & 0xFFFFFFFF, ts, None, 0)
+
+    def wake(self, address: int) -> None:
+        """Wakes every process sleeping on the word at ``address``."""
+        self._call(self._number, address, self.WAKE, 0x7FFFFFFF, None, None, 0)
+
+
+_FUTEX = _Futex.make()
+#: How long an idle wait sleeps between looks where there is no futex, s.
+POLL_S = 0.00025
 
 
 @dataclass(frozen=True)
@@ -172,17 +313,29 @@ class SharedStore(Store):
     Use :meth:`create` in the parent and :meth:`attach` with its :attr:`layout` in a child.
     """
 
-    def __init__(self, layout: SharedLayout, shm: shared_memory.SharedMemory, owner: bool):
-        super().__init__(layout.schemas)
+    def __init__(
+        self,
+        layout: SharedLayout,
+        shm: shared_memory.SharedMemory,
+        owner: bool,
+        clock: ClockDomain | None = None,
+    ):
+        # Until the run's clock is known (its epoch), writes are stamped "unstarted", and
+        # no reader on the run's clock takes their age.
+        super().__init__(layout.schemas, clock or UNSTARTED)
         self.layout = layout
         self._shm = shm
         self._owner = owner
         buf = shm.buf
         self._ctr: dict[str, np.ndarray] = {}
         self._val: dict[str, np.ndarray] = {}
+        self._addr: dict[str, int] = {}
         for s, off in zip(layout.schemas, layout.offsets, strict=True):
-            self._ctr[s.name] = np.ndarray((1,), dtype="<u8", buffer=buf, offset=off)
+            ctr = np.ndarray((1,), dtype="<u8", buffer=buf, offset=off)
+            self._ctr[s.name] = ctr
             self._val[s.name] = np.ndarray((1,), dtype=s.dtype, buffer=buf, offset=off + _COUNTER)
+            # The futex word is the counter's low half (little-endian: at its address).
+            self._addr[s.name] = ctr.ctypes.data
         self.read_timeout = 0.05
 
     @classmethod
@@ -206,9 +359,13 @@ class SharedStore(Store):
         return cls(SharedLayout(shm.name, schemas, tuple(offsets)), shm, owner=True)
 
     @classmethod
-    def attach(cls, layout: SharedLayout) -> SharedStore:
+    def attach(cls, layout: SharedLayout, clock: ClockDomain | None = None) -> SharedStore:
         """Opens an existing segment (in a child process)."""
-        return cls(layout, shared_memory.SharedMemory(name=layout.segment), owner=False)
+        return cls(layout, shared_memory.SharedMemory(name=layout.segment), False, clock)
+
+    def transport(self) -> SharedMemoryTransport:
+        """The picklable spec other processes on this host open the same segment with."""
+        return SharedMemoryTransport(self.layout)
 
     def read(self, name: str) -> Record:
         self.schema(name)
@@ -246,6 +403,8 @@ class SharedStore(Store):
         ctr[0] = c + 1
         self._val[name][:] = rec
         ctr[0] = c + 2
+        if _FUTEX is not None:
+            _FUTEX.wake(self._addr[name])
         for tap in self.taps:
             tap(name, rec)
         return seq
@@ -253,6 +412,22 @@ class SharedStore(Store):
     def seq(self, name: str) -> int:
         self.schema(name)
         return int(self._ctr[name][0]) // 2
+
+    def wait_new(self, name: str, after_seq: int, timeout_s: float) -> int:
+        self.schema(name)
+        ctr, addr = self._ctr[name], self._addr[name]
+        deadline = time.monotonic() + max(timeout_s, 0.0)
+        while True:
+            c = int(ctr[0])  # odd: a write in progress, whose seq is not yet counted
+            if c // 2 > after_seq:
+                return c // 2
+            left = deadline - time.monotonic()
+            if left <= 0.0:
+                return c // 2
+            if _FUTEX is not None:
+                _FUTEX.wait(addr, c, min(left, 0.1))  # returns at once if c changed
+            else:
+                time.sleep(min(left, POLL_S))
 
     def close(self) -> None:
         """Detaches; the creating store also removes the segment."""
@@ -264,3 +439,19 @@ class SharedStore(Store):
                 self._shm.unlink()
             except FileNotFoundError:
                 pass
+
+
+@dataclass(frozen=True)
+class SharedMemoryTransport:
+    """How a process on this host opens the shared-memory store (picklable: a spawned
+    child gets it, and builds its own :class:`SharedStore` from it).
+
+    Attributes:
+        layout: the segment and the records in it.
+    """
+
+    layout: SharedLayout
+
+    def connect(self, clock: ClockDomain | None = None) -> SharedStore:
+        """The store, in the process that calls it."""
+        return SharedStore.attach(self.layout, clock)

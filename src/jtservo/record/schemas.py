@@ -37,6 +37,12 @@ _HEADER_PROPERTIES: dict[str, dict[str, Any]] = {
         "type": ["number", "null"],
         "description": "when the joint feedback it derives from was sampled, s (null if none)",
     },
+    "clock": {
+        "type": "integer",
+        "minimum": 0,
+        "maximum": 2**63 - 1,
+        "description": "the writer's clock domain (jtservo.rcs.clock), 0 before any write",
+    },
 }
 _SCALARS: dict[str, dict[str, Any]] = {
     "f8": {"type": ["number", "null"]},  # null: NaN or ±inf
@@ -52,8 +58,8 @@ def json_schema(schema: RecordSchema) -> dict[str, Any]:
         schema: the typed record layout.
 
     Returns:
-        An object schema with ``seq``, ``stamp``, ``t_sample`` and one property per
-        field, all required and no others: scalars are numbers (f8, ``null`` allowed
+        An object schema with ``seq``, ``stamp``, ``t_sample``, ``clock`` and one property
+        per field, all required and no others: scalars are numbers (f8, ``null`` allowed
         for non-finite values) or integers (i8 in the int64 range, u1 in 0..255); an
         array field of shape (a, b, …) is an array of ``a`` arrays of ``b`` … with
         ``minItems`` = ``maxItems`` at each level. Titles and descriptions come from

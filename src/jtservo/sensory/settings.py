@@ -12,13 +12,22 @@ from __future__ import annotations
 import math
 import tomllib
 from dataclasses import dataclass, fields, replace
+from enum import StrEnum
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
 from jtservo.sensory.exceptions import InvalidVisionError
 
-CAMERAS = ("raster", "rendered")
+
+class Camera(StrEnum):
+    """How the board camera makes its images."""
+
+    RASTER = "raster"  # drawn without GL from the camera model: fast
+    RENDERED = "rendered"  # MuJoCo's offscreen renderer
+
+
+CAMERAS = tuple(Camera)
 #: The processes of the vision and the processors they run on (seed Figure 8).
 PROCESSORS = {"vision": ("image_processing",), "world_model": ("ball_world_model",)}
 

@@ -234,8 +234,9 @@ class JobAssigner(CyclicProcess):
             return False
         for p in need:
             rec = io.read(OUTPUT[p])
-            if rec.stamp <= act.stamp or rec.empty:
+            if rec.empty or not rec.written_after(act):
                 return False
+            # The Jacobian behind it (on the Nullspace process's clock, checked above).
             if p == "nullspace" and rec["source_stamp"] <= act.stamp:
                 return False
         return True
@@ -350,16 +351,20 @@ class Execution(CyclicProcess):
                 return self._hold(io, bufs.FAULTS.index("invalid excmd"), jf.t_sample)
         cmd = self._cmd
         assert cmd is not None
-        if ex.age(now) > s.max_excmd_age_s:
+        if ex.age(now, io.clock) > s.max_excmd_age_s:
             return self._hold(io, bufs.FAULTS.index("stale excmd"), jf.t_sample)
-        if jf.sample_age(now) > s.max_feedback_age_s:
+        if jf.sample_age(now, io.clock) > s.max_feedback_age_s:
             return self._hold(io, bufs.FAULTS.index("stale joint feedback"), jf.t_sample)
         need = bufs.needed(cmd)
         recs: dict[str, Any] = {}
         for p in need:
             rec = io.read(OUTPUT[p])
             limit = s.max_kinematics_age_s if p == "forward_kinematics" else s.max_model_age_s
-            age = rec.sample_age(now) if p == "forward_kinematics" else rec.age(now)
+            age = (
+                rec.sample_age(now, io.clock)
+                if p == "forward_kinematics"
+                else rec.age(now, io.clock)
+            )
             if not age <= limit:
                 return self._hold(io, bufs.FAULTS.index(_STALE[p]), jf.t_sample)
             recs[p] = rec
@@ -418,6 +423,7 @@ class _WarmIo:
 
     def __init__(self, store: LocalStore) -> None:
         self._store = store
+        self.clock = store.clock
 
     def read(self, name: str) -> Record:
         return self._store.read(name)

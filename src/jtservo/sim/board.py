@@ -481,6 +481,31 @@ class BallRelease:
 
 
 @dataclass(frozen=True)
+class BallRolls:
+    """A schedule of releases: the ball is started from the top of the board at
+    ``first_s`` and every ``every_s`` after it (a real-time run's rolls), each release
+    random as :meth:`BoardScene.release` makes it, from ``seed``.
+
+    Raises:
+        InvalidSceneError: a time out of range.
+    """
+
+    first_s: float = 0.5
+    every_s: float = 3.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        _in_range("first_s", self.first_s, 0.0, 3600.0, "s")
+        _in_range("every_s", self.every_s, 0.5, 3600.0, "s")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise InvalidSceneError("seed", repr(self.seed), "an integer ≥ 0")
+
+    def release_s(self, k: int) -> float:
+        """When release ``k`` (0, 1, …) is due, s."""
+        return self.first_s + k * self.every_s
+
+
+@dataclass(frozen=True)
 class Roll:
     """How a ball left the board in :meth:`BoardScene.roll`.
 

@@ -34,6 +34,7 @@ from jtservo.sensory.calibration import DEFAULT_GRID, CameraCalibration, calibra
 from jtservo.sensory.exceptions import InvalidVisionError
 from jtservo.sensory.image import DEFAULT_LEVEL, Gray, Mask, to_gray
 from jtservo.sensory.pinhole import PinholeCamera
+from jtservo.sensory.settings import VisionSettings
 from jtservo.sim.board import BALL, BALL_RADIUS, BOARD_CAMERA, BoardScene, PinLayout
 
 Array = NDArray[np.float64]
@@ -536,6 +537,17 @@ class RasterCamera:
     def capture(self, model: mujoco.MjModel, data: mujoco.MjData) -> Gray:
         """:meth:`grab` with the ball where ``data`` has it (body :data:`BALL`)."""
         return self.grab(np.asarray(data.xpos[model.body(BALL).id], dtype=np.float64))
+
+
+def board_camera(
+    vision: VisionSettings, model: mujoco.MjModel, data: mujoco.MjData
+) -> RenderedCamera | RasterCamera:
+    """The board camera the vision settings name: MuJoCo's renderer ("rendered"), or the
+    fast raster mode without GL ("raster"), at the vision's image size. ``data`` must
+    have been through ``mj_forward``. Either has ``capture(model, data)``."""
+    if vision.camera == "rendered":
+        return RenderedCamera(model, width=vision.width, height=vision.height)
+    return RasterCamera.fast(model, data, width=vision.width, height=vision.height)
 
 
 def hide_ball(scene: BoardScene, model: mujoco.MjModel, data: mujoco.MjData) -> None:

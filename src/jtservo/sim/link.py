@@ -17,13 +17,16 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from jtservo.rcs.clock import ClockDomain
 from jtservo.rcs.config import to_ns
 from jtservo.rcs.store import Record, Store
 from jtservo.servo.link import COMMAND, FEEDBACK
 
 
-def _arrived(rec: Record, transfer_s: float, now: float) -> bool:
-    # In integer ns, so a packet due exactly at a tick is there at that tick.
+def _arrived(rec: Record, transfer_s: float, now: float, clock: ClockDomain) -> bool:
+    # In integer ns, so a packet due exactly at a tick is there at that tick; the age
+    # check refuses a packet stamped on another clock than the receiver's.
+    rec.age(now, clock)
     return to_ns(now) >= to_ns(rec.stamp) + to_ns(transfer_s)
 
 
@@ -71,7 +74,7 @@ class SerialLink:
         if (
             rec.seq
             and int(rec["reply_to"]) == packet
-            and _arrived(rec, self.feedback_transfer_s, now)
+            and _arrived(rec, self.feedback_transfer_s, now, self.store.clock)
         ):
             return rec
         return None
@@ -82,7 +85,7 @@ class SerialLink:
         if self.store.seq(COMMAND.name) <= after_packet:
             return None
         rec = self.store.read(COMMAND.name)
-        return rec if _arrived(rec, self.command_transfer_s, now) else None
+        return rec if _arrived(rec, self.command_transfer_s, now, self.store.clock) else None
 
     def send_feedback(
         self,

@@ -21,9 +21,12 @@ from jtservo.rcs.lockstep import LockstepExecutor
 from jtservo.rcs.store import LocalStore
 from jtservo.rcs.trace import APPLY, WRITE, Trace
 from jtservo.robot import k1607
+from jtservo.sensory.settings import VisionSettings
 from jtservo.servo import buffers as bufs
 from jtservo.servo.command import ServoCommand
 from jtservo.servo.gains import FREE_SPACE
+from jtservo.sim.board import BOARD_CAMERA
+from jtservo.sim.camera import board_camera
 from jtservo.sim.controller import ControllerDevice, K1607Controller
 from jtservo.sim.framegrabber import FrameGrabber, Grab
 from jtservo.sim.link import SerialLink
@@ -44,8 +47,8 @@ class LockstepSystem:
             with :func:`measure_exec_times` for ``exec_s = "measured"`` configs).
         plant: the simulated arm (default: the nominal K-1607 at its ready pose).
         log_plant: record the plant's truth every tick.
-        grab: the camera (takes an image of the plant's scene now); required when the
-            config runs the vision.
+        grab: the camera (takes an image of the plant's scene now) when the config runs
+            the vision; default: the scene's board camera, as the vision settings name it.
     """
 
     def __init__(
@@ -83,7 +86,7 @@ class LockstepSystem:
         self.framegrabber: FrameGrabber | None = None
         if config.vision is not None:
             if grab is None:
-                raise ConfigError("vision", "the config runs the vision", "a camera (grab)")
+                grab = self._board_camera(config.vision)
             self.framegrabber = FrameGrabber(
                 self.store, config.vision, grab, self._grabbed, start_s=0.0
             )
@@ -101,6 +104,18 @@ class LockstepSystem:
         )
         self.trace.processor.update(self.executor.trace.processor)
         self.executor.trace = self.trace
+
+    def _board_camera(self, vision: VisionSettings) -> Grab:
+        """The plant's board camera, as the vision settings name it."""
+        try:
+            self.plant.model.camera(BOARD_CAMERA)
+        except KeyError:
+            raise ConfigError(
+                "vision", "the config runs the vision", "a plant whose scene has the board"
+            ) from None
+        camera = board_camera(vision, self.plant.model, self.plant.data)
+        plant = self.plant
+        return lambda: (camera.capture(plant.model, plant.data), plant.time)
 
     def _record(self, t: float) -> None:
         if self.log is not None:

@@ -1,9 +1,11 @@
 """The real-time system: each processor an OS process, the plant in its own.
 
 The processes are the same objects as in lockstep (built by :mod:`jtservo.system.
-registry`); only the executor differs. The plant process runs the emulated K-1607 on the wall
-clock: every tick it takes the newest command packet, latches and sends feedback, and
-advances the MuJoCo arm by one tick of physics.
+registry`); only the executor differs. The plant process runs the emulated K-1607 on the
+wall clock: every tick it takes the newest command packet, latches and sends feedback,
+and advances the MuJoCo arm by one tick of physics; with the vision, the board camera's
+frame grabber writes its image pairs to common memory from there, as a camera on its
+own host would.
 """
 
 from __future__ import annotations
@@ -12,27 +14,34 @@ import time
 from collections.abc import Callable, Mapping
 from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass
-from multiprocessing.connection import Connection
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from jtservo.rcs.config import NS, to_ns
-from jtservo.rcs.exceptions import RcsError
+from jtservo.rcs.exceptions import ConfigError, RcsError
 from jtservo.rcs.process import CyclicProcess, Period
-from jtservo.rcs.realtime import ParentWatch, RealtimeExecutor, await_start, child_session
-from jtservo.rcs.store import SharedLayout, Store
+from jtservo.rcs.realtime import RealtimeExecutor, await_start, child_session
+from jtservo.rcs.store import Store
+from jtservo.rcs.supervisor import ChildControl
 from jtservo.rcs.trace import APPLY, WRITE, Trace
+from jtservo.rcs.transport import Transport
 from jtservo.record.system import store_recording
 from jtservo.robot import k1607
 from jtservo.robot.spec import ArmSpec
+from jtservo.sensory.settings import VisionSettings
+from jtservo.sensory.timing import vision_timing
 from jtservo.servo import buffers as bufs
 from jtservo.servo.command import ServoCommand
 from jtservo.servo.settings import ServoSettings
+from jtservo.sim.board import BallRolls, BoardScene
+from jtservo.sim.camera import board_camera
+from jtservo.sim.catching import CatchScene
 from jtservo.sim.controller import K1607Controller
+from jtservo.sim.framegrabber import FrameGrabber
 from jtservo.sim.link import SerialLink
-from jtservo.sim.plant import Plant
+from jtservo.sim.plant import Plant, Scene
 from jtservo.sim.plant_log import PlantLog
 from jtservo.system import registry
 from jtservo.system.config import SystemConfig
@@ -71,21 +80,52 @@ def _recording(record_dir: str | None, store: Store, who: str) -> AbstractContex
     return store_recording(store, Path(record_dir) / f"{who}.mcap")
 
 
+@dataclass(frozen=True)
+class PlantSpec:
+    """What the plant's OS process simulates (picklable).
+
+    Attributes:
+        arm: the "real" arm.
+        step_s: the physics step, s.
+        scene: what is around the arm (a table, the board with the cup), or None.
+        start_q: the arm's joint angles at the start, rad (None: the ready pose).
+        vision: the vision's settings, when the system runs it: the plant process then
+            runs the board camera and its frame grabber, which writes image pairs to
+            common memory (the scene must have the board).
+        rolls: when to release the ball from the top of the board, or None.
+    """
+
+    arm: ArmSpec
+    step_s: float
+    scene: Scene | None = None
+    start_q: tuple[float, ...] | None = None
+    vision: VisionSettings | None = None
+    rolls: BallRolls | None = None
+
+    def board(self) -> BoardScene | None:
+        """The board of the scene, if it has one."""
+        if isinstance(self.scene, CatchScene):
+            return self.scene.board
+        return self.scene if isinstance(self.scene, BoardScene) else None
+
+
 def plant_main(
-    conn: Connection,
-    layout: SharedLayout,
-    stop: Any,
+    control: ChildControl,
+    transport: Transport,
     start_timeout_s: float,
-    arm: ArmSpec,
+    spec: PlantSpec,
     settings: ServoSettings,
-    step_s: float,
     record_dir: str | None = None,
 ) -> None:
-    """The plant's OS process: the emulated controller and the arm on the wall clock;
-    with ``record_dir``, the link's writes are recorded there (``plant.mcap``)."""
-    with child_session(conn, layout) as store:
+    """The plant's OS process: the emulated controller and the arm on the wall clock,
+    the board camera's frame grabber when the system runs the vision, and the ball's
+    rolls; with ``record_dir``, the writes made here (the link's, the camera's) are
+    recorded there (``plant.mcap``)."""
+    with child_session(control, transport) as store:
         iface = settings.interface()
-        plant = Plant(arm, step_s)
+        plant = Plant(spec.arm, spec.step_s, spec.scene)
+        if spec.start_q is not None:
+            plant.reset(spec.start_q)
         trace = Trace()
         link = SerialLink(
             store, iface.command_transfer_s, iface.feedback_transfer_s, trace.recorder()
@@ -96,18 +136,39 @@ def plant_main(
 
         controller = K1607Controller(plant, link, iface, on_apply=applied)
         log = PlantLog()
-        clock = await_start(conn, "plant", start_timeout_s, stop)
-        parent = ParentWatch()
         tick = to_ns(iface.tick_s)
+        t_tick = 0
+        grabber = None
+        if spec.vision is not None:
+            camera = board_camera(spec.vision, plant.model, plant.data)
+
+            def grab() -> tuple[Any, float]:
+                # The image shows the plant at this tick, on the run's clock.
+                return camera.capture(plant.model, plant.data), t_tick / NS
+
+            def grabbed(name: str, seq: int, t_ns: int, t_sample: float) -> None:
+                trace.add(t_ns, WRITE, name, seq, t_sample)
+
+            grabber = FrameGrabber(store, spec.vision, grab, grabbed)
+        board = spec.board()
+        rng = np.random.default_rng(spec.rolls.seed if spec.rolls is not None else 0)
+        released = 0
+        clock = await_start(control, store, "plant", start_timeout_s)
         lateness: list[int] = []
         k = 0
         cpu0 = time.process_time()
         with _recording(record_dir, store, "plant"):
-            while not stop.is_set() and not parent.gone():
+            while not control.stopping():
                 t_tick = k * tick
                 clock.sleep_until(t_tick)  # late ticks run back to back: physics keeps pace
                 now = clock.ns()
                 lateness.append(now - t_tick)
+                if board is not None and spec.rolls is not None:
+                    if t_tick >= to_ns(spec.rolls.release_s(released)):
+                        board.release(plant.model, plant.data, rng)
+                        released += 1
+                if grabber is not None:  # an exposure sees the plant before this tick's step
+                    grabber.advance(t_tick)
                 controller.tick(now / NS)
                 log.record(t_tick / NS, plant)
                 plant.step(controller.substeps)
@@ -117,17 +178,16 @@ def plant_main(
             "hold_reason": controller.hold_reason,
             "hold_time_s": controller.hold_time,
         }
-        conn.send(
-            (
-                "done",
-                {
-                    "trace": trace,
-                    "log": log.arrays(),
-                    "lateness_ns": lateness,
-                    "cpu_s": time.process_time() - cpu0,
-                    "controller": ctl,
-                },
-            )
+        control.done(
+            {
+                "trace": trace,
+                "log": log.arrays(),
+                "lateness_ns": lateness,
+                "cpu_s": time.process_time() - cpu0,
+                "controller": ctl,
+                "camera_pairs": 0 if grabber is None else grabber.pairs,
+                "ball_releases": released,
+            }
         )
 
 
@@ -144,6 +204,14 @@ class RealtimeSystem:
         config: the system config (its exec_s are not used).
         arm: the "real" arm (default: the nominal K-1607).
         start_method: "spawn" or "fork".
+        record_dir: where every OS process (and this one) records its common-memory
+            writes, a file each (``board1.mcap`` ... ``plant.mcap``, ``operator.mcap``).
+        scene: what is around the arm; a config that runs the vision needs the board.
+        start_q: the arm's joint angles at the start, rad (None: the ready pose).
+        rolls: when the ball is released from the top of the board (with the board).
+
+    Raises:
+        ConfigError: the config runs the vision but the scene has no board.
     """
 
     def __init__(
@@ -152,14 +220,18 @@ class RealtimeSystem:
         arm: ArmSpec | None = None,
         start_method: str = "spawn",
         record_dir: str | Path | None = None,
+        scene: Scene | None = None,
+        start_q: tuple[float, ...] | None = None,
+        rolls: BallRolls | None = None,
     ):
         self.config = config
         arm = arm if arm is not None else k1607.spec()
-        #: Where every OS process (and this one) records its common-memory writes, a
-        #: file each (``board1.mcap`` ... ``plant.mcap``, ``operator.mcap``), or None.
         self.record_dir = None if record_dir is None else str(record_dir)
-        extra = {"plant": (plant_main, (arm, config.servo, config.rcs.step_s, self.record_dir))}
-        self.executor = RealtimeExecutor(
+        plant = PlantSpec(arm, config.rcs.step_s, scene, start_q, config.vision, rolls)
+        if config.vision is not None and plant.board() is None:
+            raise ConfigError("scene", "the config runs the vision", "a scene with the board")
+        extra = {"plant": (plant_main, (plant, config.servo, self.record_dir))}
+        self.executor = RealtimeExecutor.on_shared_memory(
             config.rcs,
             config.schemas(),
             SystemFactory(config.levels, self.record_dir),
@@ -292,7 +364,15 @@ class RealtimeSystem:
         cpu = {
             n: round(r["cpu_s"] / wall, 3) for n, r in self.results.items() if wall and "cpu_s" in r
         }
+        out: dict[str, Any] = {}
+        if self.config.vision is not None:
+            plant = self.results["plant"]
+            out["vision"] = {  # over the whole run: the ball rolls from the start
+                **vision_timing(tr, self.config.vision),
+                "ball_releases": plant.get("ball_releases", 0),
+            }
         return {
+            **out,
             "cpu_load": cpu,
             "overruns": {**overruns, "plant": plant_overruns},
             "jitter": jitter,
