@@ -237,10 +237,10 @@ def test_non_positive_exec_s_is_rejected(exec_s):
 @pytest.mark.parametrize(
     "where, expected",
     [
-        ("process", "processes.gravity"),
-        ("top", "config"),
-        ("execution", "execution"),
-        ("interface", "interface"),
+        ("process", "processes.gravity.priority"),
+        ("top", "processers"),
+        ("execution", "execution.max_feedback_age"),
+        ("interface", "interface.tick"),
     ],
 )
 def test_unknown_keys_are_rejected(where, expected):
@@ -312,7 +312,7 @@ def test_reply_timeout_not_above_the_round_trip_is_rejected():
 def test_negative_setting_is_rejected():
     t = seed_table()
     t["execution"] = {"max_feedback_age_s": -1.0}
-    assert rejected(t).field == "max_feedback_age_s"
+    assert rejected(t).field == "execution.max_feedback_age_s"
 
 
 def test_repeated_processor_names_are_rejected():
@@ -366,7 +366,7 @@ def test_a_file_with_a_bad_entry_names_the_entry(tmp_path):
     path.write_text("servo_period_s = 0.00525\n" + text.replace("servo_period_s", "#"))
     with pytest.raises(ConfigError) as err:
         SystemConfig.load(path)
-    assert err.value.field == "servo_period_s"
+    assert err.value.field == f"{path}: servo_period_s"
 
 
 # -- the rcs parser on its own -----------------------------------------------------------
@@ -434,7 +434,7 @@ def test_parse_does_not_require_every_known_process():
         (lambda t: t["processors"][0].update(processes=["a", "b"]), "processors.p2"),
         (lambda t: t["processors"][1].update(processes=["c"]), "processors"),
         (lambda t: t["processors"][1].update(processes="b"), "processors[1].processes"),
-        (lambda t: t["processors"][1].pop("name"), "processors[1]"),
+        (lambda t: t["processors"][1].pop("name"), "processors[1].name"),
     ],
     ids=[
         "no-processes",

@@ -37,7 +37,7 @@ from dataclasses import dataclass
 from dataclasses import field as dataclass_field
 from importlib import resources
 from pathlib import Path
-from typing import Annotated, Any, ClassVar, TypeVar, dataclass_transform
+from typing import Annotated, Any, ClassVar, TypeVar, dataclass_transform, get_args, get_origin
 
 import annotated_types
 from pydantic import BeforeValidator, ConfigDict, Field, Strict, ValidationError
@@ -163,16 +163,55 @@ def _where(loc: tuple[Any, ...], keys: Mapping[str, str]) -> str:
     return out
 
 
-def _allowed_of(cls: type, loc: tuple[Any, ...]) -> Allowed | None:
-    """The :class:`Allowed` metadata of the field at ``loc``, if it has one."""
-    fields = getattr(cls, "__pydantic_fields__", {})
-    if not loc or loc[0] not in fields:
-        return None
-    for meta in fields[loc[0]].metadata:
-        for item in meta if isinstance(meta, annotated_types.GroupedMetadata) else (meta,):
-            if isinstance(item, Allowed):
-                return item
+def _settings_class(tp: Any) -> type | None:
+    """The settings (pydantic dataclass) class an annotation names, if any: through
+    ``Annotated`` and ``X | None``."""
+    while get_origin(tp) is Annotated:
+        tp = get_args(tp)[0]
+    if isinstance(tp, type) and hasattr(tp, "__pydantic_fields__"):
+        return tp
+    for arg in get_args(tp):  # X | None
+        if isinstance(arg, type) and hasattr(arg, "__pydantic_fields__"):
+            return arg
     return None
+
+
+def _walk(cls: type, loc: tuple[Any, ...]) -> tuple[type, Allowed | None]:
+    """The class that owns the last field named in ``loc`` (through nested settings,
+    tuples and tables of them), and that field's :class:`Allowed` metadata."""
+    owner: type = cls
+    allowed: Allowed | None = None
+    current: type | None = cls
+    i = 0
+    while i < len(loc) and current is not None:
+        fields = getattr(current, "__pydantic_fields__", {})
+        if loc[i] not in fields:
+            break
+        owner = current
+        info = fields[loc[i]]
+        allowed = None
+        for meta in info.metadata:
+            for item in meta if isinstance(meta, annotated_types.GroupedMetadata) else (meta,):
+                if isinstance(item, Allowed):
+                    allowed = item
+        tp = info.annotation
+        if allowed is None and _settings_class(tp) is not None:
+            allowed = Allowed("a table")  # a nested settings class is a TOML table
+        i += 1
+        while i < len(loc):  # into a tuple's items or a table's values
+            while get_origin(tp) is Annotated:
+                tp = get_args(tp)[0]
+            origin = get_origin(tp)
+            if origin in (tuple, list) and isinstance(loc[i], int):
+                tp, i = get_args(tp)[0], i + 1
+            elif origin is dict:
+                tp, i = get_args(tp)[1], i + 1
+            else:
+                break
+        current = _settings_class(tp)
+        if current is not None and i < len(loc):
+            owner = current
+    return owner, allowed
 
 
 def _problem(err: Mapping[str, Any], allowed: Allowed | None) -> str:
@@ -195,34 +234,41 @@ def settings_error(
     exc: ValidationError,
     source: str = "",
     keys: Mapping[str, str] | None = None,
+    given: frozenset[str] = frozenset(),
 ) -> InvalidInputError:
     """The first of a pydantic error's complaints as the family's one-line error, its
-    field ``"<source>: <key>"`` (or the key alone for a value built in code)."""
+    field ``"<source>: <key>"``, or the key alone where the value was given in code (a
+    value built in code, or a field in ``given``, the overrides of a file's values; a
+    check across fields, with overrides given, is theirs too)."""
     keys = keys or {}
     err = exc.errors()[0]
     loc = tuple(err.get("loc", ()))
     kind = str(err.get("type", ""))
-    if kind == "unexpected_keyword_argument" and loc:
-        loc = (loc[-1],)
 
-    def named(key: str) -> str:
-        return f"{source}: {key}" if source else key
+    def named(key: str, field: str, cross: bool = False) -> str:
+        in_code = field in given or (cross and bool(given))
+        return f"{source}: {key}" if source and not in_code else key
 
     raised = (err.get("ctx") or {}).get("error")
     if isinstance(raised, InvalidInputError):  # a field's own check, or __post_init__'s
+        field = str(loc[0]) if loc else ""
         if not raised.field or raised.field.startswith("["):  # an element of this field
-            key = _where(loc, keys) + raised.field
-        else:  # a cross-field check names its field
-            key = keys.get(raised.field, raised.field)
-        return error(named(key), raised.problem, raised.allowed)
-    allowed = _allowed_of(cls, loc)
-    if allowed is not None:
+            return error(
+                named(_where(loc, keys) + raised.field, field), raised.problem, raised.allowed
+            )
+        key = keys.get(raised.field, raised.field)  # a cross-field check names its field
+        return error(named(key, raised.field, cross=True), raised.problem, raised.allowed)
+    owner, allowed = _walk(cls, loc)
+    if kind in ("unexpected_keyword_argument", "extra_forbidden"):
+        known = getattr(owner, "__pydantic_fields__", {})
+        allowed = None
+        text = ", ".join(keys.get(f, f) if owner is cls else f for f in known) or "no keys"
+    elif allowed is not None:
         text = allowed.text
-    elif kind in ("unexpected_keyword_argument", "extra_forbidden"):
-        text = ", ".join(keys.get(f, f) for f in getattr(cls, "__pydantic_fields__", {}))
     else:
         text = str(err.get("msg", "a valid value"))
-    return error(named(_where(loc, keys) or "(file)"), _problem(err, allowed), text)
+    field = str(loc[0]) if loc else ""
+    return error(named(_where(loc, keys) or "(file)", field), _problem(err, allowed), text)
 
 
 class SettingsBase:
@@ -264,7 +310,8 @@ class SettingsBase:
         try:
             return klass.__unchecked_new__(flat)
         except ValidationError as exc:
-            raise settings_error(klass.error, klass, exc, source, klass.keys()) from None
+            given = frozenset(overrides)
+            raise settings_error(klass.error, klass, exc, source, klass.keys(), given) from None
 
     @classmethod
     def load(cls: type[T], path: str | Path | None = None, **overrides: Any) -> T:

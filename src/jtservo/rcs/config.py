@@ -1,9 +1,11 @@
 """Allocation and timing of processes to processors, read from a config table, checked once.
 
-Every period and phase must be an integer multiple of the physics step (the time quantum
-of the lockstep executor), every process must sit on exactly one processor, and every
-trigger must name a known buffer. A bad config raises :class:`ConfigError` naming the
-entry and what is allowed, before anything starts.
+The tables are typed (:class:`ProcessEntry`, :class:`ProcessorEntry`, read by the one
+settings loader, :mod:`jtservo.settings`); then every period and phase must be an
+integer multiple of the physics step (the time quantum of the lockstep executor), every
+process must sit on exactly one processor, and every trigger must name a known buffer.
+A bad config raises :class:`ConfigError` naming the entry and what is allowed, before
+anything starts.
 """
 
 from __future__ import annotations
@@ -11,10 +13,13 @@ from __future__ import annotations
 import math
 from collections.abc import Collection, Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Annotated, Any
+
+from pydantic import Field, Strict
 
 from jtservo.rcs.exceptions import ConfigError
 from jtservo.rcs.process import Free, OnNew, Period, Trigger
+from jtservo.settings import Allowed, Real, SettingsBase, Text, settings
 
 NS = 1_000_000_000  # the executors' integer time base, ns per s
 
@@ -102,105 +107,120 @@ class RcsConfig:
         }
 
 
-def _trigger(name: str, entry: Mapping[str, Any], step: float, buffers: Collection[str]) -> Trigger:
+#: A processor's name: it names a record file and an OS process, so no path characters.
+_NAME = Annotated[
+    str,
+    Strict(),
+    Field(pattern=r"^[A-Za-z0-9_][A-Za-z0-9_.-]{0,63}$"),
+    Allowed("1 to 64 letters, digits, '_', '-' or '.', not starting with '.' or '-'"),
+]
+_TIME = Annotated[float | None, Real(0.0, 10.0, "s")]
+
+
+@settings
+class ProcessEntry(SettingsBase):
+    """One process's entry in a config's ``[processes]`` table: exactly one trigger
+    (``period_s`` with an optional ``phase_s``, ``on_new``, or ``free = true``) and its
+    modelled execution time in lockstep."""
+
+    error = ConfigError
+    exec_s: Annotated[float, Real(0.0, 10.0, "s", gt=True)]
+    period_s: _TIME = None
+    phase_s: _TIME = None
+    on_new: Annotated[str | None, Strict(), Allowed("the name of a buffer")] = None
+    free: Annotated[bool | None, Strict(), Allowed("true")] = None
+
+
+@settings
+class ProcessorEntry(SettingsBase):
+    """One ``[[processors]]`` entry: a board and the processes it runs, in order."""
+
+    error = ConfigError
+    name: _NAME
+    processes: Annotated[tuple[Text, ...], Field(min_length=1), Allowed("a non-empty list")]
+
+
+@settings
+class RcsTable(SettingsBase):
+    """The ``processes`` and ``processors`` tables of a config, typed."""
+
+    error = ConfigError
+    processes: Annotated[
+        dict[str, ProcessEntry], Field(min_length=1), Allowed("a table of process entries")
+    ]
+    processors: Annotated[
+        tuple[ProcessorEntry, ...], Field(min_length=1), Allowed("a list of {name, processes}")
+    ]
+
+
+def _trigger(name: str, entry: ProcessEntry, step: float, buffers: Collection[str]) -> Trigger:
     where = f"processes.{name}"
-    kinds = [k for k in ("period_s", "on_new", "free") if k in entry]
+    kinds = [k for k in ("period_s", "on_new", "free") if getattr(entry, k) is not None]
     if len(kinds) != 1:
         raise ConfigError(
             where, f"triggers {kinds or 'none'}", "exactly one of period_s, on_new, free"
         )
-    if "period_s" in entry:
-        period = multiple_of(f"{where}.period_s", entry["period_s"], step)
-        phase = multiple_of(f"{where}.phase_s", entry.get("phase_s", 0.0), step, allow_zero=True)
+    if entry.period_s is not None:
+        period = multiple_of(f"{where}.period_s", entry.period_s, step)
+        phase = multiple_of(f"{where}.phase_s", entry.phase_s or 0.0, step, allow_zero=True)
         return Period(period, phase)
-    if "phase_s" in entry:
+    if entry.phase_s is not None:
         raise ConfigError(f"{where}.phase_s", "given without period_s", "only with period_s")
-    if "on_new" in entry:
-        buf = entry["on_new"]
-        if buf not in buffers:
-            raise ConfigError(f"{where}.on_new", f"'{buf}'", f"one of {sorted(buffers)}")
-        return OnNew(str(buf))
-    if entry["free"] is not True:
-        raise ConfigError(f"{where}.free", repr(entry["free"]), "true")
+    if entry.on_new is not None:
+        if entry.on_new not in buffers:
+            raise ConfigError(f"{where}.on_new", f"'{entry.on_new}'", f"one of {sorted(buffers)}")
+        return OnNew(entry.on_new)
+    if entry.free is not True:
+        raise ConfigError(f"{where}.free", repr(entry.free), "true")
     return Free()
 
 
 def parse(
-    table: Mapping[str, Any],
+    table: Mapping[str, Any] | RcsTable,
     known: Collection[str],
     buffers: Collection[str],
     step_s: float,
 ) -> RcsConfig:
-    """Builds and checks an :class:`RcsConfig` from a parsed TOML table.
+    """Builds and checks an :class:`RcsConfig` from a parsed TOML table (or its typed
+    :class:`RcsTable`).
 
     Args:
         table: with ``processes`` (name → {trigger, exec_s}) and ``processors``
-            (a list of {name, processes}).
+            (a list of {name, processes}); other keys are not read.
         known: the process names that exist.
         buffers: the buffer names a trigger may name.
         step_s: the physics step, s.
 
     Raises:
         ConfigError: an unknown process, a bad trigger or period, a process on no
-            processor or on two, an unknown key.
+            processor or on two, an unknown key, a value of the wrong type or range.
     """
-    procs = table.get("processes")
-    boards = table.get("processors")
-    if not isinstance(procs, Mapping) or not procs:
-        raise ConfigError("processes", "missing or empty", "a table of process entries")
-    if not isinstance(boards, list) or not boards:
-        raise ConfigError("processors", "missing or empty", "a list of {name, processes}")
+    if not isinstance(table, RcsTable):
+        parts = {k: table[k] for k in ("processes", "processors") if k in table}
+        table = RcsTable.from_table(parts)
     specs: dict[str, ProcessSpec] = {}
-    for name, entry in procs.items():
+    for name, entry in table.processes.items():
         if name not in known:
             raise ConfigError("processes", f"unknown process '{name}'", f"one of {sorted(known)}")
-        if not isinstance(entry, Mapping):
-            raise ConfigError(f"processes.{name}", repr(entry), "a table")
-        extra = set(entry) - {"period_s", "phase_s", "on_new", "free", "exec_s"}
-        if extra:
-            raise ConfigError(
-                f"processes.{name}",
-                f"unknown keys {sorted(extra)}",
-                "period_s, phase_s, on_new, free, exec_s",
-            )
-        exec_s = entry.get("exec_s")
-        if (
-            isinstance(exec_s, bool)
-            or not isinstance(exec_s, (int, float))
-            or not math.isfinite(exec_s)
-            or exec_s <= 0
-        ):
-            raise ConfigError(f"processes.{name}.exec_s", repr(exec_s), "a positive number of s")
-        specs[name] = ProcessSpec(name, _trigger(name, entry, step_s, buffers), float(exec_s))
+        specs[name] = ProcessSpec(name, _trigger(name, entry, step_s, buffers), entry.exec_s)
     placed: dict[str, str] = {}
     out: list[ProcessorSpec] = []
-    for i, b in enumerate(boards):
-        if not isinstance(b, Mapping) or not isinstance(b.get("name"), str):
-            raise ConfigError(f"processors[{i}]", repr(b), "{name = ..., processes = [...]}")
-        if set(b) - {"name", "processes"}:
-            raise ConfigError(
-                f"processors.{b['name']}",
-                f"unknown keys {sorted(set(b) - {'name', 'processes'})}",
-                "name, processes",
-            )
-        members = b.get("processes")
-        if not isinstance(members, list) or not members:
-            raise ConfigError(f"processors[{i}].processes", repr(members), "a non-empty list")
-        for m in members:
+    for b in table.processors:
+        for m in b.processes:
             if m not in specs:
                 raise ConfigError(
-                    f"processors.{b['name']}",
+                    f"processors.{b.name}",
                     f"process '{m}' is not configured",
                     f"one of {sorted(specs)}",
                 )
             if m in placed:
                 raise ConfigError(
-                    f"processors.{b['name']}",
+                    f"processors.{b.name}",
                     f"'{m}' is also on {placed[m]}",
                     "each process on one processor",
                 )
-            placed[m] = b["name"]
-        out.append(ProcessorSpec(b["name"], tuple(members)))
+            placed[m] = b.name
+        out.append(ProcessorSpec(b.name, b.processes))
     names = [p.name for p in out]
     if len(set(names)) != len(names):
         raise ConfigError("processors", f"repeated names {names}", "unique processor names")

@@ -9,15 +9,12 @@ are processes whose execution times make the ball's position available
 
 from __future__ import annotations
 
-import math
-import tomllib
-from dataclasses import dataclass, fields, replace
+from dataclasses import replace
 from enum import StrEnum
-from importlib import resources
-from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 from jtservo.sensory.exceptions import InvalidVisionError
+from jtservo.settings import Allowed, Int, OptionalPath, Real, SettingsBase, settings
 
 
 class Camera(StrEnum):
@@ -32,22 +29,11 @@ CAMERAS = tuple(Camera)
 PROCESSORS = {"vision": ("image_processing",), "world_model": ("ball_world_model",)}
 
 
-def _number(key: str, value: Any, lo: float, hi: float, unit: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise InvalidVisionError(key, f"{value!r}", f"a number, {lo} to {hi} {unit}")
-    if not lo <= value <= hi:
-        raise InvalidVisionError(key, f"{value} {unit}", f"{lo} to {hi} {unit}")
-    return float(value)
+_S = "s"
 
 
-def _integer(key: str, value: Any, lo: int, hi: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
-        raise InvalidVisionError(key, f"{value!r}", f"an integer, {lo} to {hi}")
-    return int(value)
-
-
-@dataclass(frozen=True)
-class VisionSettings:
+@settings
+class VisionSettings(SettingsBase):
     """The vision's timing, camera and image processing (defaults: ``vision.toml``).
 
     Attributes:
@@ -68,54 +54,36 @@ class VisionSettings:
         max_speed_m_s: samples implying a faster ball are rejected, m/s.
         calibration_file: the camera calibration (None: the packaged one).
         board_file: the taught board pose (None: the packaged one).
+
+    Raises:
+        InvalidVisionError: a value out of range, or timings that do not fit together.
     """
 
-    update_period_s: float = 0.0667
-    latency_s: float = 0.103
-    frame_interval_s: float = 0.0333
-    readout_s: float = 0.0167
-    world_model_s: float = 0.002
-    camera: str = "raster"
-    width: int = 240
-    height: int = 240
-    threshold: int = 15
-    min_pixels: int = 12
-    max_pixels: int = 400
-    roi_margin_m: float = 0.005
-    roi_bottom_m: float = 0.03
-    max_speed_m_s: float = 4.0
-    calibration_file: str | None = None
-    board_file: str | None = None
+    error = InvalidVisionError
+    packaged = ("jtservo.sensory", "data/vision.toml")
+
+    update_period_s: Annotated[float, Real(0.005, 1.0, _S)] = 0.0667
+    latency_s: Annotated[float, Real(0.001, 2.0, _S)] = 0.103
+    frame_interval_s: Annotated[float, Real(0.001, 0.5, _S)] = 0.0333
+    readout_s: Annotated[float, Real(0.0, 0.5, _S)] = 0.0167
+    world_model_s: Annotated[float, Real(1e-5, 0.5, _S)] = 0.002
+    camera: Annotated[Camera, Allowed(" or ".join(Camera))] = Camera.RASTER
+    width: Annotated[int, Int(32, 2048)] = 240
+    height: Annotated[int, Int(32, 2048)] = 240
+    threshold: Annotated[int, Int(1, 254)] = 15
+    min_pixels: Annotated[int, Int(1, 10**6)] = 12
+    max_pixels: Annotated[int, Int(1, 10**7)] = 400
+    roi_margin_m: Annotated[float, Real(0.0, 0.1, "m")] = 0.005
+    roi_bottom_m: Annotated[float, Real(0.0, 0.3, "m")] = 0.03
+    max_speed_m_s: Annotated[float, Real(0.1, 50.0, "m/s")] = 4.0
+    calibration_file: OptionalPath = None
+    board_file: OptionalPath = None
 
     def __post_init__(self) -> None:
-        put = object.__setattr__
-        put(
-            self,
-            "update_period_s",
-            _number("update_period_s", self.update_period_s, 0.005, 1.0, "s"),
-        )
-        put(self, "latency_s", _number("latency_s", self.latency_s, 0.001, 2.0, "s"))
-        put(
-            self,
-            "frame_interval_s",
-            _number("frame_interval_s", self.frame_interval_s, 0.001, 0.5, "s"),
-        )
-        put(self, "readout_s", _number("readout_s", self.readout_s, 0.0, 0.5, "s"))
-        put(self, "world_model_s", _number("world_model_s", self.world_model_s, 1e-5, 0.5, "s"))
-        if self.camera not in CAMERAS:
-            raise InvalidVisionError("camera", repr(self.camera), " or ".join(CAMERAS))
-        put(self, "width", _integer("width", self.width, 32, 2048))
-        put(self, "height", _integer("height", self.height, 32, 2048))
-        put(self, "threshold", _integer("threshold", self.threshold, 1, 254))
-        put(self, "min_pixels", _integer("min_pixels", self.min_pixels, 1, 10**6))
-        put(self, "max_pixels", _integer("max_pixels", self.max_pixels, self.min_pixels, 10**7))
-        put(self, "roi_margin_m", _number("roi_margin_m", self.roi_margin_m, 0.0, 0.1, "m"))
-        put(self, "roi_bottom_m", _number("roi_bottom_m", self.roi_bottom_m, 0.0, 0.3, "m"))
-        put(self, "max_speed_m_s", _number("max_speed_m_s", self.max_speed_m_s, 0.1, 50.0, "m/s"))
-        for key in ("calibration_file", "board_file"):
-            v = getattr(self, key)
-            if v is not None and not isinstance(v, str):
-                raise InvalidVisionError(key, repr(v), "a file path, or absent")
+        if self.max_pixels < self.min_pixels:
+            raise InvalidVisionError(
+                "max_pixels", f"{self.max_pixels}", f"at least min_pixels ({self.min_pixels})"
+            )
         if self.frame_interval_s >= self.update_period_s:
             raise InvalidVisionError(
                 "frame_interval_s",
@@ -154,34 +122,6 @@ class VisionSettings:
         """Image Processing's execution time: the latency left after the second image
         is in the frame grabber and for the world model, s."""
         return self.latency_s - self._fixed_s
-
-    @classmethod
-    def load(cls, path: str | Path | None = None, **overrides: Any) -> VisionSettings:
-        """The packaged ``vision.toml`` (or ``path``), with keyword overrides.
-
-        Raises:
-            InvalidVisionError: a missing or malformed file, an unknown key, a bad value.
-        """
-        if path is None:
-            ref = resources.files("jtservo.sensory").joinpath("data/vision.toml")
-            text, source = ref.read_text(), "packaged vision.toml"
-        else:
-            try:
-                text, source = Path(path).read_text(encoding="utf-8"), str(path)
-            except (OSError, UnicodeDecodeError) as exc:
-                raise InvalidVisionError(
-                    "vision_file", f"cannot read {path}: {exc}", "a UTF-8 TOML file"
-                ) from None
-        try:
-            table = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as exc:
-            raise InvalidVisionError("vision_file", f"{source}: {exc}", "valid TOML") from None
-        known = {f.name for f in fields(cls)}
-        table.update(overrides)
-        bad = sorted(set(table) - known)
-        if bad:
-            raise InvalidVisionError("vision", f"unknown keys {bad}", ", ".join(sorted(known)))
-        return cls(**table)
 
     def with_timing(
         self, update_period_s: float | None = None, latency_s: float | None = None

@@ -7,6 +7,7 @@ memory segment and (later) network messages all use them.
 from __future__ import annotations
 
 from collections.abc import Callable
+from enum import StrEnum
 from typing import Any
 
 import numpy as np
@@ -159,17 +160,24 @@ SCHEMAS: tuple[RecordSchema, ...] = (
 )
 BUFFERS = frozenset(s.name for s in SCHEMAS)
 
-FAULTS = (
-    "none",
-    "stale joint feedback",
-    "stale cartesian feedback",
-    "stale jacobian",
-    "stale gravity",
-    "stale nullspace",
-    "non-finite torque",
-    "invalid excmd",
-    "stale excmd",
-)
+
+class Fault(StrEnum):
+    """Why Execution holds the arm (the ``torque`` record's ``fault`` code indexes
+    :data:`FAULTS`)."""
+
+    NONE = "none"
+    STALE_JOINT_FEEDBACK = "stale joint feedback"
+    STALE_CARTESIAN_FEEDBACK = "stale cartesian feedback"
+    STALE_JACOBIAN = "stale jacobian"
+    STALE_GRAVITY = "stale gravity"
+    STALE_NULLSPACE = "stale nullspace"
+    NON_FINITE_TORQUE = "non-finite torque"
+    INVALID_EXCMD = "invalid excmd"
+    STALE_EXCMD = "stale excmd"
+
+
+#: The code table of :class:`Fault` (a member compares equal to its string).
+FAULTS: tuple[Fault, ...] = tuple(Fault)
 
 
 def encode(cmd: ServoCommand) -> dict[str, Any]:

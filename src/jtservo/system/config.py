@@ -10,43 +10,99 @@ is what every process is built from, in lockstep or in a spawned OS process.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import tomllib
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, replace
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal
+
+from pydantic import Field
 
 from jtservo.exceptions import InvalidInputError
 from jtservo.primitive.settings import PrimitiveSettings
 from jtservo.rcs import config as rcs_config
+from jtservo.rcs.config import ProcessEntry, ProcessorEntry, RcsTable
 from jtservo.rcs.exceptions import ConfigError
 from jtservo.rcs.process import Period
 from jtservo.rcs.schema import RecordSchema
 from jtservo.robot.exceptions import ArmDataError
-from jtservo.sensory import buffers as vision_buffers
 from jtservo.sensory.exceptions import InvalidVisionError
-from jtservo.sensory.settings import PROCESSORS as VISION_PROCESSORS
 from jtservo.sensory.settings import VisionSettings
 from jtservo.servo import buffers as servo_buffers
 from jtservo.servo.settings import ServoSettings
+from jtservo.settings import Allowed, Real, SettingsBase, Text, settings
 from jtservo.system import registry
 from jtservo.system.registry import LevelSettings
 
 PRESETS = ("seed", "measured", "fast", "realtime")
-_SETTINGS_KEYS = {
-    "max_feedback_age_s",
-    "max_kinematics_age_s",
-    "max_model_age_s",
-    "max_excmd_age_s",
-    "max_switch_s",
-    "switch_blend_s",
-    "reply_timeout_s",
-    "servo_file",
+_LINK_S = Annotated[float | None, Real(0.0, 1.0, "s", gt=True)]
+
+
+@settings
+class InterfaceTable(SettingsBase):
+    """A config's ``[interface]`` table: changes to the K-1607 interface's timing, s."""
+
+    error = ConfigError
+    tick_s: _LINK_S = None
+    watchdog_s: _LINK_S = None
+    command_transfer_s: _LINK_S = None
+    feedback_transfer_s: _LINK_S = None
+
+    def overrides(self) -> dict[str, float]:
+        """The times given, by name."""
+        return {k: v for k, v in dataclasses.asdict(self).items() if v is not None}
+
+
+@settings
+class ConfigFile(SettingsBase):
+    """A system config file, typed: the top-level keys and each table's type. The
+    ``[execution]``, ``[primitive]`` and ``[vision]`` tables are each level's own
+    settings (:class:`ServoSettings`, :class:`PrimitiveSettings`,
+    :class:`VisionSettings`), checked by them."""
+
+    error = ConfigError
+    processes: Annotated[
+        dict[str, ProcessEntry], Field(min_length=1), Allowed("a table of process entries")
+    ]
+    processors: Annotated[
+        tuple[ProcessorEntry, ...], Field(min_length=1), Allowed("a list of {name, processes}")
+    ]
+    name: Text = "custom"
+    description: Text = ""
+    physics_step_s: Annotated[float, Real(1e-5, 0.005, "s")] = 0.0005
+    servo_period_s: Annotated[float, Real(0.0, 0.1, "s", gt=True)] = 0.005
+    exec_s: Annotated[Literal["measured"] | None, Allowed("'measured' or absent")] = None
+    execution: Annotated[dict[str, Any], Allowed("a table")] = dataclasses.field(
+        default_factory=dict
+    )
+    interface: InterfaceTable = dataclasses.field(default_factory=InterfaceTable)
+    primitive: Annotated[dict[str, Any], Allowed("a table")] = dataclasses.field(
+        default_factory=dict
+    )
+    vision: Annotated[dict[str, Any] | None, Allowed("a table of vision settings")] = None
+
+
+#: Settings a level gets from the system, not from its table in the file.
+_DERIVED = {
+    "execution": ("period_s", "interface_overrides", "servo_overrides"),
+    "primitive": ("max_kinematics_age_s", "catches", "board_file"),
 }
-_FILE_KEYS = ("servo_file", "gains_file", "planning_file", "catch_file", "command_velocity")
-_INTERFACE_KEYS = {"tick_s", "watchdog_s", "command_transfer_s", "feedback_transfer_s"}
+
+
+def _level(table: str, values: Mapping[str, Any], cls: Any, **derived: Any) -> Any:
+    """A level's settings from its table in the file and what the system gives it."""
+    for key in values:
+        if key in _DERIVED[table]:
+            known = [f for f in cls.__pydantic_fields__ if f not in _DERIVED[table]]
+            raise ConfigError(f"{table}.{key}", "unknown key", ", ".join(known))
+    try:
+        return cls(**values, **derived)
+    except InvalidInputError as exc:
+        key = "servo_period_s" if exc.field == "period_s" else f"{table}.{exc.field}"
+        raise ConfigError(key, exc.problem, exc.allowed) from None
 
 
 @dataclass(frozen=True)
@@ -127,115 +183,67 @@ class SystemConfig:
 
     @classmethod
     def from_table(cls, table: Mapping[str, Any], source: str = "") -> SystemConfig:
-        """Builds and checks a config from a parsed TOML table."""
-        known_top = {
-            "name",
-            "description",
-            "physics_step_s",
-            "servo_period_s",
-            "exec_s",
-            "processes",
-            "processors",
-            "execution",
-            "interface",
-            "primitive",
-            "vision",
-        }
-        extra = set(table) - known_top
-        if extra:
-            raise ConfigError("config", f"unknown keys {sorted(extra)}", str(sorted(known_top)))
-        step = table.get("physics_step_s", 0.0005)
-        if not isinstance(step, (int, float)) or not (1e-5 <= step <= 0.005):
-            raise ConfigError("physics_step_s", repr(step), "1e-5 to 5e-3 s")
+        """Builds and checks a config from a parsed TOML table.
+
+        Raises:
+            ConfigError: a bad key, value, process or allocation, or a servo period that
+                is not the serial link's exchange time; ``field`` names ``source`` (if
+                given) and the key.
+        """
+        try:
+            return cls._from_file(ConfigFile.from_table(table), table, source)
+        except ConfigError as exc:
+            if not source:
+                raise
+            raise ConfigError(f"{source}: {exc.field}", exc.problem, exc.allowed) from None
+
+    @classmethod
+    def _from_file(cls, f: ConfigFile, table: Mapping[str, Any], source: str) -> SystemConfig:
+        step = f.physics_step_s
+        processes, processors = dict(f.processes), list(f.processors)
         vision = None
-        if "vision" in table:
-            vt = table["vision"]
-            if not isinstance(vt, Mapping):
-                raise ConfigError("vision", repr(vt), "a table of vision settings")
+        if f.vision is not None:
             try:
-                vision = VisionSettings.load(None, **dict(vt))
+                vision = VisionSettings.load(None, **f.vision)
             except InvalidVisionError as exc:
                 raise ConfigError(f"vision.{exc.field}", exc.problem, exc.allowed) from None
-            extra_rcs = vision.rcs_table()
-            clash = set(extra_rcs["processes"]) & set(table.get("processes", {}))
+            extra = RcsTable.from_table(vision.rcs_table())
+            clash = set(extra.processes) & set(processes)
             if clash:
                 raise ConfigError(
                     "processes", f"{sorted(clash)} set twice", "vision processes from [vision]"
                 )
-            table = {
-                **table,
-                "processes": {**table.get("processes", {}), **extra_rcs["processes"]},
-                "processors": [*table.get("processors", []), *extra_rcs["processors"]],
-            }
-        rc = rcs_config.parse(table, tuple(registry.LEVEL_OF), registry.BUFFERS, float(step))
+            processes.update(extra.processes)
+            processors.extend(extra.processors)
+        rc = rcs_config.parse(
+            RcsTable(processes, tuple(processors)),
+            tuple(registry.LEVEL_OF),
+            registry.BUFFERS,
+            step,
+        )
         missing = sorted(set(servo_buffers.PROCESSES) - set(rc.processes))
         if missing:
             raise ConfigError(
                 "processes", f"{missing} not configured", "all of " + str(servo_buffers.PROCESSES)
             )
-        measure = table.get("exec_s") == "measured"
-        if "exec_s" in table and not measure:
-            raise ConfigError("exec_s", repr(table["exec_s"]), "'measured' or absent")
-        ex = dict(table.get("execution", {}))
-        bad = set(ex) - _SETTINGS_KEYS
-        if bad:
-            raise ConfigError(
-                "execution", f"unknown keys {sorted(bad)}", str(sorted(_SETTINGS_KEYS))
-            )
-        prim = dict(table.get("primitive", {}))
-        bad = set(prim) - {"gains_file", "planning_file", "catch_file", "command_velocity"}
-        if bad:
-            raise ConfigError(
-                "primitive",
-                f"unknown keys {sorted(bad)}",
-                "gains_file, planning_file, catch_file, command_velocity",
-            )
-        for key in ("gains_file", "planning_file", "catch_file", "servo_file"):
-            value = {**ex, **prim}.get(key)
-            if value is not None and not isinstance(value, str):
-                raise ConfigError(key, repr(value), "a file path (a string)")
-        if not isinstance(prim.get("command_velocity", True), bool):
-            raise ConfigError(
-                "primitive.command_velocity", repr(prim["command_velocity"]), "true or false"
-            )
-        itf = dict(table.get("interface", {}))
-        bad = set(itf) - _INTERFACE_KEYS
-        if bad:
-            raise ConfigError(
-                "interface", f"unknown keys {sorted(bad)}", str(sorted(_INTERFACE_KEYS))
-            )
-        for k, v in {**ex, **itf}.items():
-            if k not in _FILE_KEYS and (
-                isinstance(v, bool)
-                or not isinstance(v, (int, float))
-                or not math.isfinite(v)
-                or v < 0
-            ):
-                raise ConfigError(k, repr(v), "a non-negative number of seconds")
-        period = table.get("servo_period_s", 0.005)
-        if (
-            isinstance(period, bool)
-            or not isinstance(period, (int, float))
-            or not math.isfinite(period)
-            or period <= 0
-        ):
-            raise ConfigError("servo_period_s", repr(period), "a positive number of seconds")
+        period = f.servo_period_s
+        overrides = f.interface.overrides()
+        servo = _level(
+            "execution",
+            f.execution,
+            ServoSettings,
+            period_s=period,
+            interface_overrides=tuple(overrides.items()),
+        )
         try:
-            settings = ServoSettings(
-                period_s=float(period), interface_overrides=tuple(itf.items()), **ex
-            )
-        except InvalidInputError as exc:
-            key = "servo_period_s" if exc.field == "period_s" else f"execution.{exc.field}"
-            raise ConfigError(key, exc.problem, exc.allowed) from None
-        try:
-            iface = settings.interface()
+            iface = servo.interface()
         except ArmDataError as exc:
             raise ConfigError("interface", str(exc), "positive times, watchdog ≥ tick") from None
         try:  # here, not in a child process after the start
-            settings.servo_params()
+            servo.servo_params()
         except InvalidInputError as exc:
             raise ConfigError("execution.servo_file", str(exc), "a valid servo file") from None
-        rcs_config.multiple_of("interface.tick_s", iface.tick_s, float(step))
+        rcs_config.multiple_of("interface.tick_s", iface.tick_s, step)
         # The link paces RRC Communications: an exchange takes the round trip, rounded up
         # to the next tick. That is the servo period; the config must say the same.
         round_trip = iface.command_transfer_s + iface.feedback_transfer_s
@@ -254,37 +262,29 @@ class SystemConfig:
                 f"{rrc.period_s} s",
                 f"at least the link's round trip, {round_trip} s",
             )
-        if not settings.reply_timeout_s > round_trip:
+        if not servo.reply_timeout_s > round_trip:
             raise ConfigError(
                 "execution.reply_timeout_s",
-                f"{settings.reply_timeout_s} s",
+                f"{servo.reply_timeout_s} s",
                 f"more than the link's round trip {round_trip} s",
             )
-        base = {k: v for k, v in table.items() if k != "vision"}
-        if vision is not None:  # the table without the vision's generated entries
-            base["processes"] = {
-                k: v for k, v in table["processes"].items() if k not in vision_buffers.PROCESSES
-            }
-            base["processors"] = [
-                b for b in table["processors"] if b.get("name") not in vision_settings_boards()
-            ]
-        try:
-            primitive = PrimitiveSettings(
-                **prim,
-                max_kinematics_age_s=settings.max_kinematics_age_s,
-                catches=vision is not None,
-                board_file=None if vision is None else vision.board_file,
-            )
-        except InvalidInputError as exc:
-            raise ConfigError(f"primitive.{exc.field}", exc.problem, exc.allowed) from None
+        primitive = _level(
+            "primitive",
+            f.primitive,
+            PrimitiveSettings,
+            max_kinematics_age_s=servo.max_kinematics_age_s,
+            catches=vision is not None,
+            board_file=None if vision is None else vision.board_file,
+        )
+        base = {k: v for k, v in table.items() if k != "vision"}  # without the vision's
         return cls(
-            str(table.get("name", "custom")),
-            str(table.get("description", "")),
+            f.name,
+            f.description,
             rc,
-            settings,
+            servo,
             primitive,
             vision,
-            measure,
+            f.exec_s == "measured",
             source,
             base,
         )
@@ -315,8 +315,3 @@ class SystemConfig:
                 "feedback_transfer_ms": i.feedback_transfer_s * 1e3,
             },
         }
-
-
-def vision_settings_boards() -> frozenset[str]:
-    """The processors the vision adds to a config."""
-    return frozenset(VISION_PROCESSORS)
