@@ -214,7 +214,7 @@ def _without(text: str, key: str) -> str:
         (lambda t: t.replace("origin_m = [", "origin_m = [1.0, ", 1), "origin_m"),
         (lambda t: t.replace("    [", "    [2.0, 0.0, 0.0],  # ", 1), "R_world_board"),
         (lambda t: t.replace("world_m = [", 'world_m = ["a", ', 1), "point[0].world_m"),
-        (lambda t: t.replace("mark_uv_m", "mark_uv", 1), "point[0]"),
+        (lambda t: t.replace("mark_uv_m", "mark_uv", 1), "point[0].mark_uv_m"),
     ],
 )
 def test_load_errors_name_the_key(pose, tmp_path: Path, edit, key) -> None:

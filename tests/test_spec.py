@@ -134,7 +134,7 @@ def test_wrong_length_list_raises_naming_it(
     tmp_path: Path, packaged_text: str, pattern: str, replacement: str, field: str
 ) -> None:
     broken = _edit(packaged_text, pattern, replacement)
-    with pytest.raises(ArmDataError, match="expected") as info:
+    with pytest.raises(ArmDataError, match=r"\(allowed: [37] numbers") as info:
         load(_write(tmp_path, broken))
     assert field in str(info.value)
 

@@ -1,75 +1,82 @@
 """Primitive Planning inputs: the planning file and the per-contact-object gains file.
 
 Seed §4.1: the fraction of time spent accelerating "is read from a planning file", and
-"gains are obtained from a file associated with the name of the contact object". Every
-malformed file raises :class:`PlanningFileError` naming the file and the key.
+"gains are obtained from a file associated with the name of the contact object". Both
+files are read by :mod:`jtservo.settings`; every malformed file raises
+:class:`PlanningFileError` naming the file and the key.
 """
 
 from __future__ import annotations
 
 import math
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any
+from typing import Annotated, Any
 
 import numpy as np
+from pydantic import AfterValidator, BeforeValidator, Field, Strict
 
+from jtservo._validate import symmetric_psd
+from jtservo.exceptions import InvalidInputError
 from jtservo.primitive.buffers import TRAJECTORIES
 from jtservo.primitive.exceptions import InvalidMotionError, PlanningFileError, UnknownObjectError
 from jtservo.primitive.profile import Profile, QuinticProfile, TrapezoidProfile
 from jtservo.servo.exceptions import InvalidGainsError
 from jtservo.servo.gains import Gains
+from jtservo.settings import Allowed, Real, SettingsBase, read_toml, settings
 
 #: Trajectory kinds a motion may name (the codes of the common-memory records).
 TRAJECTORY_KINDS = TRAJECTORIES
 #: The gains entry used when a motion names no contact object.
 FREE_SPACE = "free_space"
+#: The largest magnitude of a gains-file entry (N/m, N·m/rad, N·s/m, N·m·s/rad): the
+#: catch plan's bound on its gains (``catch.toml``), 25 × the seed's stiffest gain.
+GAIN_MAX = 1e5
 
 
-def read_data_file(path: str | Path | None, packaged: str) -> tuple[str, dict[str, Any]]:
-    """(file name for messages, parsed TOML) of ``path`` or of the packaged file."""
-    if path is None:
-        name = f"jtservo/primitive/data/{packaged}"
-        try:
-            text = resources.files("jtservo.primitive").joinpath(f"data/{packaged}").read_text()
-        except OSError as exc:
-            raise PlanningFileError.at(
-                name, "(file)", f"cannot read ({exc})", "a TOML file"
-            ) from None
-    else:
-        name = str(path)
-        try:
-            text = Path(path).read_text(encoding="utf-8")
-        except (OSError, UnicodeDecodeError) as exc:
-            raise PlanningFileError.at(
-                name, "(file)", f"cannot read ({exc})", "a readable UTF-8 TOML file"
-            ) from None
-    try:
-        return name, tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise PlanningFileError.at(name, "(file)", f"not TOML ({exc})", "valid TOML") from None
+def _known_kind(kind: str) -> str:
+    if kind not in TRAJECTORY_KINDS:
+        raise ValueError(kind)
+    return kind
 
 
-def _no_unknown(file: str, prefix: str, table: Mapping[str, Any], known: tuple[str, ...]) -> None:
-    for key in table:
-        if key not in known:
-            raise PlanningFileError.at(
-                file, f"{prefix}{key}", "unknown key", ", ".join(known) or "no keys"
-            )
+#: Trapezoid acceleration time over motion time (the range :class:`TrapezoidProfile` takes).
+_FRACTION = Annotated[float, Real(0.0, 0.5, gt=True)]
+_KIND = Annotated[
+    str, Strict(), AfterValidator(_known_kind), Allowed(" or ".join(TRAJECTORY_KINDS))
+]
 
 
-def _table(file: str, key: str, value: object) -> dict[str, Any]:
-    if not isinstance(value, dict):
-        raise PlanningFileError.at(file, key, f"{type(value).__name__}, not a table", "a table")
-    return value
+@settings
+class _Trapezoid(SettingsBase):
+    """The planning file's ``[trapezoid]`` table."""
+
+    error = PlanningFileError
+    accel_fraction: _FRACTION
 
 
-@dataclass(frozen=True)
-class PlanningSettings:
+@settings
+class _Quintic(SettingsBase):
+    """The planning file's ``[quintic]`` table: nothing to plan (seed §4.1)."""
+
+    error = PlanningFileError
+
+
+@settings
+class _PlanningFile(SettingsBase):
+    """The planning file (``data/planning.toml``): keys, types and ranges."""
+
+    error = PlanningFileError
+    packaged = ("jtservo.primitive", "data/planning.toml")
+    trapezoid: _Trapezoid
+    quintic: _Quintic = _Quintic()
+    default_trajectory: _KIND = "trapezoid"
+
+
+@settings
+class PlanningSettings(SettingsBase):
     """What the Planning process reads from its planning file.
 
     Attributes:
@@ -77,46 +84,42 @@ class PlanningSettings:
         default_trajectory: "trapezoid" or "quintic", for motions that name neither.
 
     Raises:
-        InvalidMotionError: a value is out of range.
+        InvalidMotionError: a value is out of range (built in code).
     """
 
-    accel_fraction: float = 0.05
-    default_trajectory: str = "trapezoid"
-
-    def __post_init__(self) -> None:
-        # The profile owns the fraction's range; building one checks it.
-        TrapezoidProfile(1.0, self.accel_fraction)
-        object.__setattr__(self, "accel_fraction", float(self.accel_fraction))
-        if self.default_trajectory not in TRAJECTORY_KINDS:
-            raise InvalidMotionError(
-                "default_trajectory", f"{self.default_trajectory!r}", " or ".join(TRAJECTORY_KINDS)
-            )
+    error = InvalidMotionError
+    accel_fraction: _FRACTION = 0.05
+    default_trajectory: _KIND = "trapezoid"
 
     @classmethod
-    def load(cls, path: str | Path | None = None) -> PlanningSettings:
+    def from_table(
+        cls, table: Mapping[str, Any], source: str = "", **overrides: Any
+    ) -> PlanningSettings:
+        """The settings of a parsed planning file (``[trapezoid] accel_fraction``, an
+        empty ``[quintic]``, ``default_trajectory``), with keyword overrides.
+
+        Raises:
+            PlanningFileError: unknown or missing keys, or a value out of range; ``field``
+                names the file and key.
+            InvalidMotionError: a bad override.
+        """
+        plan = _PlanningFile.from_table(table, source)
+        values = {
+            "accel_fraction": plan.trapezoid.accel_fraction,
+            "default_trajectory": plan.default_trajectory,
+        }
+        return cls(**{**values, **overrides})
+
+    @classmethod
+    def load(cls, path: str | Path | None = None, **overrides: Any) -> PlanningSettings:
         """Reads a planning file (the packaged ``data/planning.toml`` when ``path`` is None).
 
         Raises:
             PlanningFileError: the file is missing, not TOML, has unknown or missing keys,
                 or a value is out of range; ``field`` names the file and key.
         """
-        file, raw = read_data_file(path, "planning.toml")
-        _no_unknown(file, "", raw, ("default_trajectory", "trapezoid", "quintic"))
-        trap = _table(file, "trapezoid", raw.get("trapezoid"))
-        _no_unknown(file, "trapezoid.", trap, ("accel_fraction",))
-        _no_unknown(file, "quintic.", _table(file, "quintic", raw.get("quintic", {})), ())
-        if "accel_fraction" not in trap:
-            raise PlanningFileError.at(
-                file, "trapezoid.accel_fraction", "missing", "a number in (0, 0.5]"
-            )
-        fraction = trap["accel_fraction"]
-        kind = raw.get("default_trajectory", "trapezoid")
-        try:
-            return cls(accel_fraction=fraction, default_trajectory=kind)
-        except InvalidMotionError as exc:
-            # The profile names the fraction "accel_fraction"; the file nests it.
-            key = exc.field if exc.field == "default_trajectory" else f"trapezoid.{exc.field}"
-            raise PlanningFileError.at(file, key, exc.problem, exc.allowed) from None
+        source, table = read_toml(path, _PlanningFile.packaged, PlanningFileError)
+        return cls.from_table(table, source, **overrides)
 
     def make_profile(self, duration_s: float, kind: str | None = None) -> Profile:
         """The profile of a ``duration_s`` motion of ``kind`` (default: the file's).
@@ -132,32 +135,81 @@ class PlanningSettings:
         raise InvalidMotionError("kind", f"{kind!r}", " or ".join(TRAJECTORY_KINDS))
 
 
-def _gain_matrix(file: str, key: str, value: object) -> np.ndarray:
-    """A Kp or Kv entry (diagonal list or list of rows) as a square matrix, or raises."""
+# -- the gains file ------------------------------------------------------------------------
 
-    def numbers(row: object, where: str) -> list[float]:
+
+def _gain_rows(value: Any) -> tuple[tuple[float, ...], ...]:
+    """A Kp or Kv entry as written, a diagonal (a list of 6 or 7 numbers) or a full
+    matrix (a list of rows), as the rows of the square matrix."""
+
+    def numbers(row: Any) -> list[float]:
         if not isinstance(row, list) or not all(
             isinstance(x, int | float) and not isinstance(x, bool) for x in row
         ):
-            raise PlanningFileError.at(file, where, f"{row!r}", "a list of numbers")
+            raise InvalidInputError("", f"{row!r}", "a list of numbers")
         if not all(math.isfinite(x) for x in row):
-            raise PlanningFileError.at(file, where, "contains NaN or Inf", "finite numbers")
+            raise InvalidInputError("", "contains NaN or Inf", "finite numbers")
+        if any(abs(x) > GAIN_MAX for x in row):
+            raise InvalidInputError("", f"{row!r}", f"numbers within ±{GAIN_MAX:g}")
         return [float(x) for x in row]
 
     if isinstance(value, list) and value and all(isinstance(r, list) for r in value):
-        rows = [numbers(r, key) for r in value]
+        rows = [numbers(r) for r in value]
         n = len(rows)
         if n not in (6, 7) or any(len(r) != n for r in rows):
-            raise PlanningFileError.at(
-                file, key, f"rows of lengths {[len(r) for r in rows]}", "a 6×6 or 7×7 matrix"
+            raise InvalidInputError(
+                "", f"rows of lengths {[len(r) for r in rows]}", "a 6×6 or 7×7 matrix"
             )
-        return np.array(rows)
-    diag = numbers(value, key)
-    if len(diag) not in (6, 7):
-        raise PlanningFileError.at(
-            file, key, f"{len(diag)} values", "a diagonal of 6 or 7 values, or a full matrix"
-        )
-    return np.diag(diag)
+        return tuple(tuple(r) for r in rows)
+    diag = numbers(value)
+    n = len(diag)
+    if n not in (6, 7):
+        raise InvalidInputError("", f"{n} values", "a diagonal of 6 or 7 values, or a full matrix")
+    return tuple(tuple(diag[i] if i == j else 0.0 for j in range(n)) for i in range(n))
+
+
+def _definite(rows: tuple[tuple[float, ...], ...]) -> tuple[tuple[float, ...], ...]:
+    """A motion's gains must hold every direction: symmetric positive definite."""
+    K = symmetric_psd("", np.array(rows), len(rows))
+    low = float(np.linalg.eigvalsh(K).min())
+    if low <= 0.0:
+        raise InvalidInputError("", f"smallest eigenvalue {low:.3g}", "symmetric positive definite")
+    return rows
+
+
+_GAIN_MATRIX = Annotated[
+    tuple[tuple[float, ...], ...],
+    BeforeValidator(_gain_rows),
+    AfterValidator(_definite),
+    Allowed(f"a diagonal of 6 or 7 numbers or a 6×6 or 7×7 matrix, within ±{GAIN_MAX:g}"),
+]
+
+
+@settings
+class _GainsEntry(SettingsBase):
+    """One contact object's gains (Kp, Kv; the packaged file gives the units)."""
+
+    error = PlanningFileError
+    Kp: _GAIN_MATRIX
+    Kv: _GAIN_MATRIX
+
+
+@settings
+class _GainsFile(SettingsBase):
+    """The gains file (``data/gains.toml``): its top-level tables, by contact object."""
+
+    error = PlanningFileError
+    packaged = ("jtservo.primitive", "data/gains.toml")
+    objects: Annotated[
+        dict[str, _GainsEntry],
+        Field(min_length=1),
+        Allowed("[name] tables of Kp and Kv, at least one"),
+    ]
+
+    @classmethod
+    def keys(cls) -> dict[str, str]:
+        """The objects are the file's top-level tables: their keys are ``<name>.Kp``."""
+        return {"objects": ""}
 
 
 @dataclass(frozen=True)
@@ -207,41 +259,19 @@ class GainsTable:
 
         Raises:
             PlanningFileError: the file is missing, not TOML, empty, has unknown or
-                missing keys, wrong lengths, non-finite values, or gains that are not
-                symmetric positive semi-definite; ``field`` names the file and key.
+                missing keys, wrong lengths, non-finite or too large values, or gains
+                that are not symmetric positive definite; ``field`` names the file and key.
         """
-        file, raw = read_data_file(path, "gains.toml")
-        if not raw:
-            raise PlanningFileError.at(file, "(file)", "no contact objects", "[name] tables")
+        source, table = read_toml(path, _GainsFile.packaged, PlanningFileError)
+        objects = _GainsFile.from_table({"objects": table}, source).objects
         entries: dict[str, Gains] = {}
-        for name, value in raw.items():
-            entry = _table(file, name, value)
-            _no_unknown(file, f"{name}.", entry, ("Kp", "Kv"))
-            for k in ("Kp", "Kv"):
-                if k not in entry:
-                    raise PlanningFileError.at(file, f"{name}.{k}", "missing", "Kp and Kv")
-            Kp = _gain_matrix(file, f"{name}.Kp", entry["Kp"])
-            Kv = _gain_matrix(file, f"{name}.Kv", entry["Kv"])
-            if Kp.shape != Kv.shape:
-                raise PlanningFileError.at(
-                    file, f"{name}.Kv", f"shape {Kv.shape}", f"the shape of Kp, {Kp.shape}"
-                )
+        for name, entry in objects.items():
             try:
-                entries[name] = Gains(Kp, Kv)
-            except InvalidGainsError as exc:
+                entries[name] = Gains(np.array(entry.Kp), np.array(entry.Kv))
+            except InvalidGainsError as exc:  # Kv's shape is not Kp's
                 raise PlanningFileError.at(
-                    file, f"{name}.{exc.field}", exc.problem, exc.allowed
+                    source, f"{name}.{exc.field}", exc.problem, exc.allowed
                 ) from None
-            for key, K in (("Kp", Kp), ("Kv", Kv)):
-                # A motion's gains must hold every direction: definite, not just PSD.
-                low = float(np.linalg.eigvalsh(K).min())
-                if low <= 0.0:
-                    raise PlanningFileError.at(
-                        file,
-                        f"{name}.{key}",
-                        f"smallest eigenvalue {low:.3g}",
-                        "symmetric positive definite",
-                    )
         return cls(entries)
 
 

@@ -1,5 +1,6 @@
 """The K-1607 controller's interface data: torque-interface timing, serial link, raw
-feedback units and the hold. Loaded from ``data/k1607_interface.toml``.
+feedback units and the hold. Loaded from ``data/k1607_interface.toml`` by the one
+settings loader (:class:`InterfaceFile`, :mod:`jtservo.settings`).
 
 Both the emulated controller (``jtservo.sim.controller``) and the Joint Feedback process
 use these numbers, as a real system's drive and its calibration file would agree.
@@ -7,18 +8,18 @@ use these numbers, as a real system's drive and its calibration file would agree
 
 from __future__ import annotations
 
-import math
-import tomllib
+import dataclasses
+from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import cache
-from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
 
 from jtservo.robot.exceptions import ArmDataError
+from jtservo.settings import Int, Real, SettingsBase, Vector, settings
 
 Array = NDArray[np.float64]
 
@@ -76,65 +77,98 @@ class Interface:
     brake_damping: Array
 
     def replace(self, **changes: Any) -> Interface:
-        """A copy with some timing values changed (checked like the file's)."""
-        from dataclasses import replace
+        """A copy with some values changed (timing values, by their file keys: ``tick_s``,
+        ``watchdog_s``, ``command_transfer_s``, ``feedback_transfer_s``), checked like the
+        file's.
 
-        out = replace(self, **changes)
-        _check(out)
-        return out
-
-
-def _vec(table: dict[str, Any], key: str, where: str) -> Array:
-    try:
-        v = np.asarray(table[key], dtype=float)
-    except (KeyError, TypeError, ValueError):
-        raise ArmDataError(f"{where}.{key}: missing or not numbers") from None
-    if v.shape != (7,) or not np.all(np.isfinite(v)) or np.any(v <= 0):
-        raise ArmDataError(f"{where}.{key}: {v.tolist()} (allowed: 7 positive finite numbers)")
-    return v
-
-
-def _check(i: Interface) -> None:
-    for name in ("tick_s", "watchdog_s", "command_transfer_s", "feedback_transfer_s"):
-        v = getattr(i, name)
-        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-            raise ArmDataError(f"{name}: {v!r} (allowed: a positive number of seconds)")
-    if i.watchdog_s < i.tick_s:
-        raise ArmDataError(
-            f"watchdog_s: {i.watchdog_s} s (allowed: at least one tick, {i.tick_s} s)"
+        Raises:
+            ArmDataError: an unknown key, a value out of range, or a watchdog shorter
+                than a tick (``field`` names the key).
+        """
+        f = InterfaceFile(
+            tick_s=self.tick_s,
+            watchdog_s=self.watchdog_s,
+            command_transfer_s=self.command_transfer_s,
+            feedback_transfer_s=self.feedback_transfer_s,
+            counts_per_rad=tuple(self.raw.counts_per_rad),
+            volts_per_rad_s=tuple(self.raw.volts_per_rad_s),
+            tach_full_scale_v=self.raw.full_scale_v,
+            adc_bits=self.raw.adc_bits,
+            brake_stiffness_Nm_per_rad=tuple(self.brake_stiffness),
+            brake_damping_Nms_per_rad=tuple(self.brake_damping),
         )
+        return interface_of(dataclasses.replace(f, **changes))
+
+
+#: The interface file's sections and their keys (the class is flat).
+SECTIONS: dict[str, tuple[str, ...]] = {
+    "torque_interface": ("tick_s", "watchdog_s"),
+    "serial_link": ("command_transfer_s", "feedback_transfer_s"),
+    "feedback": ("counts_per_rad", "volts_per_rad_s", "tach_full_scale_v", "adc_bits"),
+    "hold": ("brake_stiffness_Nm_per_rad", "brake_damping_Nms_per_rad"),
+}
+_TRANSFER = Annotated[float, Real(0.0, 0.1, "s", gt=True)]
+
+
+@settings
+class InterfaceFile(SettingsBase):
+    """The interface data file as it is written (the packaged
+    ``data/k1607_interface.toml`` documents each key); :func:`interface_of` makes the
+    :class:`Interface`.
+
+    Raises:
+        ArmDataError: a missing, unknown or out-of-range key, or a watchdog shorter than
+            one tick (``field`` names the file and the key).
+    """
+
+    error = ArmDataError
+    sections: ClassVar[Mapping[str, str]] = {k: s for s, keys in SECTIONS.items() for k in keys}
+    packaged = ("jtservo.robot", "data/k1607_interface.toml")
+
+    tick_s: Annotated[float, Real(0.0, 0.1, "s", gt=True)]
+    watchdog_s: Annotated[float, Real(0.0, 1.0, "s", gt=True)]
+    command_transfer_s: _TRANSFER
+    feedback_transfer_s: _TRANSFER
+    counts_per_rad: Annotated[tuple[float, ...], Vector(7, 1.0, 1e9, "counts/rad")]
+    volts_per_rad_s: Annotated[tuple[float, ...], Vector(7, 1e-3, 1e3, "V·s/rad")]
+    tach_full_scale_v: Annotated[float, Real(0.0, 100.0, "V", gt=True)]
+    adc_bits: Annotated[int, Int(1, 32)]
+    brake_stiffness_Nm_per_rad: Annotated[tuple[float, ...], Vector(7, 1.0, 1e8, "N·m/rad")]
+    brake_damping_Nms_per_rad: Annotated[tuple[float, ...], Vector(7, 0.01, 1e6, "N·m·s/rad")]
+
+    def __post_init__(self) -> None:
+        if self.watchdog_s < self.tick_s:
+            raise ArmDataError(
+                "watchdog_s", f"{self.watchdog_s} s", f"at least one tick, {self.tick_s} s"
+            )
+
+
+def interface_of(f: InterfaceFile) -> Interface:
+    """The :class:`Interface` of a checked interface file."""
+    raw = RawUnits(
+        np.asarray(f.counts_per_rad, dtype=float),
+        np.asarray(f.volts_per_rad_s, dtype=float),
+        f.tach_full_scale_v,
+        f.adc_bits,
+    )
+    return Interface(
+        f.tick_s,
+        f.watchdog_s,
+        f.command_transfer_s,
+        f.feedback_transfer_s,
+        raw,
+        np.asarray(f.brake_stiffness_Nm_per_rad, dtype=float),
+        np.asarray(f.brake_damping_Nms_per_rad, dtype=float),
+    )
 
 
 def load_interface(path: str | Path | None = None) -> Interface:
-    """Reads the interface data file (the packaged one by default)."""
-    try:
-        if path is None:
-            text = (
-                resources.files("jtservo.robot").joinpath("data/k1607_interface.toml").read_text()
-            )
-        else:
-            text = Path(path).read_text()
-        d = tomllib.loads(text)
-        ti, sl, fb, hold = d["torque_interface"], d["serial_link"], d["feedback"], d["hold"]
-        raw = RawUnits(
-            _vec(fb, "counts_per_rad", "feedback"),
-            _vec(fb, "volts_per_rad_s", "feedback"),
-            float(fb["tach_full_scale_v"]),
-            int(fb["adc_bits"]),
-        )
-        out = Interface(
-            float(ti["tick_s"]),
-            float(ti["watchdog_s"]),
-            float(sl["command_transfer_s"]),
-            float(sl["feedback_transfer_s"]),
-            raw,
-            _vec(hold, "brake_stiffness_Nm_per_rad", "hold"),
-            _vec(hold, "brake_damping_Nms_per_rad", "hold"),
-        )
-    except (OSError, tomllib.TOMLDecodeError, KeyError, TypeError, ValueError) as exc:
-        raise ArmDataError(f"interface file {path or 'k1607_interface.toml'}: {exc}") from None
-    _check(out)
-    return out
+    """Reads the interface data file (the packaged one by default).
+
+    Raises:
+        ArmDataError: unreadable, not TOML, or a bad key (see :class:`InterfaceFile`).
+    """
+    return interface_of(InterfaceFile.load(path))
 
 
 @cache

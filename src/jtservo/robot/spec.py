@@ -1,5 +1,9 @@
 """The arm's data, read once from its TOML file and converted to SI units.
 
+:class:`ArmFile` is the file as written (its keys, the source's inches and pounds, the
+allowed values), checked by the one settings loader (:mod:`jtservo.settings`);
+:func:`spec_of` converts it to an :class:`ArmSpec`.
+
 Both the controller's world model (:mod:`jtservo.robot.model`) and the simulated plant
 (:mod:`jtservo.sim.mjcf`) are built from an :class:`ArmSpec`; neither keeps a copy of
 the numbers. A plant with inaccurate masses is an :class:`ArmSpec` made by
@@ -9,16 +13,17 @@ the numbers. A plant with inaccurate masses is an :class:`ArmSpec` made by
 from __future__ import annotations
 
 import dataclasses
-import tomllib
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Annotated, ClassVar, Literal
 
 import numpy as np
 from numpy.typing import NDArray
+from pydantic import Field
 
 from jtservo.robot.exceptions import ArmDataError
+from jtservo.settings import Allowed, Real, SettingsBase, Text, Vector, read_toml, settings
 
 # The spec's conversion factors (../shared/spec/k1607.md).
 INCH_M = 0.0254
@@ -158,7 +163,9 @@ class ArmSpec:
         """
         if not (0.0 <= mass_fraction < 1.0) or not (0.0 <= com_offset < 0.1):
             raise ArmDataError(
-                "perturbation: mass_fraction must be in [0, 1) and com_offset in [0, 0.1) m"
+                "perturbation",
+                f"mass_fraction {mass_fraction!r}, com_offset {com_offset!r} m",
+                "mass_fraction in [0, 1) and com_offset in [0, 0.1) m",
             )
         rng = np.random.default_rng(seed)
         links = []
@@ -169,19 +176,170 @@ class ArmSpec:
         return dataclasses.replace(self, links=tuple(links))
 
 
-def _floats(table: dict[str, Any], key: str, n: int, where: str) -> Array:
-    try:
-        arr = np.asarray(table[key], dtype=np.float64)
-    except KeyError:
-        raise ArmDataError(f"{where}: missing '{key}'") from None
-    except (TypeError, ValueError):
-        raise ArmDataError(f"{where}.{key}: not a list of numbers") from None
-    if arr.shape != (n,) or not np.isfinite(arr).all():
-        raise ArmDataError(f"{where}.{key}: expected {n} finite numbers, got {table[key]!r}")
-    return arr
+# -- the file ---------------------------------------------------------------------------
+
+_IN = "in"
+_LBINS2 = "lb·in·s²"
+_LENGTHS_IN = Annotated[tuple[float, ...], Vector(NJ, -100.0, 100.0, _IN)]
+_POINT_IN = Annotated[tuple[float, ...], Vector(3, -100.0, 100.0, _IN)]
+_LIMIT_DEG = Annotated[tuple[float, ...], Vector(NJ, -360.0, 360.0, "deg")]
+_JOINT_KINDS = Annotated[tuple[Literal["roll", "pitch"], ...], Field(min_length=NJ, max_length=NJ)]
 
 
-_COMPLETIONS = ("triangle", "none")
+@settings
+class ModuleData(SettingsBase):
+    """One ``[[modules]]`` table: a module's mass data in its own frame, source units.
+
+    ``mass_lb`` pounds plus ``mass_extra_kg`` kilograms (a split-off part); principal
+    inertias about the CG, lb·in·s², with ``added_iyy_lbins2`` added to the second
+    (a distal roll part's axial inertia the source folds in).
+    """
+
+    error = ArmDataError
+    name: Text
+    mass_lb: Annotated[float, Real(0.0, 500.0, "lb")]
+    cg_in: _POINT_IN
+    inertia_lbins2: Annotated[tuple[float, ...], Vector(3, 0.0, 1000.0, _LBINS2)]
+    mass_extra_kg: Annotated[float, Real(-50.0, 50.0, "kg")] = 0.0
+    added_iyy_lbins2: Annotated[float, Real(0.0, 1000.0, _LBINS2)] = 0.0
+
+
+@settings
+class PartData(SettingsBase):
+    """One piece of a link: a module placed in the link frame at ``pos_in``, turned by
+    ``rot`` ("R": −π/2 about x; "I": the identity)."""
+
+    error = ArmDataError
+    module: Text
+    pos_in: _POINT_IN
+    rot: Annotated[Literal["I", "R"], Allowed("'I' or 'R'")] = "I"
+
+
+@settings
+class LinkData(SettingsBase):
+    """One ``[[links]]`` table: the module pieces that move with a joint."""
+
+    error = ArmDataError
+    parts: Annotated[tuple[PartData, ...], Field(min_length=1), Allowed("one or more parts")]
+
+
+#: The arm data file's sections and their keys (the class is flat); ``name``,
+#: ``gravity_m_s2``, ``inertia_completion``, ``[[modules]]`` and ``[[links]]`` are
+#: top-level.
+SECTIONS: dict[str, tuple[str, ...]] = {
+    "kinematics": ("a_in", "alpha_deg", "d_in", "kind"),
+    "tool_plate": ("offset_in", "extra_m"),
+    "gripper": ("length_m", "mass_kg", "com_m", "radius_m"),
+    "assumptions": (
+        "lower_deg",
+        "upper_deg",
+        "torque_limit_Nm",
+        "armature_kgm2",
+        "damping_Nms",
+        "coulomb_Nm",
+        "stiction_Nm",
+        "stribeck_velocity_rad_s",
+        "velocity_limit_rad_s",
+        "ready_q_rad",
+    ),
+}
+
+
+@settings
+class ArmFile(SettingsBase):
+    """The arm data file as it is written: its keys, source units and allowed values
+    (the packaged ``data/k1607.toml`` documents each). :func:`load` turns it into an
+    :class:`ArmSpec`.
+
+    Raises:
+        ArmDataError: a missing, unknown or out-of-range key, a module's total mass
+            below zero, a part naming no module, not seven links, a lower joint limit
+            not below its upper one, stiction below Coulomb friction, or the ready pose
+            outside the limits (``field`` names the file and the key).
+    """
+
+    error = ArmDataError
+    sections: ClassVar[Mapping[str, str]] = {k: s for s, keys in SECTIONS.items() for k in keys}
+    packaged = ("jtservo.robot", "data/k1607.toml")
+
+    name: Text
+    gravity_m_s2: Annotated[float, Real(0.0, 30.0, "m/s²")]
+    modules: Annotated[
+        tuple[ModuleData, ...], Field(min_length=1), Allowed("one or more [[modules]]")
+    ]
+    links: Annotated[
+        tuple[LinkData, ...], Field(min_length=NJ, max_length=NJ), Allowed(f"{NJ} [[links]]")
+    ]
+    a_in: _LENGTHS_IN
+    alpha_deg: Annotated[tuple[float, ...], Vector(NJ, -180.0, 180.0, "deg")]
+    d_in: _LENGTHS_IN
+    offset_in: Annotated[float, Real(0.0, 50.0, _IN)]
+    extra_m: Annotated[float, Real(-0.1, 0.1, "m")]
+    length_m: Annotated[float, Real(0.0, 1.0, "m")]
+    mass_kg: Annotated[float, Real(0.0, 50.0, "kg")]
+    com_m: Annotated[float, Real(-1.0, 1.0, "m")]
+    radius_m: Annotated[float, Real(0.0, 0.5, "m")]
+    lower_deg: _LIMIT_DEG
+    upper_deg: _LIMIT_DEG
+    torque_limit_Nm: Annotated[tuple[float, ...], Vector(NJ, 0.01, 1e4, "N·m")]
+    armature_kgm2: Annotated[tuple[float, ...], Vector(NJ, 0.0, 100.0, "kg·m²")]
+    damping_Nms: Annotated[tuple[float, ...], Vector(NJ, 0.0, 1e4, "N·m·s/rad")]
+    coulomb_Nm: Annotated[tuple[float, ...], Vector(NJ, 0.0, 1000.0, "N·m")]
+    stiction_Nm: Annotated[tuple[float, ...], Vector(NJ, 0.0, 1000.0, "N·m")]
+    stribeck_velocity_rad_s: Annotated[float, Real(0.0, 10.0, "rad/s", gt=True)]
+    velocity_limit_rad_s: Annotated[tuple[float, ...], Vector(NJ, 0.01, 100.0, "rad/s")]
+    ready_q_rad: Annotated[tuple[float, ...], Vector(NJ, -6.3, 6.3, "rad")]
+    inertia_completion: Annotated[Literal["triangle", "none"], Allowed("triangle, none")] = (
+        "triangle"
+    )
+    kind: Annotated[
+        _JOINT_KINDS | None, Allowed(f"{NJ} of 'roll', 'pitch' (documentation only)")
+    ] = None
+
+    def __post_init__(self) -> None:
+        names = [m.name for m in self.modules]
+        for i, m in enumerate(self.modules):
+            if m.mass_lb * LB_KG + m.mass_extra_kg < 0.0:
+                raise ArmDataError(
+                    f"modules[{i}].mass_lb",
+                    f"{m.mass_lb} lb + {m.mass_extra_kg} kg below zero",
+                    "a total mass ≥ 0 (mass_lb plus mass_extra_kg)",
+                )
+        for i, link in enumerate(self.links):
+            for k, part in enumerate(link.parts):
+                if part.module not in names:
+                    raise ArmDataError(
+                        f"links[{i}].parts[{k}].module",
+                        f"unknown module {part.module!r}",
+                        "the name of a [[modules]] table",
+                    )
+        low, high = np.deg2rad(self.lower_deg), np.deg2rad(self.upper_deg)
+        j = _first(a >= b for a, b in zip(self.lower_deg, self.upper_deg, strict=True))
+        if j is not None:
+            raise ArmDataError(
+                "lower_deg",
+                f"{self.lower_deg[j]} deg at joint {j + 1}, upper_deg {self.upper_deg[j]}",
+                "every lower_deg below its upper_deg",
+            )
+        j = _first(s < c for s, c in zip(self.stiction_Nm, self.coulomb_Nm, strict=True))
+        if j is not None:
+            raise ArmDataError(
+                "stiction_Nm",
+                f"{self.stiction_Nm[j]} N·m at joint {j + 1}, coulomb_Nm {self.coulomb_Nm[j]}",
+                "stiction_Nm ≥ coulomb_Nm at every joint",
+            )
+        j = _first(not lo <= q <= hi for lo, q, hi in zip(low, self.ready_q_rad, high, strict=True))
+        if j is not None:
+            raise ArmDataError(
+                "ready_q_rad",
+                f"{self.ready_q_rad[j]} rad at joint {j + 1}",
+                "within the joint limits, lower_deg to upper_deg",
+            )
+
+
+def _first(flags: Iterable[bool]) -> int | None:
+    """The index of the first true flag (a joint), or None."""
+    return next((j for j, bad in enumerate(flags) if bad), None)
 
 
 def _complete_triangle(body: RigidBodyInertia) -> RigidBodyInertia:
@@ -196,117 +354,73 @@ def _complete_triangle(body: RigidBodyInertia) -> RigidBodyInertia:
     return RigidBodyInertia(body.mass, body.com, V @ np.diag(w) @ V.T)
 
 
-def _module_inertia(m: dict[str, Any]) -> RigidBodyInertia:
-    where = f"modules[{m.get('name', '?')}]"
-    if "mass_lb" not in m:
-        raise ArmDataError(f"{where}: missing 'mass_lb'")
-    mass = float(m["mass_lb"]) * LB_KG + float(m.get("mass_extra_kg", 0.0))
-    if not (np.isfinite(mass) and mass >= 0.0):
-        raise ArmDataError(f"{where}.mass_lb: {mass} kg (allowed: finite, >= 0)")
-    cg = _floats(m, "cg_in", 3, where) * INCH_M
-    principal = _floats(m, "inertia_lbins2", 3, where).copy()
-    principal[1] += float(m.get("added_iyy_lbins2", 0.0))
+def _module_inertia(m: ModuleData) -> RigidBodyInertia:
+    mass = m.mass_lb * LB_KG + m.mass_extra_kg
+    cg = np.asarray(m.cg_in, dtype=np.float64) * INCH_M
+    principal = np.asarray(m.inertia_lbins2, dtype=np.float64).copy()
+    principal[1] += m.added_iyy_lbins2
     return RigidBodyInertia(mass, cg, np.diag(principal * LBINS2_KGM2))
 
 
-def _link_inertia(
-    link: dict[str, Any], modules: dict[str, RigidBodyInertia], i: int
-) -> RigidBodyInertia:
+def _link_inertia(link: LinkData, modules: dict[str, RigidBodyInertia]) -> RigidBodyInertia:
     pieces = []
-    for part in link["parts"]:
-        name = part["module"]
-        if name not in modules:
-            raise ArmDataError(f"links[{i}]: unknown module '{name}'")
-        rot = part.get("rot", "I")
-        if rot not in _PART_ROTATIONS:
-            raise ArmDataError(f"links[{i}].rot: '{rot}' (allowed: 'I', 'R')")
-        R = _PART_ROTATIONS[rot]
-        p = _floats(part, "pos_in", 3, f"links[{i}]") * INCH_M
-        mod = modules[name]
+    for part in link.parts:
+        R = _PART_ROTATIONS[part.rot]
+        p = np.asarray(part.pos_in, dtype=np.float64) * INCH_M
+        mod = modules[part.module]
         pieces.append(RigidBodyInertia(mod.mass, p + R @ mod.com, R @ mod.inertia @ R.T))
     return RigidBodyInertia.combine(pieces)
+
+
+def _vec(values: tuple[float, ...]) -> Array:
+    return np.asarray(values, dtype=np.float64)
+
+
+def spec_of(f: ArmFile) -> ArmSpec:
+    """The :class:`ArmSpec` of a checked arm data file: SI units, links from modules."""
+    modules = {m.name: _module_inertia(m) for m in f.modules}
+    links = tuple(_link_inertia(link, modules) for link in f.links)
+    if f.inertia_completion == "triangle":
+        links = tuple(_complete_triangle(link) for link in links)
+    return ArmSpec(
+        name=f.name,
+        gravity=f.gravity_m_s2,
+        a=_vec(f.a_in) * INCH_M,
+        alpha=np.deg2rad(_vec(f.alpha_deg)),
+        d=_vec(f.d_in) * INCH_M,
+        links=links,
+        tool_plate=f.offset_in * INCH_M + f.extra_m,
+        gripper=Gripper(length=f.length_m, mass=f.mass_kg, com=f.com_m, radius=f.radius_m),
+        limits=JointLimits(
+            lower=np.deg2rad(_vec(f.lower_deg)),
+            upper=np.deg2rad(_vec(f.upper_deg)),
+            torque=_vec(f.torque_limit_Nm),
+            velocity=_vec(f.velocity_limit_rad_s),
+        ),
+        drive=DriveFriction(
+            armature=_vec(f.armature_kgm2),
+            damping=_vec(f.damping_Nms),
+            coulomb=_vec(f.coulomb_Nm),
+            stiction=_vec(f.stiction_Nm),
+            stribeck_velocity=f.stribeck_velocity_rad_s,
+        ),
+        ready_q=_vec(f.ready_q_rad),
+    )
 
 
 def load(path: str | Path | None = None) -> ArmSpec:
     """Reads an arm data file; the packaged K-1607 file when ``path`` is None.
 
     Raises:
-        ArmDataError: the file is missing, is not TOML, or a field is malformed.
+        ArmDataError: the file is missing or is not TOML (``field`` ``"arm data file
+            <file>: (file)"``), or a key is missing, unknown, malformed or out of range
+            (``field`` ``"<file>: <section.key>"``; see :class:`ArmFile`).
     """
     try:
-        if path is None:
-            text = resources.files("jtservo.robot").joinpath("data/k1607.toml").read_text()
-        else:
-            text = Path(path).read_text()
-        raw = tomllib.loads(text)
-    except OSError as exc:
-        raise ArmDataError(f"arm data file: cannot read ({exc})") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ArmDataError(f"arm data file: not valid TOML ({exc})") from None
-    try:
-        kin = raw["kinematics"]
-        completion = str(raw.get("inertia_completion", "triangle"))
-        if completion not in _COMPLETIONS:
-            raise ArmDataError(
-                f"inertia_completion: '{completion}' (allowed: {', '.join(_COMPLETIONS)})"
-            )
-        modules = {m["name"]: _module_inertia(m) for m in raw["modules"]}
-        links = tuple(_link_inertia(link, modules, i) for i, link in enumerate(raw["links"]))
-        if completion == "triangle":
-            links = tuple(_complete_triangle(link) for link in links)
-        if len(links) != NJ:
-            raise ArmDataError(f"links: expected {NJ} links, got {len(links)}")
-        g = raw["gripper"]
-        asm = raw["assumptions"]
-        limits = JointLimits(
-            lower=np.deg2rad(_floats(asm, "lower_deg", NJ, "assumptions")),
-            upper=np.deg2rad(_floats(asm, "upper_deg", NJ, "assumptions")),
-            torque=_floats(asm, "torque_limit_Nm", NJ, "assumptions"),
-            velocity=_floats(asm, "velocity_limit_rad_s", NJ, "assumptions"),
-        )
-        drive = DriveFriction(
-            armature=_floats(asm, "armature_kgm2", NJ, "assumptions"),
-            damping=_floats(asm, "damping_Nms", NJ, "assumptions"),
-            coulomb=_floats(asm, "coulomb_Nm", NJ, "assumptions"),
-            stiction=_floats(asm, "stiction_Nm", NJ, "assumptions"),
-            stribeck_velocity=float(asm["stribeck_velocity_rad_s"]),
-        )
-        spec = ArmSpec(
-            name=str(raw["name"]),
-            gravity=float(raw["gravity_m_s2"]),
-            a=_floats(kin, "a_in", NJ, "kinematics") * INCH_M,
-            alpha=np.deg2rad(_floats(kin, "alpha_deg", NJ, "kinematics")),
-            d=_floats(kin, "d_in", NJ, "kinematics") * INCH_M,
-            links=links,
-            tool_plate=float(raw["tool_plate"]["offset_in"]) * INCH_M
-            + float(raw["tool_plate"]["extra_m"]),
-            gripper=Gripper(
-                length=float(g["length_m"]),
-                mass=float(g["mass_kg"]),
-                com=float(g["com_m"]),
-                radius=float(g["radius_m"]),
-            ),
-            limits=limits,
-            drive=drive,
-            ready_q=_floats(asm, "ready_q_rad", NJ, "assumptions"),
-        )
-    except KeyError as exc:
-        raise ArmDataError(f"arm data file: missing field {exc}") from None
-    _check(spec)
-    return spec
-
-
-def _check(spec: ArmSpec) -> None:
-    lim, drv = spec.limits, spec.drive
-    if not (lim.lower < lim.upper).all():
-        raise ArmDataError("assumptions: every lower_deg must be below upper_deg")
-    if (lim.torque <= 0).any() or (lim.velocity <= 0).any():
-        raise ArmDataError("assumptions: torque and velocity limits must be > 0")
-    if (drv.armature < 0).any() or (drv.damping < 0).any() or (drv.coulomb < 0).any():
-        raise ArmDataError("assumptions: armature, damping and coulomb must be >= 0")
-    if (drv.stiction < drv.coulomb).any():
-        raise ArmDataError("assumptions: stiction_Nm must be >= coulomb_Nm at every joint")
-    if not (lim.lower <= spec.ready_q).all() or not (spec.ready_q <= lim.upper).all():
-        raise ArmDataError("assumptions.ready_q_rad: must lie within the joint limits")
-    if spec.gripper.length < 0 or spec.gripper.mass < 0:
-        raise ArmDataError("gripper: length_m and mass_kg must be >= 0")
+        source, table = read_toml(path, ArmFile.packaged, ArmDataError)
+    except ArmDataError as exc:  # the file itself, in the words this error always used
+        problem = exc.problem.replace("not TOML", "not valid TOML", 1)
+        if not problem.startswith(("cannot read", "not valid TOML")):
+            problem = f"cannot read ({problem})"
+        raise ArmDataError(f"arm data file {exc.field}", problem, exc.allowed) from None
+    return spec_of(ArmFile.from_table(table, source))

@@ -38,16 +38,20 @@ from __future__ import annotations
 
 import math
 import tomllib
+from collections.abc import Mapping
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from pydantic import Field
 
+from jtservo._validate import rotation_matrix
 from jtservo.exceptions import InvalidInputError
 from jtservo.sensory.exceptions import SensoryError
+from jtservo.settings import Allowed, Real, SettingsBase, Text, Vector, read_toml, settings
 
 Array = NDArray[np.float64]
 
@@ -58,11 +62,8 @@ SPACING_TOLERANCE = 0.01
 #: Smallest spread of the points (and of the marks) about their best-fit line, m (RMS):
 #: nearly collinear points leave the rotation about that line undetermined.
 MIN_SPREAD = 0.02
-#: How far from a rotation a stored R_world_board may be (max |RᵀR − I|).
-ROTATION_TOLERANCE = 1e-6
 #: The packaged data file, in :mod:`jtservo.sensory`'s ``data`` folder.
 DATA_FILE = "board_pose.toml"
-_KEYS = ("source", "residual_m", "origin_m", "R_world_board", "point")
 
 
 class BoardPoseError(InvalidInputError, SensoryError):
@@ -116,25 +117,6 @@ def _kabsch(marks: Array, points: Array) -> tuple[Array, Array, float]:
     return R, o, res
 
 
-def _rotation(field: str, value: ArrayLike, key: str | None = None) -> Array:
-    allowed = "a (3, 3) rotation matrix (orthonormal, det +1), rows of R_world_board"
-    try:
-        R = np.array(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise BoardPoseError(field, f"not numeric: {value!r}", allowed, key) from None
-    if R.shape != (3, 3) or not np.isfinite(R).all():
-        raise BoardPoseError(field, f"shape {R.shape} or not finite", allowed, key)
-    err = float(np.abs(R.T @ R - np.eye(3)).max())
-    if err > ROTATION_TOLERANCE or np.linalg.det(R) <= 0.0:
-        raise BoardPoseError(
-            field,
-            f"not a rotation (max |RᵀR − I| = {err:.2g}, det = {np.linalg.det(R):.4f})",
-            allowed,
-            key,
-        )
-    return R
-
-
 def _readonly(a: Array) -> Array:
     a = np.array(a, dtype=np.float64)
     a.setflags(write=False)
@@ -173,7 +155,8 @@ class BoardPose:
         if o.shape != (3,) or not np.isfinite(o).all():
             raise BoardPoseError("origin", f"{self.origin!r}", "three finite numbers, world m")
         put(self, "origin", _readonly(o))
-        put(self, "R_world_board", _readonly(_rotation("R_world_board", self.R_world_board)))
+        R = rotation_matrix("R_world_board", self.R_world_board, BoardPoseError)
+        put(self, "R_world_board", _readonly(R))
         p = _array("points", self.points, 3, "world m")
         m = _array("marks", self.marks, 2, "board (u, v) m")
         if len(p) != len(m):
@@ -408,70 +391,80 @@ class BoardPose:
 
         Raises:
             BoardPoseError: missing or unreadable file, not TOML, or a bad key (``field``
-                is ``"<file>: <key>"``, ``key`` the key).
+                is ``"<file name>: <key>"``, ``key`` the key, ``"(file)"`` for the file).
         """
         p = Path(path)
         try:
-            text = p.read_text(encoding="utf-8")
-        except FileNotFoundError:
+            _, table = read_toml(p, None, BoardPoseError)
+        except BoardPoseError as exc:
             raise BoardPoseError(
-                f"{p.name}: (file)", f"'{p}' does not exist", "a TOML board pose file", "(file)"
+                f"{p.name}: (file)", f"'{p}': {exc.problem}", exc.allowed, "(file)"
             ) from None
-        except (OSError, UnicodeDecodeError) as exc:
-            raise BoardPoseError(
-                f"{p.name}: (file)", f"cannot read '{p}' ({exc})", "a UTF-8 file", "(file)"
-            ) from None
-        return cls.from_toml(text, p.name)
+        return cls.from_table(table, p.name)
 
     @classmethod
     def from_toml(cls, text: str, source: str = "board pose") -> BoardPose:
         """Parses the text of a board pose file (``source`` names it in errors)."""
-
-        def err(key: str, problem: str, allowed: str) -> BoardPoseError:
-            return BoardPoseError(f"{source}: {key}", problem, allowed, key)
-
         try:
             table = tomllib.loads(text)
         except tomllib.TOMLDecodeError as exc:
-            raise err("(file)", f"not TOML ({exc})", "valid TOML") from None
-        extra = sorted(set(table) - set(_KEYS))
-        if extra:
-            raise err(extra[0], f"unknown keys {extra}", ", ".join(_KEYS))
-        for key in _KEYS[1:]:
-            if key not in table:
-                raise err(key, "missing", "see jtservo.sensory.board_pose")
+            raise BoardPoseError(
+                f"{source}: (file)", f"not TOML ({exc})", "valid TOML", "(file)"
+            ) from None
+        return cls.from_table(table, source)
 
-        def numbers(key: str, value: Any, shape: tuple[int, ...], unit: str) -> Array:
-            allowed = f"{'×'.join(map(str, shape))} numbers, {unit}"
-            if isinstance(value, bool) or not isinstance(value, list):
-                raise err(key, repr(value), allowed)
-            try:
-                a = np.array(value, dtype=np.float64)
-            except (TypeError, ValueError):
-                raise err(key, repr(value), allowed) from None
-            if a.shape != shape or not np.isfinite(a).all():
-                raise err(key, f"{value!r}", allowed)
-            return a
+    @classmethod
+    def from_table(cls, table: Mapping[str, Any], source: str = "board pose") -> BoardPose:
+        """The pose of a parsed board pose file (:class:`BoardPoseFile`).
 
-        res = table["residual_m"]
-        if isinstance(res, bool) or not isinstance(res, int | float) or not res >= 0.0:
-            raise err("residual_m", repr(res), "a number ≥ 0, m")
-        origin = numbers("origin_m", table["origin_m"], (3,), "world m")
-        R = numbers("R_world_board", table["R_world_board"], (3, 3), "rows of R_world_board")
+        Raises:
+            BoardPoseError: an unknown, missing or out-of-range key, or ``R_world_board``
+                not a rotation (``field`` ``"<source>: <key>"``, ``key`` the key).
+        """
         try:
-            R = _rotation("R_world_board", R)
+            f = BoardPoseFile.from_table({"source": "", **table}, source)
         except BoardPoseError as exc:
-            raise err("R_world_board", exc.problem, exc.allowed) from None
-        pts = table["point"]
-        if not isinstance(pts, list) or len(pts) < 3:
-            raise err("point", repr(pts)[:80], "at least three [[point]] tables")
-        world, marks = [], []
-        for i, pt in enumerate(pts):
-            if not isinstance(pt, dict) or set(pt) != {"mark_uv_m", "world_m"}:
-                raise err(f"point[{i}]", repr(pt), "a table with mark_uv_m and world_m only")
-            marks.append(numbers(f"point[{i}].mark_uv_m", pt["mark_uv_m"], (2,), "board m"))
-            world.append(numbers(f"point[{i}].world_m", pt["world_m"], (3,), "world m"))
-        name = table.get("source", "")
-        if not isinstance(name, str):
-            raise err("source", repr(name), "a string")
-        return cls(origin, R, np.array(world), np.array(marks), float(res), name)
+            key = exc.field.removeprefix(f"{source}: ")
+            raise BoardPoseError(exc.field, exc.problem, exc.allowed, key) from None
+        world = np.array([pt.world_m for pt in f.point])
+        marks = np.array([pt.mark_uv_m for pt in f.point])
+        R = np.array(f.R_world_board, dtype=np.float64)
+        return cls(np.array(f.origin_m), R, world, marks, f.residual_m, f.source)
+
+
+@settings
+class PointData(SettingsBase):
+    """One ``[[point]]`` of a board pose file: a taught surface point and its mark."""
+
+    error = BoardPoseError
+    mark_uv_m: Annotated[tuple[float, ...], Vector(2, -2.0, 2.0, "board m")]
+    world_m: Annotated[tuple[float, ...], Vector(3, -10.0, 10.0, "world m")]
+
+
+_ROW = Annotated[tuple[float, ...], Vector(3)]
+
+
+@settings
+class BoardPoseFile(SettingsBase):
+    """A board pose file's keys and their allowed values (:meth:`BoardPose.to_toml`
+    writes one; ``source`` may be left out).
+
+    Raises:
+        BoardPoseError: an unknown, missing or out-of-range key, fewer than three
+            points, or ``R_world_board`` not a rotation (``field`` names the key).
+    """
+
+    error = BoardPoseError
+
+    source: Text
+    residual_m: Annotated[float, Real(0.0, 1.0, "m")]
+    origin_m: Annotated[tuple[float, ...], Vector(3, -10.0, 10.0, "world m")]
+    R_world_board: Annotated[
+        tuple[_ROW, _ROW, _ROW], Allowed("three rows of three numbers, a rotation")
+    ]
+    point: Annotated[
+        tuple[PointData, ...], Field(min_length=3), Allowed("at least three [[point]] tables")
+    ]
+
+    def __post_init__(self) -> None:
+        rotation_matrix("R_world_board", self.R_world_board, BoardPoseError)

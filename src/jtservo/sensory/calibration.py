@@ -13,26 +13,26 @@ from __future__ import annotations
 
 import math
 import tomllib
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from jtservo.sensory.exceptions import InvalidVisionError
 from jtservo.sensory.image import DEFAULT_LEVEL, DEFAULT_MIN_PIXELS, Gray, Mask, locate
+from jtservo.settings import Int, Real, SettingsBase, Text, Vector, read_toml, settings
 
 Array = NDArray[np.float64]
 
 #: The packaged calibration, in this package.
 PACKAGED_FILE = "data/camera_calibration.toml"
+#: (package, resource) of the packaged calibration, for :func:`jtservo.settings.read_toml`.
+PACKAGED = ("jtservo.sensory", PACKAGED_FILE)
 #: |det H| / ‖H‖³ below this is a singular homography (it maps the plane onto a line).
 SINGULAR_TOLERANCE = 1e-12
-#: The TOML keys of a calibration file.
-KEYS = ("source", "width_px", "height_px", "points", "rms_residual_px", "image_to_board")
 
 
 def _xy(field: str, value: ArrayLike) -> Array:
@@ -162,18 +162,38 @@ def default_grid(n_u: int = 5, n_v: int = 5) -> Array:
 DEFAULT_GRID = default_grid()
 
 
-def _number(key: str, value: Any, lo: float, hi: float) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise InvalidVisionError(key, f"{value!r}", f"a number, {lo} to {hi}")
-    if not (math.isfinite(value) and lo <= value <= hi):
-        raise InvalidVisionError(key, f"{value!r}", f"a finite number, {lo} to {hi}")
-    return float(value)
+_ROW = Annotated[tuple[float, ...], Vector(3, -1e6, 1e6)]
 
 
-def _integer(key: str, value: Any, lo: int, hi: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int | np.integer) or not lo <= value <= hi:
-        raise InvalidVisionError(key, f"{value!r}", f"an integer, {lo} to {hi}")
-    return int(value)
+@settings
+class CalibrationFile(SettingsBase):
+    """A calibration file's keys and their allowed values (:meth:`CameraCalibration.
+    to_toml` writes one; the packaged ``data/camera_calibration.toml`` is an example).
+
+    Raises:
+        InvalidVisionError: an unknown, missing or out-of-range key, or a singular
+            ``image_to_board`` (``field`` names the key, after the file when read from
+            one).
+    """
+
+    error = InvalidVisionError
+
+    source: Text
+    width_px: Annotated[int, Int(1, 8192)]
+    height_px: Annotated[int, Int(1, 8192)]
+    points: Annotated[int, Int(4, 10**6)]
+    rms_residual_px: Annotated[float, Real(0.0, 1e6, "px")]
+    image_to_board: tuple[_ROW, _ROW, _ROW]
+
+    def __post_init__(self) -> None:
+        self.homography()
+
+    def homography(self) -> Homography:
+        """``image_to_board`` as a :class:`Homography`."""
+        try:
+            return Homography(np.array(self.image_to_board, dtype=np.float64))
+        except InvalidVisionError as exc:
+            raise InvalidVisionError("image_to_board", exc.problem, exc.allowed) from None
 
 
 @dataclass(frozen=True, eq=False)
@@ -208,12 +228,28 @@ class CameraCalibration:
         put = object.__setattr__
         if not isinstance(self.homography, Homography):
             raise InvalidVisionError("homography", type(self.homography).__name__, "a Homography")
-        put(self, "width", _integer("width_px", self.width, 1, 8192))
-        put(self, "height", _integer("height_px", self.height, 1, 8192))
-        put(self, "rms_px", _number("rms_residual_px", self.rms_px, 0.0, 1e6))
-        put(self, "points", _integer("points", self.points, 4, 10**6))
-        put(self, "source", str(self.source))
+        f = self._file(str(self.source))  # the file's checks, with its key names
+        put(self, "width", f.width_px)
+        put(self, "height", f.height_px)
+        put(self, "rms_px", f.rms_residual_px)
+        put(self, "points", f.points)
+        put(self, "source", f.source)
         put(self, "_inverse", self.homography.inverse())
+
+    def _file(self, source: str) -> CalibrationFile:
+        H = self.homography.H
+        return CalibrationFile(
+            source=source,
+            width_px=self.width,
+            height_px=self.height,
+            points=self.points,
+            rms_residual_px=self.rms_px,
+            image_to_board=(
+                tuple(map(float, H[0])),
+                tuple(map(float, H[1])),
+                tuple(map(float, H[2])),
+            ),
+        )
 
     def image_to_board(self, px: ArrayLike) -> Array:
         """Image points (..., 2) px to board (u, v) (..., 2) m of the ball's centre."""
@@ -255,40 +291,34 @@ class CameraCalibration:
         Path(path).write_text(self.to_toml(header), encoding="utf-8")
 
     @classmethod
-    def load(cls, path: str | Path) -> CameraCalibration:
-        """Reads a calibration file.
+    def load(cls, path: str | Path | None = None) -> CameraCalibration:
+        """Reads a calibration file (the packaged one when ``path`` is None).
 
         Raises:
-            InvalidVisionError: a missing or unreadable file, or a bad one (see
-                :meth:`from_toml`).
+            InvalidVisionError: a missing or unreadable file, or not TOML (``field``
+                ``"calibration_file"``), or a bad key (see :meth:`from_table`).
         """
-        p = Path(path)
         try:
-            text = p.read_text(encoding="utf-8")
-        except FileNotFoundError:
+            source, table = read_toml(path, PACKAGED, InvalidVisionError)
+        except InvalidVisionError as exc:  # named as the vision settings name the file
+            where = "the packaged file" if path is None else f"'{path}'"
             raise InvalidVisionError(
-                "calibration_file", f"'{p}' does not exist", "a TOML file"
+                "calibration_file", f"{where}: {exc.problem}", exc.allowed
             ) from None
-        except (OSError, UnicodeDecodeError) as exc:
-            raise InvalidVisionError(
-                "calibration_file", f"cannot read '{p}' ({exc})", "a UTF-8 TOML file"
-            ) from None
-        return cls.from_toml(text, str(p))
+        return cls.from_table(table, source)
 
     @classmethod
     def packaged(cls) -> CameraCalibration:
         """The packaged calibration of the default scene's camera (240 × 240, rendered)."""
-        ref = resources.files("jtservo.sensory").joinpath(PACKAGED_FILE)
-        return cls.from_toml(ref.read_text(encoding="utf-8"), "packaged camera_calibration.toml")
+        return cls.load(None)
 
     @classmethod
     def from_toml(cls, text: str, source: str = "") -> CameraCalibration:
-        """Parses the text of a calibration file.
+        """Parses the text of a calibration file (``source`` names it in errors).
 
         Raises:
-            InvalidVisionError: not TOML (``field`` "calibration_file"), an unknown or a
-                missing key, a wrong type, a non-finite value or a singular matrix
-                (``field`` names the key, e.g. ``image_to_board[1][2]``).
+            InvalidVisionError: not TOML (``field`` "calibration_file"), or a bad key
+                (see :meth:`from_table`).
         """
         try:
             table = tomllib.loads(text)
@@ -297,36 +327,23 @@ class CameraCalibration:
             raise InvalidVisionError(
                 "calibration_file", f"{where}is not TOML ({exc})", "valid TOML"
             ) from None
-        extra = sorted(set(table) - set(KEYS))
-        if extra:
-            raise InvalidVisionError(extra[0], "unknown key", ", ".join(KEYS))
-        for key in KEYS:
-            if key not in table:
-                raise InvalidVisionError(key, "missing", f"the keys {', '.join(KEYS)}")
-        if not isinstance(table["source"], str):
-            raise InvalidVisionError("source", repr(table["source"]), "a string")
-        rows = table["image_to_board"]
-        allowed = "three rows of three finite numbers"
-        if not isinstance(rows, list) or len(rows) != 3:
-            raise InvalidVisionError("image_to_board", repr(rows), allowed)
-        H = np.empty((3, 3))
-        for i, row in enumerate(rows):
-            if not isinstance(row, list) or len(row) != 3:
-                raise InvalidVisionError(f"image_to_board[{i}]", repr(row), "three finite numbers")
-            for j, h in enumerate(row):
-                H[i, j] = _number(f"image_to_board[{i}][{j}]", h, -math.inf, math.inf)
-        try:
-            homography = Homography(H)
-        except InvalidVisionError as exc:
-            raise InvalidVisionError("image_to_board", exc.problem, exc.allowed) from None
-        return cls(
-            homography,
-            table["width_px"],
-            table["height_px"],
-            table["rms_residual_px"],
-            table["points"],
-            table["source"],
-        )
+        return cls.from_table(table, source)
+
+    @classmethod
+    def from_table(cls, table: Mapping[str, Any], source: str = "") -> CameraCalibration:
+        """The calibration of a parsed calibration file (:class:`CalibrationFile`).
+
+        Raises:
+            InvalidVisionError: an unknown or a missing key, a wrong type, a value out of
+                range or a singular matrix (``field`` names the key, e.g.
+                ``image_to_board[1][2]``, after ``"<source>: "`` when given).
+        """
+        if "source" not in table:  # (the loader would take the file's name for it)
+            raise InvalidVisionError(
+                f"{source}: source" if source else "source", "missing", "a string"
+            )
+        f = CalibrationFile.from_table(table, source)
+        return cls(f.homography(), f.width_px, f.height_px, f.rms_residual_px, f.points, f.source)
 
 
 def calibrate(

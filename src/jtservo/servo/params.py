@@ -1,12 +1,16 @@
-"""Servo Level parameters: friction, joint-limit and null-space terms, limits, period."""
+"""Servo Level parameters: friction, joint-limit and null-space terms, limits, period.
+
+The parameter file (``servo/data/servo.toml``) is read by :mod:`jtservo.settings`
+(:class:`ServoFile`: its keys, types and ranges); :meth:`ServoParams.load` builds the
+servo's terms from it and the arm's nominal data.
+"""
 
 from __future__ import annotations
 
-import tomllib
+import math
 from dataclasses import dataclass, replace
-from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -14,8 +18,71 @@ from numpy.typing import NDArray
 from jtservo.robot.spec import ArmSpec
 from jtservo.servo.exceptions import InvalidCommandError
 from jtservo.servo.terms import FrictionDeadband, JointCentering, JointLimitSprings
+from jtservo.settings import Flag, Real, SettingsBase, Vector, settings
 
 Array = NDArray[np.float64]
+
+_STIFFNESS = Annotated[float, Real(0.0, 1e4, "N·m/rad")]
+#: A lag-lead time constant, s: up to 1 s, 200 servo periods.
+_TAU = Annotated[float | None, Real(0.0, 1.0, "s")]
+
+
+@settings
+class _Friction(SettingsBase):
+    """``[friction]``: the deadband compensation of seed eq. (4)."""
+
+    error = InvalidCommandError
+    #: c1 = +fraction × the arm's nominal Coulomb friction, c2 = −c1.
+    fraction_of_coulomb: Annotated[float, Real(0.0, 2.0)]
+    #: The deadband |q̇| ≤ this, rad/s.
+    deadband_rad_s: Annotated[float, Real(0.0, 1.0, "rad/s")]
+
+
+@settings
+class _JointLimits(SettingsBase):
+    """``[joint_limits]``: the springs of seed eq. (5)."""
+
+    error = InvalidCommandError
+    #: Each spring starts this far inside its joint's limits, deg.
+    margin_deg: Annotated[float, Real(0.0, 45.0, "deg")]
+    k_Nm_per_rad: Annotated[tuple[float, ...], Vector(7, 0.0, 1e5, "N·m/rad")]
+
+
+@settings
+class _Nullspace(SettingsBase):
+    """``[nullspace]``: the self-motion vector of seed §2 and its joint damping."""
+
+    error = InvalidCommandError
+    k_Nm_per_rad: _STIFFNESS
+    centre_rad: Annotated[float, Real(-math.pi, math.pi, "rad")]
+    damping_Nms_per_rad: Annotated[float, Real(0.0, 1e4, "N·m·s/rad")] = 0.0
+
+
+@settings
+class _LeadLag(SettingsBase):
+    """``[leadlag]``: the optional lag-lead on the velocity feedback path (seed §2)."""
+
+    error = InvalidCommandError
+    enabled: Flag = False
+    tau_zero_s: _TAU = None
+    tau_pole_s: _TAU = None
+
+    def __post_init__(self) -> None:
+        if self.enabled and (self.tau_zero_s is None or self.tau_pole_s is None):
+            raise InvalidCommandError("", "enabled without tau_zero_s and tau_pole_s", "both")
+
+
+@settings
+class ServoFile(SettingsBase):
+    """A servo parameter file (``servo/data/servo.toml`` documents each key)."""
+
+    error = InvalidCommandError
+    packaged = ("jtservo.servo", "data/servo.toml")
+    period_s: Annotated[float, Real(1e-4, 0.1, "s")]
+    friction: _Friction
+    joint_limits: _JointLimits
+    nullspace: _Nullspace
+    leadlag: _LeadLag
 
 
 @dataclass(frozen=True)
@@ -58,46 +125,34 @@ class ServoParams:
             overrides: fields to replace, e.g. ``period=0.0025``.
 
         Raises:
-            InvalidCommandError: the file is unreadable or a value is out of range.
+            InvalidCommandError: the file is unreadable, has unknown or missing keys, or a
+                value is out of range (``field`` names the file and key); or an override
+                is bad.
         """
-        try:
-            if path is None:
-                text = resources.files("jtservo.servo").joinpath("data/servo.toml").read_text()
-            else:
-                text = Path(path).read_text()
-            raw = tomllib.loads(text)
-            f, jl, ns, ll = raw["friction"], raw["joint_limits"], raw["nullspace"], raw["leadlag"]
-            c = float(f["fraction_of_coulomb"]) * arm.drive.coulomb
-            v = float(f["deadband_rad_s"])
-            margin = np.deg2rad(float(jl["margin_deg"]))
-            params = cls(
-                period=float(raw["period_s"]),
-                friction=FrictionDeadband(c, -c, np.full(7, v), np.full(7, -v)),
-                joint_limits=JointLimitSprings(
-                    arm.limits.upper - margin, arm.limits.lower + margin, jl["k_Nm_per_rad"]
-                ),
-                centering=JointCentering(
-                    float(ns["k_Nm_per_rad"]),
-                    float(ns["centre_rad"]),
-                    float(ns.get("damping_Nms_per_rad", 0.0)),
-                ),
-                torque_limit=arm.limits.torque.copy(),
-                leadlag=(float(ll["tau_zero_s"]), float(ll["tau_pole_s"]))
-                if ll.get("enabled", False)
-                else None,
-            )
-        except InvalidCommandError:
-            raise
-        except OSError as exc:
-            raise InvalidCommandError("servo file", f"cannot read ({exc})", "a TOML file") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise InvalidCommandError("servo file", f"not TOML ({exc})", "valid TOML") from None
-        except KeyError as exc:
-            raise InvalidCommandError(
-                "servo file", f"missing {exc}", "see servo/data/servo.toml"
-            ) from None
-        except (TypeError, ValueError) as exc:
-            raise InvalidCommandError("servo file", f"bad value ({exc})", "numbers") from None
+        return cls.from_file(arm, ServoFile.load(path), **overrides)
+
+    @classmethod
+    def from_file(cls, arm: ArmSpec, file: ServoFile, **overrides: Any) -> ServoParams:
+        """The servo's terms from a checked parameter file and the arm's nominal data."""
+        f, jl, ns, ll = file.friction, file.joint_limits, file.nullspace, file.leadlag
+        c = f.fraction_of_coulomb * arm.drive.coulomb
+        v = f.deadband_rad_s
+        margin = np.deg2rad(jl.margin_deg)
+        leadlag = None
+        if ll.enabled and ll.tau_zero_s is not None and ll.tau_pole_s is not None:
+            leadlag = (ll.tau_zero_s, ll.tau_pole_s)
+        params = cls(
+            period=file.period_s,
+            friction=FrictionDeadband(c, -c, np.full(7, v), np.full(7, -v)),
+            joint_limits=JointLimitSprings(
+                arm.limits.upper - margin,
+                arm.limits.lower + margin,
+                np.asarray(jl.k_Nm_per_rad, dtype=np.float64),
+            ),
+            centering=JointCentering(ns.k_Nm_per_rad, ns.centre_rad, ns.damping_Nms_per_rad),
+            torque_limit=arm.limits.torque.copy(),
+            leadlag=leadlag,
+        )
         if overrides:
             params = replace(params, **overrides)
         return params

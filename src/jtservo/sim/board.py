@@ -37,15 +37,17 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 import mujoco
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from pydantic import Strict
 
+from jtservo.settings import Allowed, Real, SettingsBase, Text, read_toml, settings
 from jtservo.sim.mjcf import GRIPPER_CONAFFINITY, GRIPPER_CONTYPE, SCENE_CONAFFINITY, SCENE_CONTYPE
 from jtservo.sim.scenes import InvalidSceneError, _finite, _pair, _positive
 from jtservo.spatial import quat_from_matrix
@@ -162,6 +164,51 @@ def _check_solref(field: str, solref: tuple[float, float], spec: mujoco.MjSpec) 
 # --------------------------------------------------------------------------- pins
 
 
+@settings
+class _Pin(SettingsBase):
+    """A layout file's ``[[pin]]``: its centre in board coordinates, m (within the largest
+    board of the work cell, 2 m; :class:`PinLayout` checks it is on this one)."""
+
+    error = InvalidSceneError
+    u: Annotated[float, Real(-1.0, 1.0, "m")]
+    v: Annotated[float, Real(0.0, 2.0, "m")]
+
+
+@settings
+class _PinFile(SettingsBase):
+    """A pin layout file: keys, types and ranges."""
+
+    error = InvalidSceneError
+    radius_m: Annotated[float, Real(1e-4, 0.05, "m")]
+    name: Annotated[str | None, Strict(), Allowed("a string")] = None
+    description: Text = ""
+    pin: tuple[_Pin, ...] = ()
+
+
+def _pin_file(table: dict[str, Any], source: str) -> tuple[Array, float, str]:
+    """(positions, radius, name) of a parsed layout file, checked by :class:`_PinFile`.
+
+    Unknown keys are named at the table that holds them (``pin file``, ``pin[2]``), as a
+    pin's missing coordinate is (``pin[2]``).
+    """
+    try:
+        layout = _PinFile.from_table(table)
+    except InvalidSceneError as exc:
+        pin, dot, key = exc.field.partition("].")
+        if dot and exc.problem in ("unknown key", "missing"):
+            raise InvalidSceneError(
+                f"{pin}]", f"{exc.problem} {key!r}", "a table with u and v only, m"
+            ) from None
+        if exc.problem == "unknown key":
+            known = {f.name for f in fields(_PinFile)}
+            bad = sorted(k for k in table if k not in known)
+            raise InvalidSceneError("pin file", f"unknown keys {bad}", exc.allowed) from None
+        raise
+    uv = np.array([(p.u, p.v) for p in layout.pin], dtype=np.float64).reshape(-1, 2)
+    name = layout.name if layout.name is not None else Path(source).stem if source else "layout"
+    return uv, layout.radius_m, name
+
+
 @dataclass(frozen=True, eq=False)
 class PinLayout:
     """Pins on the board: their centres in board coordinates and one radius.
@@ -250,16 +297,11 @@ class PinLayout:
             InvalidSceneError: missing or unreadable file, not TOML, an unknown key, or a
                 bad pin (``field`` names it, e.g. ``pin[3].v``).
         """
-        p = Path(path)
         try:
-            text = p.read_text(encoding="utf-8")
-        except FileNotFoundError:
-            raise InvalidSceneError("pin file", f"'{p}' does not exist", "a TOML file") from None
-        except (OSError, UnicodeDecodeError) as exc:
-            raise InvalidSceneError(
-                "pin file", f"cannot read '{p}' ({exc})", "a UTF-8 file"
-            ) from None
-        return cls.from_toml(text, str(p))
+            source, table = read_toml(path, None, InvalidSceneError)
+        except InvalidSceneError as exc:
+            raise InvalidSceneError("pin file", f"{path}: {exc.problem}", exc.allowed) from None
+        return cls(*_pin_file(table, source))
 
     @classmethod
     def from_toml(cls, text: str, source: str = "") -> PinLayout:
@@ -270,26 +312,7 @@ class PinLayout:
             raise InvalidSceneError(
                 "pin file", f"'{source}' is not TOML ({exc})", "valid TOML"
             ) from None
-        extra = set(table) - {"name", "description", "radius_m", "pin"}
-        if extra:
-            raise InvalidSceneError(
-                "pin file", f"unknown keys {sorted(extra)}", "name, description, radius_m, [[pin]]"
-            )
-        if "radius_m" not in table:
-            raise InvalidSceneError("radius_m", "missing", "the pin radius, m")
-        pins = table.get("pin", [])
-        if not isinstance(pins, list):
-            raise InvalidSceneError("pin", repr(pins), "[[pin]] tables")
-        uv = []
-        for i, pin in enumerate(pins):
-            if not isinstance(pin, dict) or set(pin) != {"u", "v"}:
-                raise InvalidSceneError(f"pin[{i}]", repr(pin), "a table with u and v only, m")
-            for key in ("u", "v"):
-                if isinstance(pin[key], bool) or not isinstance(pin[key], int | float):
-                    raise InvalidSceneError(f"pin[{i}].{key}", repr(pin[key]), "a number, m")
-            uv.append((pin["u"], pin["v"]))
-        name = str(table.get("name", Path(source).stem if source else "layout"))
-        return cls(np.array(uv, dtype=np.float64).reshape(-1, 2), table["radius_m"], name)
+        return cls(*_pin_file(table, source))
 
     def to_toml(self) -> str:
         """The layout as the text of a layout file (:meth:`from_toml` reads it back)."""
