@@ -13,7 +13,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from jtservo.exceptions import InvalidInputError
-from jtservo.experiments.catch import CatchMonitor, CatchSettings, run_trial, wilson
+from jtservo.experiments.catch import CatchSettings, run_trial
+from jtservo.experiments.catch_judge import CatchJudge, wilson
 from jtservo.primitive.catch import (
     CatchController,
     CatchPlan,
@@ -218,7 +219,7 @@ def _plant_with_ball_in(at: str) -> tuple[Plant, BoardScene]:
 def test_catch_detection(at: str, caught: bool) -> None:
     """A ball resting on the cup's base is settled in it; one beside the cup is not."""
     plant, board = _plant_with_ball_in(at)
-    mon = CatchMonitor(plant, board, record=False)
+    mon = CatchJudge(plant, board, record=False)
     mon.released, mon.t_exit = True, 0.0  # the ball has left the board
     tau = np.asarray(plant.arm.limits.torque) * 0.0
     for _ in range(400):  # 0.2 s, the arm on its brakes

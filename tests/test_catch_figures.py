@@ -43,7 +43,7 @@ def synthetic_paths(board: BoardScene, n: int = 400) -> dict[str, np.ndarray]:
 
 def report(strategy: str, caught: int, misses: dict[str, int], no_exit: int = 0) -> dict:
     n = caught + sum(misses.values())
-    from jtservo.experiments.catch import wilson
+    from jtservo.experiments.catch_judge import wilson
 
     return {
         "strategy": strategy,

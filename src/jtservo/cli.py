@@ -178,16 +178,18 @@ def _say_interrupted(detail: str = "") -> None:
 
 def _finish(
     rec: Any,
-    summary: dict[str, Any],
+    result: Any,
     out: Path,
     progress: _Progress,
     figures: bool = True,
     **plot: Any,
 ) -> dict[str, Any]:
-    """Closes the record with the summary, and draws the figures from it (a record with
-    no simulation in it has none)."""
+    """Closes the record with the result's summary, and draws the figures from it (a
+    record with no simulation in it has none); returns the summary."""
+    from jtservo.experiments.runner import summary_of
     from jtservo.figures.replay import plot_record
 
+    summary = summary_of(result)
     rec.result(summary)
     rec.close()
     drawn = (
@@ -396,6 +398,7 @@ def run(
     _check_duration(duration)
     out = _out_dir(out)
     with _Progress(not as_json) as pr, _recorded("run", out) as rec:
+        s: Any
         if taskfile is not None:
             from jtservo.experiments.task import run_task
 
@@ -633,6 +636,8 @@ def contact(
     with the seed's 'table' gains, to a goal 0.137 m past the surface, dwells and moves
     back up; reports the steady force against Kp_z·d, the impact and the contact delay.
     """
+    from dataclasses import replace
+
     from jtservo.experiments.contact import MAX_SLIDE_M, ContactSettings, run_contact
 
     _finite("--slide", slide)
@@ -649,9 +654,10 @@ def contact(
         if tracking:
             from jtservo.experiments.tracking import run_tracking
 
-            s["free_space_tracking"] = [
+            tracked = tuple(
                 run_tracking(t, config=config, record=rec) for t in ("trapezoid", "quintic")
-            ]
+            )
+            s = replace(s, free_space_tracking=tracked)
         summary = _finish(rec, s, out, pr)
     _emit(summary, as_json, _print_contact)
 
@@ -771,23 +777,27 @@ def catch(
     for opt, f in (("--layout", layout), ("--vision", vision), ("--catch-file", catch_file)):
         if f is not None and not f.is_file():
             raise OptionError(f"{opt}: no file {f}")
-    base = CatchSettings(
-        strategy=strategy.value,
-        config=config,
-        camera=None if camera is None else camera.value,
-        vision_period_s=None if vision_period_ms is None else vision_period_ms * 1e-3,
-        vision_latency_s=None if vision_latency_ms is None else vision_latency_ms * 1e-3,
-        vision_file=None if vision is None else str(vision),
-        dump=dump,
-        layout_file=None if layout is None else str(layout),
-        catch_file=None if catch_file is None else str(catch_file),
-    )
-    with _options_named(
-        {"update_period_s": "--vision-period-ms", "latency_s": "--vision-latency-ms"}
-    ):
+    named = {
+        "vision_period_s": "--vision-period-ms",
+        "vision_latency_s": "--vision-latency-ms",
+        "update_period_s": "--vision-period-ms",
+        "latency_s": "--vision-latency-ms",
+    }
+    with _options_named(named):
+        base = CatchSettings(
+            strategy=strategy,
+            config=config,
+            camera=camera,
+            vision_period_s=None if vision_period_ms is None else vision_period_ms * 1e-3,
+            vision_latency_s=None if vision_latency_ms is None else vision_latency_ms * 1e-3,
+            vision_file=None if vision is None else str(vision),
+            dump=dump,
+            layout_file=None if layout is None else str(layout),
+            catch_file=None if catch_file is None else str(catch_file),
+        )
         base.system_config()  # a bad config, vision or catch file fails here, before a trial
     out = _out_dir(out)
-    strategies = list(STRATEGIES) if compare else [strategy.value]
+    strategies = list(STRATEGIES) if compare else [strategy]
     with _Progress(not as_json) as pr, _recorded("catch", out) as rec:
         for f in (vision, layout, catch_file):
             if f is not None:
@@ -803,7 +813,11 @@ def catch(
                 record=rec,
             )
             reports.append(rep)
-        result: dict[str, Any] = dict(reports[0]) if len(reports) == 1 else {"strategies": reports}
+        result: dict[str, Any] = (
+            reports[0].summary()
+            if len(reports) == 1
+            else {"strategies": [r.summary() for r in reports]}
+        )
         extra = () if plot_trial is None else (plot_trial,)
         summary = _finish(rec, result, out, pr, extra_trials=extra)
     if video is not None:

@@ -17,32 +17,39 @@ forces, not on the brief impact spike, which the seed also shows as large.
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import asdict, dataclass, replace
-from typing import Any
+import dataclasses
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, replace
+from typing import Annotated, Any, ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
 
-from jtservo.exceptions import InvalidInputError
+from jtservo.experiments.results import Result
+from jtservo.experiments.runner import Episode, Setup, run_episode
 from jtservo.experiments.scenes import ready_table
 from jtservo.primitive.exceptions import PrimitiveError
 from jtservo.primitive.motion import Dwell, Motion
 from jtservo.primitive.planning import GainsTable
-from jtservo.primitive.runner import Operator
-from jtservo.record.system import RunRecord, recording
+from jtservo.primitive.runner import Operator, StepResult
+from jtservo.record.system import RunRecord
 from jtservo.robot import k1607
+from jtservo.settings import Flag, Int, Real, SettingsBase, Text, settings
 from jtservo.sim.plant import Plant
 from jtservo.sim.scenes import FT_FORCE
 from jtservo.spatial import quat_from_matrix
-from jtservo.system import LockstepSystem, SystemConfig, held_on_interrupt
+from jtservo.system import System, SystemConfig
 
 Array = NDArray[np.float64]
 Progress = Callable[[float, float], None]
 
 
-@dataclass(frozen=True)
-class ContactSettings:
+MAX_SLIDE_M = 0.25  # the sensor plate is 0.6 m across, centred under the start
+_S = Annotated[float, Real(0.05, 60.0, "s")]
+
+
+@settings
+class ContactSettings(SettingsBase):
     """The experiment's settings (defaults: the seed's numbers where it gives them).
 
     Attributes:
@@ -60,25 +67,158 @@ class ContactSettings:
         fragile_force_n: the fragile-object threshold (see the module docstring), N.
         command_velocity: send ẋ_d with x_d (False: as the seed did, position only).
         seed, mass_error, com_error: the "real" arm's errors from the nominal data.
+
+    Raises:
+        InvalidInputError: a value out of its range (``field`` names it).
     """
 
-    config: str = "seed"
-    d_m: float = 0.137
-    clearance_m: float = 0.10
-    hold_s: float = 0.5
-    down_s: float = 3.5
-    dwell_s: float = 3.0
-    up_s: float = 4.0
-    sensor_thickness_m: float = 0.025
-    slide_m: float = 0.0
-    slide_s: float = 5.0
-    contact_threshold_n: float = 2.0
-    sensor_cutoff_hz: float = 20.0
-    fragile_force_n: float = 60.0
-    command_velocity: bool = True
-    seed: int = 0
-    mass_error: float = 0.02
-    com_error: float = 0.002
+    config: Text = "seed"
+    d_m: Annotated[float, Real(0.0, 0.3, "m")] = 0.137
+    clearance_m: Annotated[float, Real(0.01, 0.3, "m")] = 0.10
+    hold_s: _S = 0.5
+    down_s: _S = 3.5
+    dwell_s: _S = 3.0
+    up_s: _S = 4.0
+    sensor_thickness_m: Annotated[float, Real(0.001, 0.1, "m")] = 0.025
+    slide_m: Annotated[float, Real(0.0, MAX_SLIDE_M, "m")] = 0.0
+    slide_s: _S = 5.0
+    contact_threshold_n: Annotated[float, Real(0.01, 100.0, "N")] = 2.0
+    sensor_cutoff_hz: Annotated[float, Real(0.1, 1000.0, "Hz")] = 20.0
+    fragile_force_n: Annotated[float, Real(0.1, 1000.0, "N")] = 60.0
+    command_velocity: Flag = True
+    seed: Annotated[int, Int(0, 2**31 - 1)] = 0
+    mass_error: Annotated[float, Real(0.0, 0.5)] = 0.02
+    com_error: Annotated[float, Real(0.0, 0.05, "m")] = 0.002
+
+
+@dataclass(frozen=True)
+class SlideResult(Result):
+    """The slide along the table in contact (the seed's light bulb), from the sensor:
+    filtered (its acquisition filter) and raw normal force, N; travel and lift, m/µm."""
+
+    normal_force_mean_n: float
+    normal_force_min_n: float
+    normal_force_max_n: float
+    normal_force_std_n: float
+    contact_lost_ticks: int
+    sensor_cutoff_hz: float
+    raw_force_std_n: float
+    raw_force_max_n: float
+    raw_open_ticks_fraction: float
+    tool_lift_max_um: float
+    tick_s: float
+    travel_m: float
+    below_fragile: bool
+
+
+@dataclass(frozen=True)
+class ContactResult(Result):
+    """Figures 4 and 5: the steady force against Kp_z·d, the impact, the contact delay
+    (forces N, lengths m, speeds m/s, times s); the slide's and free-space tracking's
+    figures when they ran."""
+
+    optional: ClassVar[frozenset[str]] = frozenset({"slide", "free_space_tracking"})
+    steady_force_n: float
+    expected_force_n: float
+    ratio: float
+    expected_force_nominal_n: float
+    final_error_m: float
+    kp_z_n_per_m: float
+    peak_impact_force_n: float
+    impact_speed_m_s: float
+    contact_delay_s: float
+    expected_contact_s: float
+    actual_contact_s: float
+    fragile_force_n: float
+    steady_below_fragile: bool
+    released: bool
+    settings: Mapping[str, Any]
+    slide: SlideResult | None = None
+    free_space_tracking: tuple[Any, ...] | None = None
+
+
+class ContactEpisode(Episode):
+    """The arm onto the table and back: a hold off the brakes, the descent with the
+    ``table`` gains, the dwell, the slide (if any) and the lift, each a Primitive
+    motion; the sensor read every tick."""
+
+    name = kind = "contact"
+
+    def __init__(self, settings: ContactSettings) -> None:
+        s = self.settings = settings
+        config = SystemConfig.load(s.config)
+        if not s.command_velocity:
+            config = replace(config, primitive=replace(config.primitive, command_velocity=False))
+        self.config = config
+        spec = k1607.spec()
+        self.model = k1607.nominal(with_gripper=True)
+        p_start, R_start = self.model.pose(spec.ready_q)
+        self.table = ready_table(s.clearance_m, s.sensor_thickness_m)
+        quat = quat_from_matrix(R_start)
+        self.goal = p_start - np.array([0.0, 0.0, s.clearance_m + s.d_m])
+        steps: list[Any] = [
+            Motion(p_start, quat, s.hold_s),  # take the arm off its brakes, free space
+            Motion(self.goal, quat, s.down_s, contact="table"),
+            Dwell(s.dwell_s),
+        ]
+        if s.slide_m > 0:
+            slide_goal = self.goal + np.array([0.0, s.slide_m, 0.0])
+            steps += [Motion(slide_goal, quat, s.slide_s, contact="table"), Dwell(0.5)]
+            up_goal = p_start + np.array([0.0, s.slide_m, 0.0])
+        else:
+            up_goal = p_start
+        steps.append(Motion(up_goal, quat, s.up_s, contact="table"))
+        self.steps = steps
+        self.total = sum(st.duration_s for st in steps)
+        self.kp_z = float(GainsTable.load(config.primitive.gains_file).lookup("table").Kp[2, 2])
+        self.log = _Log([], [], [], [], [])
+        self.done: list[StepResult] = []
+        self._now = 0.0
+
+    def setup(self) -> Setup:
+        s = self.settings
+        arm = k1607.spec().perturbed(s.seed, s.mass_error, s.com_error)
+        return Setup(self.config, arm, self.table)
+
+    def info(self) -> dict[str, Any]:
+        return {
+            "settings": dataclasses.asdict(self.settings),
+            "config": self.config.describe(),
+            "kp_z_n_per_m": self.kp_z,
+            "surface_z_m": self.table.surface_z,
+            "goal_m": self.goal.tolist(),
+        }
+
+    def initialize(self, system: System) -> None:
+        self.system = system
+        self.operator = Operator(system, self.model)
+        system.run(0.05)  # first feedback, so the operator knows the pose
+        self.operator.check(self.steps)
+
+    def after_tick(self, t: float, plant: Plant) -> None:
+        st = self.system.read("primitive_status")
+        log = self.log
+        log.t.append(t)
+        p = plant.tool_position
+        log.z.append(float(p[2]))
+        log.y.append(float(p[1]))
+        log.fz.append(float(plant.sensor_mean(FT_FORCE)[2]))  # over the tick just ended
+        log.z_d.append(float(st["p_desired"][2]) if not st.empty else float("nan"))
+
+    def step(self, system: System) -> None:
+        self.done.append(self.operator.execute(self.steps[len(self.done)]))
+        self._now = system.now
+
+    def should_end(self, system: System) -> bool:
+        return len(self.done) == len(self.steps)
+
+    def progress(self) -> tuple[float, float]:
+        return min(self._now, self.total), self.total
+
+    def result(self, system: System) -> ContactResult:
+        return _measure(
+            self.settings, self.log.arrays(), self.done, self.kp_z, self.table.surface_z, self.goal
+        )
 
 
 @dataclass
@@ -90,10 +230,7 @@ class _Log:
     z_d: list[float]
 
     def arrays(self) -> dict[str, Array]:
-        return {k: np.asarray(v) for k, v in asdict(self).items()}
-
-
-MAX_SLIDE_M = 0.25  # the sensor plate is 0.6 m across, centred under the start
+        return {k: np.asarray(v) for k, v in dataclasses.asdict(self).items()}
 
 
 def low_pass(x: Array, dt: float, cutoff_hz: float) -> Array:
@@ -116,80 +253,13 @@ def run_contact(
     settings: ContactSettings | None = None,
     progress: Progress | None = None,
     record: RunRecord | None = None,
-) -> dict[str, Any]:
-    """Runs the contact experiment (and the slide, if ``slide_m`` > 0); returns the figures.
-
-    With ``record``, the run is the ``contact`` segment of it. Ctrl-C brings the arm to a
-    safe hold.
-
-    Returns a JSON-ready dict with at least ``steady_force_n``, ``expected_force_n``,
-    ``ratio``, ``peak_impact_force_n``, ``impact_speed_m_s`` and ``contact_delay_s``
-    (Figure 5 is drawn from the record).
+) -> ContactResult:
+    """Runs the contact experiment (and the slide, if ``slide_m`` > 0); returns its
+    figures. With ``record``, the run is the ``contact`` segment of it (Figure 5 is drawn
+    from the record). Ctrl-C brings the arm to a safe hold.
     """
-    s = settings or ContactSettings()
-    if not 0.0 <= s.slide_m <= MAX_SLIDE_M:
-        raise InvalidInputError("slide_m", f"{s.slide_m} m", f"0 to {MAX_SLIDE_M} m (the plate)")
-    config = SystemConfig.load(s.config)
-    if not s.command_velocity:
-        config = replace(config, primitive=replace(config.primitive, command_velocity=False))
-    spec = k1607.spec()
-    model = k1607.nominal(with_gripper=True)
-    p_start, R_start = model.pose(spec.ready_q)
-    table = ready_table(s.clearance_m, s.sensor_thickness_m)
-    surface_z = table.surface_z
-    plant = Plant(spec.perturbed(s.seed, s.mass_error, s.com_error), config.rcs.step_s, table)
-    system = LockstepSystem(config, plant)
-    log = _Log([], [], [], [], [])
-
-    def log_tick(t: float, plant: Plant) -> None:
-        st = system.read("primitive_status")
-        log.t.append(t)
-        p = plant.tool_position
-        log.z.append(float(p[2]))
-        log.y.append(float(p[1]))
-        log.fz.append(float(plant.sensor_mean(FT_FORCE)[2]))  # over the tick just ended
-        log.z_d.append(float(st["p_desired"][2]) if not st.empty else float("nan"))
-
-    system.recorders.append(log_tick)
-    op = Operator(system, model)
-    quat = quat_from_matrix(R_start)
-    goal = p_start - np.array([0.0, 0.0, s.clearance_m + s.d_m])
-    steps: list[Any] = [
-        Motion(p_start, quat, s.hold_s),  # take the arm off its brakes, free space
-        Motion(goal, quat, s.down_s, contact="table"),
-        Dwell(s.dwell_s),
-    ]
-    if s.slide_m > 0:
-        slide_goal = goal + np.array([0.0, s.slide_m, 0.0])
-        steps += [Motion(slide_goal, quat, s.slide_s, contact="table"), Dwell(0.5)]
-        up_goal = p_start + np.array([0.0, s.slide_m, 0.0])
-    else:
-        up_goal = p_start
-    steps.append(Motion(up_goal, quat, s.up_s, contact="table"))
-    kp_z = float(GainsTable.load(config.primitive.gains_file).lookup("table").Kp[2, 2])
-    info = {
-        "settings": asdict(s),
-        "config": config.describe(),
-        "kp_z_n_per_m": kp_z,
-        "surface_z_m": surface_z,
-        "goal_m": goal.tolist(),
-    }
-    with (
-        recording(record, system, "contact", "contact", info) as rec,
-        held_on_interrupt(system),
-    ):
-        system.run(0.05)  # first feedback, so the operator knows the pose
-        op.check(steps)
-        total = sum(st.duration_s for st in steps)
-        results = []
-        for st in steps:
-            results.append(op.execute(st))
-            if progress is not None:
-                progress(min(system.now, total), total)
-        out = _measure(s, log.arrays(), results, kp_z, surface_z, goal)
-        if rec is not None:
-            rec.result.update(out)
-    return out
+    episode = ContactEpisode(settings or ContactSettings())
+    return run_episode(episode, record, progress)
 
 
 def _measure(
@@ -199,7 +269,7 @@ def _measure(
     kp_z: float,
     surface_z: float,
     goal: Array,
-) -> dict[str, Any]:
+) -> ContactResult:
     """The experiment's numbers from its log (t, z, y, fz, z_d at each tick)."""
     down, dwell = results[1], results[2]
     # Expected contact: the goal crosses the surface; actual: the sensor feels it.
@@ -217,44 +287,45 @@ def _measure(
     z_goal = float(goal[2])
     d_final = float(np.mean(a["z"][steady]) - z_goal)
     f_steady = float(np.mean(a["fz"][steady]))
-    out: dict[str, Any] = {
-        "steady_force_n": f_steady,
-        "expected_force_n": kp_z * d_final,
-        "ratio": f_steady / (kp_z * d_final),
-        "expected_force_nominal_n": kp_z * s.d_m,
-        "final_error_m": d_final,
-        "kp_z_n_per_m": kp_z,
-        "peak_impact_force_n": float(a["fz"][after].max()),
-        "impact_speed_m_s": impact_speed,
-        "contact_delay_s": float(a["t"][i_act] - a["t"][i_exp]),
-        "expected_contact_s": float(a["t"][i_exp]),
-        "actual_contact_s": float(a["t"][i_act]),
-        "fragile_force_n": s.fragile_force_n,
-        "steady_below_fragile": bool(f_steady < s.fragile_force_n),
-        "released": bool(a["fz"][-1] < s.contact_threshold_n),
-        "settings": asdict(s),
-    }
+    slide = None
     if s.slide_m > 0:
-        slide = results[3]
-        sel = (a["t"] >= slide.t_start + 0.3) & (a["t"] <= slide.t_end)
+        sl = results[3]
+        sel = (a["t"] >= sl.t_start + 0.3) & (a["t"] <= sl.t_end)
         f_raw = a["fz"][sel]
         f = low_pass(a["fz"], dt_tick := float(np.median(np.diff(a["t"]))), s.sensor_cutoff_hz)
         f = f[sel]
         z_rest = float(np.mean(a["z"][steady]))
-        out["slide"] = {
-            "normal_force_mean_n": float(f.mean()),
-            "normal_force_min_n": float(f.min()),
-            "normal_force_max_n": float(f.max()),
-            "normal_force_std_n": float(f.std()),
-            "contact_lost_ticks": int(np.sum(f < s.contact_threshold_n)),
-            "sensor_cutoff_hz": s.sensor_cutoff_hz,
+        slide = SlideResult(
+            normal_force_mean_n=float(f.mean()),
+            normal_force_min_n=float(f.min()),
+            normal_force_max_n=float(f.max()),
+            normal_force_std_n=float(f.std()),
+            contact_lost_ticks=int(np.sum(f < s.contact_threshold_n)),
+            sensor_cutoff_hz=s.sensor_cutoff_hz,
             # The unfiltered contact: a friction-excited micro-vibration (see the docs).
-            "raw_force_std_n": float(f_raw.std()),
-            "raw_force_max_n": float(f_raw.max()),
-            "raw_open_ticks_fraction": float(np.mean(f_raw < s.contact_threshold_n)),
-            "tool_lift_max_um": float((a["z"][sel].max() - z_rest) * 1e6),
-            "tick_s": dt_tick,
-            "travel_m": float(a["y"][sel][-1] - a["y"][sel][0]),
-            "below_fragile": bool(f.max() < s.fragile_force_n),
-        }
-    return out
+            raw_force_std_n=float(f_raw.std()),
+            raw_force_max_n=float(f_raw.max()),
+            raw_open_ticks_fraction=float(np.mean(f_raw < s.contact_threshold_n)),
+            tool_lift_max_um=float((a["z"][sel].max() - z_rest) * 1e6),
+            tick_s=dt_tick,
+            travel_m=float(a["y"][sel][-1] - a["y"][sel][0]),
+            below_fragile=bool(f.max() < s.fragile_force_n),
+        )
+    return ContactResult(
+        steady_force_n=f_steady,
+        expected_force_n=kp_z * d_final,
+        ratio=f_steady / (kp_z * d_final),
+        expected_force_nominal_n=kp_z * s.d_m,
+        final_error_m=d_final,
+        kp_z_n_per_m=kp_z,
+        peak_impact_force_n=float(a["fz"][after].max()),
+        impact_speed_m_s=impact_speed,
+        contact_delay_s=float(a["t"][i_act] - a["t"][i_exp]),
+        expected_contact_s=float(a["t"][i_exp]),
+        actual_contact_s=float(a["t"][i_act]),
+        fragile_force_n=s.fragile_force_n,
+        steady_below_fragile=bool(f_steady < s.fragile_force_n),
+        released=bool(a["fz"][-1] < s.contact_threshold_n),
+        settings=dataclasses.asdict(s),
+        slide=slide,
+    )

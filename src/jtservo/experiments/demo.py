@@ -11,13 +11,14 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Annotated, Any
 
-from jtservo.exceptions import InvalidInputError
-from jtservo.experiments.catch import CatchSettings, run_catch
-from jtservo.experiments.contact import ContactSettings, run_contact
-from jtservo.experiments.timing import lockstep_timing
+from jtservo.experiments.catch import CatchReport, CatchSettings, run_catch
+from jtservo.experiments.contact import ContactResult, ContactSettings, run_contact
+from jtservo.experiments.results import Result
+from jtservo.experiments.timing import LockstepTiming, lockstep_timing
 from jtservo.record.system import RunRecord
+from jtservo.settings import Int, Real, SettingsBase, settings
 from jtservo.system import SystemConfig
 
 #: A stage's progress callback, given its label: (done, total) in the stage's units.
@@ -35,8 +36,8 @@ TABLE_1 = (
 )
 
 
-@dataclass(frozen=True)
-class DemoSettings:
+@settings
+class DemoSettings(SettingsBase):
     """What the demo runs.
 
     Attributes:
@@ -44,18 +45,15 @@ class DemoSettings:
         seed: seed of the catch trials' layouts and releases.
         timing_s: simulated seconds of each timing run.
         workers: parallel catch trials (None: up to 2).
+
+    Raises:
+        InvalidInputError: a value out of its range (``field`` names it).
     """
 
-    catches: int = 20
-    seed: int = 0
-    timing_s: float = 0.5
-    workers: int | None = None
-
-    def __post_init__(self) -> None:
-        if isinstance(self.catches, bool) or not 1 <= self.catches <= 1000:
-            raise InvalidInputError("catches", repr(self.catches), "1 to 1000 trials")
-        if not 0.1 <= self.timing_s <= 10.0:
-            raise InvalidInputError("timing_s", repr(self.timing_s), "0.1 to 10 s")
+    catches: Annotated[int, Int(1, 1000)] = 20
+    seed: Annotated[int, Int(0, 2**31 - 1)] = 0
+    timing_s: Annotated[float, Real(0.1, 10.0, "s")] = 0.5
+    workers: Annotated[int | None, Int(1, 64)] = None
 
     @classmethod
     def quick(cls) -> DemoSettings:
@@ -63,11 +61,25 @@ class DemoSettings:
         return cls(catches=3, timing_s=0.3)
 
 
+@dataclass(frozen=True)
+class DemoResult(Result):
+    """The main job's results: the comparison with the paper (rows of quantity, paper,
+    this run) and each stage's result."""
+
+    comparison: list[dict[str, Any]]
+    timing: LockstepTiming
+    timing_measured: LockstepTiming
+    timing_fast: LockstepTiming
+    contact: ContactResult
+    catch: CatchReport
+    settings: dict[str, Any]
+
+
 def run_demo(
     settings: DemoSettings | None = None,
     record: RunRecord | None = None,
     progress: StageProgress | None = None,
-) -> dict[str, Any]:
+) -> DemoResult:
     """Runs the timing, contact and catching experiments; returns the comparison table
     (``comparison``: rows of quantity, paper, this run) and each stage's results."""
     s = settings or DemoSettings()
@@ -99,15 +111,15 @@ def run_demo(
         progress=stage("catch", f"ball catches ({s.catches})"),
         record=record,
     )
-    return {
-        "comparison": comparison(seed_cfg, timing, measured, fast, contact, catch),
-        "timing": timing,
-        "timing_measured": measured,
-        "timing_fast": fast,
-        "contact": contact,
-        "catch": catch,
-        "settings": {"catches": s.catches, "seed": s.seed, "timing_s": s.timing_s},
-    }
+    return DemoResult(
+        comparison(seed_cfg, timing, measured, fast, contact, catch),
+        timing,
+        measured,
+        fast,
+        contact,
+        catch,
+        {"catches": s.catches, "seed": s.seed, "timing_s": s.timing_s},
+    )
 
 
 def _pct(x: float | None) -> str:
@@ -116,11 +128,11 @@ def _pct(x: float | None) -> str:
 
 def comparison(
     seed_cfg: SystemConfig,
-    timing: dict[str, Any],
-    measured: dict[str, Any],
-    fast: dict[str, Any],
-    contact: dict[str, Any],
-    catch: dict[str, Any],
+    timing: LockstepTiming,
+    measured: LockstepTiming,
+    fast: LockstepTiming,
+    contact: ContactResult,
+    catch: CatchReport,
 ) -> list[dict[str, Any]]:
     """The paper's numbers beside this run's, one row each."""
     lo, hi = catch["ci95"]

@@ -1,25 +1,139 @@
-"""Running a task file (a sequence of Primitive motions and dwells) on the simulated arm."""
+"""Running a task file (a sequence of Primitive motions and dwells) on the simulated arm,
+in lockstep or in real time."""
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from contextlib import nullcontext
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
+from jtservo.experiments.results import Result
+from jtservo.experiments.runner import Episode, Setup, run_episode
 from jtservo.experiments.scenes import SceneName, scene_named
-from jtservo.primitive.motion import Dwell, JointMotion, Motion
+from jtservo.primitive.motion import Dwell, JointMotion, Motion, Step
 from jtservo.primitive.runner import Operator
 from jtservo.primitive.task import Task
-from jtservo.record.system import RunRecord, parts_folder, recording
+from jtservo.record.system import RunRecord
 from jtservo.robot import k1607
 from jtservo.sensory.settings import VisionSettings
-from jtservo.sim.plant import Plant
-from jtservo.system import LockstepSystem, RealtimeSystem, SystemConfig, held_on_interrupt
+from jtservo.system import System, SystemConfig
 
 Progress = Callable[[float, float], None]
+
+
+@dataclass(frozen=True)
+class StepReport(Result):
+    """How one step of a task went: its kind ("move", "joint", "dwell"), motion id, start
+    and end (s), and the error at its end (a move: mm from its goal; a joint motion: the
+    largest joint error, deg)."""
+
+    optional: ClassVar[frozenset[str]] = frozenset(
+        {"goal_m", "error_at_end_mm", "error_at_end_deg"}
+    )
+    type: str
+    motion_id: int
+    t_start_s: float
+    t_end_s: float
+    goal_m: list[float] | None = None
+    error_at_end_mm: float | None = None
+    error_at_end_deg: float | None = None
+
+
+@dataclass(frozen=True)
+class TaskResult(Result):
+    """A task's run: which task, config, scene and executor, and each step's report."""
+
+    task: str
+    source: str
+    config: str
+    scene: str
+    executor: str
+    steps: tuple[StepReport, ...]
+
+
+class TaskEpisode(Episode):
+    """A task file's steps, checked whole from the pose the arm is at (before anything
+    moves), then run one Primitive step at a time."""
+
+    def __init__(
+        self,
+        task: Task,
+        config: SystemConfig,
+        scene: str = "none",
+        realtime: bool = False,
+        kind: str = "task",
+    ) -> None:
+        if scene == SceneName.BOARD and config.vision is None:
+            config = config.with_vision(VisionSettings.load())  # the board has its camera
+        self.task, self.config, self.scene, self.realtime = task, config, scene, realtime
+        self.name = f"realtime_{config.name}" if realtime else kind
+        self.kind = "task" if realtime else kind
+        self.steps: list[Step] = []
+        self.reports: list[StepReport] = []
+        self.total = self.done = 0.0
+
+    def setup(self) -> Setup:
+        arm = k1607.spec().perturbed(0, 0.02, 0.002)
+        return Setup(self.config, arm, scene_named(self.scene))
+
+    def info(self) -> dict[str, Any]:
+        task = self.task
+        info: dict[str, Any] = {"task": task.name, "source": task.source, "steps": list(task.steps)}
+        info["scene"] = self.scene
+        if self.realtime:
+            info |= {"config": self.config.describe(), "settle_s": 1.0, "window_s": 0.03}
+        return info
+
+    def initialize(self, system: System) -> None:
+        self.operator = op = Operator(system)
+        system.run(0.05)
+        waited = 0.05
+        while self.realtime and system.read("joint_feedback").empty and waited < 5.0:
+            system.run(0.05)  # OS processes: the first feedback may take a moment
+            waited += 0.05
+        p0, R0, _ = op.pose_now()
+        self.steps = self.task.resolve(p0, R0, op.model.pose, op.planning.default_trajectory)
+        op.check(self.steps)
+        self.total = sum(s.duration_s for s in self.steps)
+
+    def step(self, system: System) -> None:
+        op = self.operator
+        st = self.steps[len(self.reports)]
+        r = op.execute(st)
+        self.done += st.duration_s
+        p, _, q = op.pose_now()
+        kind = (
+            "dwell" if isinstance(st, Dwell) else "joint" if isinstance(st, JointMotion) else "move"
+        )
+        report = StepReport(kind, r.motion_id, r.t_start, r.t_end)
+        if isinstance(st, Motion):
+            err_mm = float(np.linalg.norm(p - st.p_world_goal) * 1e3)
+            report = StepReport(
+                kind, r.motion_id, r.t_start, r.t_end, st.p_world_goal.tolist(), err_mm
+            )
+        elif isinstance(st, JointMotion):
+            err_deg = float(np.rad2deg(np.abs(q - st.q_goal).max()))
+            report = StepReport(kind, r.motion_id, r.t_start, r.t_end, error_at_end_deg=err_deg)
+        self.reports.append(report)
+
+    def should_end(self, system: System) -> bool:
+        return len(self.reports) == len(self.steps)
+
+    def progress(self) -> tuple[float, float]:
+        return self.done, self.total
+
+    def result(self, system: System) -> TaskResult:
+        return TaskResult(
+            self.task.name,
+            self.task.source,
+            self.config.name,
+            self.scene,
+            "realtime" if self.realtime else "lockstep",
+            tuple(self.reports),
+        )
 
 
 def run_task(
@@ -31,86 +145,16 @@ def run_task(
     progress: Progress | None = None,
     record: RunRecord | None = None,
     kind: str = "task",
-) -> dict[str, Any]:
+) -> TaskResult:
     """Loads, checks (before anything moves) and runs a task file (or a :class:`Task`);
-    returns a summary. With ``record`` (lockstep only), the run is a ``kind`` segment of
-    it. Ctrl-C brings the arm to a safe hold.
+    returns a summary. With ``record``, the run is a ``kind`` segment of it (in real
+    time, made from every OS process's writes after the stop). Ctrl-C brings the arm to
+    a safe hold.
 
     Raises:
         TaskFileError, UnreachableGoalError, UnknownObjectError: before any motion.
     """
     task = path if isinstance(path, Task) else Task.load(path)
     cfg = SystemConfig.load(config or ("realtime" if realtime else "seed"))
-    spec = k1607.spec()
-    arm = spec.perturbed(0, 0.02, 0.002)
-    sc = scene_named(scene)
-    if scene == SceneName.BOARD and cfg.vision is None:
-        cfg = cfg.with_vision(VisionSettings.load())  # the board is watched by its camera
-    system: Any
-    if realtime:
-        parts = None if record is None else parts_folder(record)
-        system = RealtimeSystem(cfg, arm, start_method=start_method, record_dir=parts, scene=sc)
-        system.start()
-    else:
-        system = LockstepSystem(cfg, Plant(arm, cfg.rcs.step_s, sc))
-    info = {"task": task.name, "source": task.source, "steps": list(task.steps), "scene": scene}
-    try:
-        with (
-            recording(None if realtime else record, system, kind, kind, info) as rec,
-            held_on_interrupt(system) if not realtime else nullcontext(),
-        ):
-            op = Operator(system)
-            system.run(0.05)
-            waited = 0.05
-            while realtime and system.read("joint_feedback").empty and waited < 5.0:
-                system.run(0.05)  # OS processes: the first feedback may take a moment
-                waited += 0.05
-            p0, R0, _ = op.pose_now()
-            steps = task.resolve(p0, R0, op.model.pose, op.planning.default_trajectory)
-            op.check(steps)
-            total = sum(s.duration_s for s in steps)
-            done = 0.0
-            results = []
-            for st in steps:
-                r = op.execute(st)
-                done += st.duration_s
-                if progress is not None:
-                    progress(done, total)
-                entry: dict[str, Any] = {
-                    "type": "dwell"
-                    if isinstance(st, Dwell)
-                    else "joint"
-                    if isinstance(st, JointMotion)
-                    else "move",
-                    "motion_id": r.motion_id,
-                    "t_start_s": r.t_start,
-                    "t_end_s": r.t_end,
-                }
-                p, _, q = op.pose_now()
-                if isinstance(st, Motion):
-                    entry["goal_m"] = st.p_world_goal.tolist()
-                    entry["error_at_end_mm"] = float(np.linalg.norm(p - st.p_world_goal) * 1e3)
-                elif isinstance(st, JointMotion):
-                    entry["error_at_end_deg"] = float(np.rad2deg(np.abs(q - st.q_goal).max()))
-                results.append(entry)
-            if rec is not None:
-                rec.result.update({"steps": results})
-    finally:
-        if realtime:
-            try:
-                system.stop()
-            finally:
-                if record is not None and parts is not None:
-                    from jtservo.experiments.timing import record_realtime
-
-                    rt = {**info, "config": cfg.describe(), "settle_s": 1.0, "window_s": 0.03}
-                    name = f"realtime_{cfg.name}"
-                    record_realtime(record, system, name, "task", rt, parts, {})
-    return {
-        "task": task.name,
-        "source": task.source,
-        "config": cfg.name,
-        "scene": scene,
-        "executor": "realtime" if realtime else "lockstep",
-        "steps": results,
-    }
+    episode = TaskEpisode(task, cfg, scene, realtime, kind)
+    return run_episode(episode, record, progress, realtime=realtime, start_method=start_method)

@@ -49,35 +49,35 @@ import json
 import math
 import sys
 import time
-from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Annotated, Any
 
 import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
 from jtservo.exceptions import InvalidInputError
+from jtservo.experiments.results import Result
+from jtservo.experiments.runner import Episode, Setup, run_episode
 from jtservo.experiments.timing import ready_hold
 from jtservo.primitive.exceptions import PrimitiveError, UnreachableGoalError
 from jtservo.primitive.reach import ReachCheck
+from jtservo.record.system import RunRecord
 from jtservo.robot import k1607
 from jtservo.robot.spec import NJ
 from jtservo.sensory.board_pose import GRIPPER_TIP_RADIUS, BoardPose
 from jtservo.servo.command import ServoCommand
+from jtservo.settings import Real, SettingsBase, settings
 from jtservo.sim.board import BOARD_BODY, BOARD_SIZE, BoardScene
 from jtservo.sim.plant import Plant, real_arm
 from jtservo.spatial import quat_from_matrix, quat_from_rotvec, quat_to_matrix, quat_to_rotvec
-from jtservo.system import LockstepSystem, SystemConfig, held_on_interrupt
-
-if TYPE_CHECKING:
-    from jtservo.record.system import RunRecord
+from jtservo.system import System, SystemConfig
 
 Array = NDArray[np.float64]
 #: Called with (points done, points in all) after each taught point.
-Progress = Callable[[int, int], None]
+Progress = Callable[[float, float], None]
 
 #: Three marks, board (u, v) m: as far apart as the arm reaches with the gripper held
 #: leaned 30° (about 200 mm up the board at the centre, 150 mm at the sides, by
@@ -100,8 +100,8 @@ class InvalidTeachError(InvalidInputError, PrimitiveError):
     """A teaching input (a mark, a setting) is out of range; ``field`` names it."""
 
 
-@dataclass(frozen=True)
-class HandSettings:
+@settings
+class HandSettings(SettingsBase):
     """The simulated operator's hand and patience.
 
     Attributes:
@@ -132,51 +132,28 @@ class HandSettings:
             vertical the arm reaches only about 70 mm up the board; at 30° about 200 mm.
     """
 
-    stiffness_n_m: float = 1500.0
-    rot_stiffness_nm_rad: float = 50.0
-    integral_s: float = 0.25
-    max_force_n: float = 60.0
-    max_torque_nm: float = 10.0
-    push_n: float = 5.0
-    approach_m: float = 0.04
-    hover_m: float = 0.003
-    speed_m_s: float = 0.3
-    place_tol_m: float = 0.0005
-    pass_tol_m: float = 0.005
-    still_speed_m_s: float = 0.002
-    still_s: float = 0.25
-    timeout_s: float = 10.0
-    release_s: float = 0.5
-    max_drift_m: float = 0.02
-    ready_hold_s: float = 0.5
-    check_s: float = 0.01
-    tool_pitch_deg: float = 30.0
+    error = InvalidTeachError
+    stiffness_n_m: Annotated[float, Real(10.0, 10000.0, "N/m")] = 1500.0
+    rot_stiffness_nm_rad: Annotated[float, Real(0.5, 500.0, "N·m/rad")] = 50.0
+    integral_s: Annotated[float, Real(0.2, 10.0, "s")] = 0.25
+    max_force_n: Annotated[float, Real(1.0, 200.0, "N")] = 60.0
+    max_torque_nm: Annotated[float, Real(0.1, 50.0, "N·m")] = 10.0
+    push_n: Annotated[float, Real(0.5, 50.0, "N")] = 5.0
+    approach_m: Annotated[float, Real(0.01, 0.2, "m")] = 0.04
+    hover_m: Annotated[float, Real(0.001, 0.05, "m")] = 0.003
+    speed_m_s: Annotated[float, Real(0.01, 1.0, "m/s")] = 0.3
+    place_tol_m: Annotated[float, Real(1e-5, 0.01, "m")] = 0.0005
+    pass_tol_m: Annotated[float, Real(1e-4, 0.05, "m")] = 0.005
+    still_speed_m_s: Annotated[float, Real(1e-5, 0.1, "m/s")] = 0.002
+    still_s: Annotated[float, Real(0.0, 5.0, "s")] = 0.25
+    timeout_s: Annotated[float, Real(0.5, 60.0, "s")] = 10.0
+    release_s: Annotated[float, Real(0.0, 10.0, "s")] = 0.5
+    max_drift_m: Annotated[float, Real(1e-4, 1.0, "m")] = 0.02
+    ready_hold_s: Annotated[float, Real(0.05, 10.0, "s")] = 0.5
+    check_s: Annotated[float, Real(0.001, 0.1, "s")] = 0.01
+    tool_pitch_deg: Annotated[float, Real(-60.0, 60.0, "deg")] = 30.0
 
     def __post_init__(self) -> None:
-        for name, lo, hi in (
-            ("stiffness_n_m", 10.0, 10000.0),
-            ("rot_stiffness_nm_rad", 0.5, 500.0),
-            ("integral_s", 0.2, 10.0),
-            ("max_force_n", 1.0, 200.0),
-            ("max_torque_nm", 0.1, 50.0),
-            ("push_n", 0.5, 50.0),
-            ("approach_m", 0.01, 0.2),
-            ("hover_m", 0.001, 0.05),
-            ("speed_m_s", 0.01, 1.0),
-            ("place_tol_m", 1e-5, 0.01),
-            ("pass_tol_m", 1e-4, 0.05),
-            ("still_speed_m_s", 1e-5, 0.1),
-            ("still_s", 0.0, 5.0),
-            ("timeout_s", 0.5, 60.0),
-            ("release_s", 0.0, 10.0),
-            ("max_drift_m", 1e-4, 1.0),
-            ("ready_hold_s", 0.05, 10.0),
-            ("check_s", 0.001, 0.1),
-            ("tool_pitch_deg", -60.0, 60.0),
-        ):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int | float) or not lo <= v <= hi:
-                raise InvalidTeachError(name, repr(v), f"{lo} to {hi}")
         if self.hover_m >= self.approach_m:
             raise InvalidTeachError("hover_m", f"{self.hover_m} m", "below approach_m")
 
@@ -234,7 +211,7 @@ class TaughtPoint:
 
 
 @dataclass(frozen=True)
-class TeachResult:
+class TeachResult(Result):
     """The taught pose, its errors against the scene's truth, and how the teach went.
 
     Attributes:
@@ -571,14 +548,232 @@ def _contact(
     return (math.nan, math.nan), 0.0
 
 
-@contextmanager
-def _let_go_on_interrupt(hand: _Hand) -> Iterator[None]:
-    """On Ctrl-C the operator lets go first; the servo's safe hold then holds the arm."""
-    try:
-        yield
-    except KeyboardInterrupt:
+class TeachEpisode(Episode):
+    """Float mode and the hand, one mark a step: lift, approach, hover, set down, record
+    the joint feedback once the arm is still, lift off, let go in the air."""
+
+    name = kind = "teach"
+
+    def __init__(
+        self,
+        scene: BoardScene,
+        marks: Sequence[Sequence[float]],
+        seed: int,
+        config: str,
+        settings: HandSettings,
+    ) -> None:
+        self.scene, self.seed, self.config_name, self.s = scene, seed, config, settings
+        self.R_grip = grip_rotation(scene, settings.tool_pitch_deg)
+        self.uv = check_marks(scene, marks, self.R_grip, settings.approach_m)
+        self.config = SystemConfig.load(config)
+        self.world_model = self.config.servo.model()
+        self.n = scene.rotation[:, 2]
+        self.z_min = math.inf
+        # While the hand is off, how far the tool falls below where it was let go.
+        self.sag_ref, self.sag_max = math.nan, 0.0
+        self.forces: list[float] = []  # the board's normal force on the tip, each tick of a push
+        self.points: list[TaughtPoint] = []
+
+    def setup(self) -> Setup:
+        self.wall0 = time.perf_counter()
+        return Setup(self.config, real_arm(self.seed), self.scene, log_plant=False)
+
+    def info(self) -> dict[str, Any]:
+        return {
+            "marks_uv": [list(m) for m in self.uv],
+            "seed": self.seed,
+            "config": self.config_name,
+        }
+
+    def initialize(self, system: System) -> None:
+        self.system = system
+        plant: Plant = system.plant  # type: ignore[attr-defined]
+        self.plant = plant
+        self.hand = _Hand(plant, self.scene, self.s)
+        self.board_geom = plant.model.geom(BOARD_BODY).id
+        self.gripper_geom = plant.model.geom("gripper").id
+        # Off the brakes on the ready hold, as every experiment starts; then float.
+        _, hold = ready_hold()
+        system.command(hold)
+        system.run(self.s.ready_hold_s)
+        system.command(ServoCommand.float_mode())
+        self.hand.grab(system.now)
+
+    def after_tick(self, t: float, plant: Plant) -> None:
+        hand = self.hand
+        z = float(plant.data.site_xpos[hand.site][2])
+        self.z_min = min(self.z_min, z)
+        if not hand.on and math.isfinite(self.sag_ref):
+            self.sag_max = max(self.sag_max, self.sag_ref - z)
+        if hand.push:
+            self.forces.append(_contact(plant, self.board_geom, self.gripper_geom, self.scene)[1])
+        hand(t, plant)
+
+    def on_interrupt(self) -> None:
+        # The operator lets go first; the servo's safe hold then holds the arm.
+        self.hand.let_go()
+
+    def _feedback(self) -> tuple[Array, Array, Array]:
+        """The tool pose (p, R) from the joint_feedback buffer's q, and q. In float mode
+        Forward Kinematics does not run (the law needs gravity only), so the
+        cartesian_feedback buffer is stale: the seed's "joint ... position" is what
+        there is to read, and the controller's own world model turns it into a pose."""
+        rec = self.system.read("joint_feedback")
+        if rec.empty:
+            raise TeachError("no joint_feedback yet")
+        q = np.array(rec["q"], dtype=np.float64)
+        p, R = self.world_model.pose(q)
+        return p, R, q
+
+    def _wait(self, what: str, done: Callable[[], bool], still: bool) -> float:
+        """Runs until ``done()`` (and, if ``still``, the tool has been still for
+        ``still_s``); returns the time it took, s."""
+        system, s, hand, n = self.system, self.s, self.hand, self.n
+        t0 = system.now
+        p_prev, _, _ = self._feedback()
+        still_since: float | None = None
+        speed = math.nan
+        while system.now - t0 < s.timeout_s:
+            system.run(s.check_s)
+            p, _, _ = self._feedback()
+            speed = float(np.linalg.norm(p - p_prev)) / s.check_s
+            p_prev = p
+            if not still:
+                if done():
+                    return system.now - t0
+                continue
+            if speed < s.still_speed_m_s and done():
+                still_since = system.now if still_since is None else still_since
+                if system.now - still_since >= s.still_s - 1e-9:
+                    return system.now - t0
+            else:
+                still_since = None
+        e = hand.tip_error()
+        raise TeachError(
+            f"{what}: not done within {s.timeout_s} s (the tip is "
+            f"{1e3 * float(np.linalg.norm(e - (e @ n) * n)):.2f} mm across and "
+            f"{1e3 * float(e @ n):.2f} mm along n from the hand's target, moving at "
+            f"{1e3 * speed:.2f} mm/s)"
+        )
+
+    def step(self, system: System) -> None:
+        """One mark: touched, recorded, and let go of in the air."""
+        s, hand, n, scene, plant = self.s, self.hand, self.n, self.scene, self.plant
+        r = GRIPPER_TIP_RADIUS
+
+        def near() -> bool:
+            return float(np.linalg.norm(hand.tip_error())) < s.pass_tol_m
+
+        def over_mark() -> bool:
+            e = hand.tip_error()
+            return float(np.linalg.norm(e - (e @ n) * n)) < s.place_tol_m
+
+        def resting() -> bool:
+            # The hand feels the board: the tip within 0.1 mm of the surface (the contact
+            # itself flickers on and off at micrometres, so its force is no test).
+            c, _ = hand.tip
+            return float(scene.to_board(c)[2]) - r < 1e-4
+
+        i = len(self.points)
+        u, v = self.uv[i]
+        label = f"mark {i} ({u}, {v})"
+        # The tip touches the mark when its centre is r above it along n.
+        touch = scene.to_world((u, v, r))
+        above, hover = touch + s.approach_m * n, touch + s.hover_m * n
+        # Up along n to the approach height first (clear of the board's edge), then
+        # across to over the mark, turning the gripper to the grip.
+        here, _, _, _ = hand.target(system.now)
+        h = float((here - touch) @ n)
+        if h < s.approach_m - 1e-3:
+            hand.move(system.now, here + (s.approach_m - h) * n)
+            self._wait(f"{label}: lift", near, False)
+        hand.move(system.now, above, self.R_grip)
+        self._wait(f"{label}: approach", near, False)
+        hand.move(system.now, hover)
+        self._wait(f"{label}: hover", over_mark, True)
+        t_push = system.now
+        hand.push = True
+        hand.p0 = hand.p1 = touch.copy()  # across, the hand keeps the tip on the mark
+        self._wait(f"{label}: set down", lambda: resting() and over_mark(), True)
+        # What the seed records: the common-memory buffer, once the arm is still.
+        p_fb, R_fb, q_fb = self._feedback()
+        t_rec = system.now
+        contact_uv, _ = _contact(plant, self.board_geom, self.gripper_geom, scene)
+        if math.isnan(contact_uv[0]):  # between two flickers: where the tip is
+            c_b = scene.to_board(hand.tip[0])
+            contact_uv = (float(c_b[0]), float(c_b[1]))
+        # The mean over the still wait (the contact flickers).
+        tick_s = self.config.servo.interface().tick_s
+        window = self.forces[-max(1, round(s.still_s / tick_s)) :]
+        force = float(np.mean(window))
+        self.forces.clear()
+        true_p = plant.tool_position
+        # Off the board: the target starts where the tip is, so the push stops softly.
+        hand.push = False  # (the integral stays: it holds what float mode does not)
+        hand.p0 = hand.p1 = hand.tip[0]
+        hand.move(system.now, above)
+        self._wait(f"{label}: lift off", near, True)
+        # Let go in the air: float mode alone must hold the arm.
+        p_go = plant.tool_position
+        self.sag_ref = float(p_go[2])
         hand.let_go()
-        raise
+        system.run(s.release_s)
+        drift = 1e3 * float(np.linalg.norm(plant.tool_position - p_go))
+        self.sag_ref = math.nan
+        if drift > 1e3 * s.max_drift_m:
+            raise TeachError(
+                f"{label}: float mode did not hold the arm: it moved {drift:.1f} mm in "
+                f"{s.release_s} s once let go (allowed: {1e3 * s.max_drift_m:.0f} mm)"
+            )
+        hand.grab(system.now, self.R_grip)
+        self.points.append(
+            TaughtPoint(
+                (float(u), float(v)),
+                q_fb,
+                p_fb,
+                R_fb,
+                true_p,
+                contact_uv,
+                force,
+                t_rec,
+                t_rec - t_push,
+                drift,
+            )
+        )
+        if len(self.points) == len(self.uv):
+            hand.let_go()
+
+    def should_end(self, system: System) -> bool:
+        return len(self.points) == len(self.uv)
+
+    def progress(self) -> tuple[float, float]:
+        return len(self.points), len(self.uv)
+
+    def result(self, system: System) -> TeachResult:
+        scene, points = self.scene, self.points
+        P = np.array([pt.tool_p for pt in points])
+        D = np.array([pt.tool_R[:, 2] for pt in points])
+        source = (
+            f"teach_board(seed={self.seed}, config={self.config_name!r}) on BoardScene("
+            f"tilt_deg={scene.tilt_deg}, edge_centre={scene.edge_centre}, "
+            f"yaw_deg={scene.yaw_deg})"
+        )
+        pose = BoardPose.from_points(P, self.uv, tool_axes=D, source=source)
+        err = pose.errors(scene.origin, scene.rotation)
+        return TeachResult(
+            pose,
+            scene.origin,
+            scene.rotation,
+            err["origin_error_mm"],
+            err["angle_error_deg"],
+            err["normal_error_deg"],
+            tuple(points),
+            self.z_min,
+            1e3 * self.sag_max,
+            system.now,
+            time.perf_counter() - self.wall0,
+            self.s,
+        )
 
 
 def teach_board(
@@ -603,7 +798,7 @@ def teach_board(
         progress: called with (points done, points in all).
         settings: the hand (default: :class:`HandSettings`).
         record: record the run as a ``teach`` segment of it. Ctrl-C brings the arm to
-            a safe hold.
+            a safe hold (the hand lets go first).
 
     Returns:
         The fitted pose and its errors against the scene's truth.
@@ -614,196 +809,14 @@ def teach_board(
             than ``settings.max_drift_m`` while the hand let go of it.
         BoardPoseError: the recorded points do not fit the marks.
     """
-    wall0 = time.perf_counter()
-    scene = scene if scene is not None else BoardScene()
-    s = settings if settings is not None else HandSettings()
-    R_grip = grip_rotation(scene, s.tool_pitch_deg)
-    uv = check_marks(scene, marks, R_grip, s.approach_m)
-    cfg = SystemConfig.load(config)
-    plant = Plant(real_arm(seed), cfg.rcs.step_s, scene=scene)
-    system = LockstepSystem(cfg, plant, log_plant=False)
-    hand = _Hand(plant, scene, s)
-    board_geom, gripper_geom = plant.model.geom(BOARD_BODY).id, plant.model.geom("gripper").id
-    n = scene.rotation[:, 2]
-    z_min = [math.inf]
-    # While the hand is off, how far the tool falls below where it was let go.
-    sag = {"ref": math.nan, "max": 0.0}
-
-    forces: list[float] = []  # the board's normal force on the tip, each tick of a push
-
-    def watch(t: float, pl: Plant) -> None:
-        z = float(pl.data.site_xpos[hand.site][2])
-        z_min[0] = min(z_min[0], z)
-        if not hand.on and math.isfinite(sag["ref"]):
-            sag["max"] = max(sag["max"], sag["ref"] - z)
-        if hand.push:
-            forces.append(_contact(pl, board_geom, gripper_geom, scene)[1])
-
-    system.recorders += [watch, hand]
-
-    world_model = cfg.servo.model()
-
-    def feedback() -> tuple[Array, Array, Array]:
-        """The tool pose (p, R) from the joint_feedback buffer's q, and q. In float mode
-        Forward Kinematics does not run (the law needs gravity only), so the
-        cartesian_feedback buffer is stale: the seed's "joint ... position" is what
-        there is to read, and the controller's own world model turns it into a pose."""
-        rec = system.read("joint_feedback")
-        if rec.empty:
-            raise TeachError("no joint_feedback yet")
-        q = np.array(rec["q"], dtype=np.float64)
-        p, R = world_model.pose(q)
-        return p, R, q
-
-    def wait(what: str, done: Callable[[], bool], still: bool) -> float:
-        """Runs until ``done()`` (and, if ``still``, the tool has been still for
-        ``still_s``); returns the time it took, s."""
-        t0 = system.now
-        p_prev, _, _ = feedback()
-        still_since: float | None = None
-        speed = math.nan
-        while system.now - t0 < s.timeout_s:
-            system.run(s.check_s)
-            p, _, _ = feedback()
-            speed = float(np.linalg.norm(p - p_prev)) / s.check_s
-            p_prev = p
-            if not still:
-                if done():
-                    return system.now - t0
-                continue
-            if speed < s.still_speed_m_s and done():
-                still_since = system.now if still_since is None else still_since
-                if system.now - still_since >= s.still_s - 1e-9:
-                    return system.now - t0
-            else:
-                still_since = None
-        e = hand.tip_error()
-        raise TeachError(
-            f"{what}: not done within {s.timeout_s} s (the tip is "
-            f"{1e3 * float(np.linalg.norm(e - (e @ n) * n)):.2f} mm across and "
-            f"{1e3 * float(e @ n):.2f} mm along n from the hand's target, moving at "
-            f"{1e3 * speed:.2f} mm/s)"
-        )
-
-    from jtservo.record.system import recording
-
-    info = {"marks_uv": [list(m) for m in uv], "seed": seed, "config": config}
-    with (
-        recording(record, system, "teach", "teach", info),
-        held_on_interrupt(system),
-        _let_go_on_interrupt(hand),
-    ):
-        # Off the brakes on the ready hold, as every experiment starts; then float.
-        _, hold = ready_hold()
-        system.command(hold)
-        system.run(s.ready_hold_s)
-        system.command(ServoCommand.float_mode())
-        hand.grab(system.now)
-        r = GRIPPER_TIP_RADIUS
-
-        def near() -> bool:
-            return float(np.linalg.norm(hand.tip_error())) < s.pass_tol_m
-
-        def over_mark() -> bool:
-            e = hand.tip_error()
-            return float(np.linalg.norm(e - (e @ n) * n)) < s.place_tol_m
-
-        def resting() -> bool:
-            # The hand feels the board: the tip within 0.1 mm of the surface (the contact
-            # itself flickers on and off at micrometres, so its force is no test).
-            c, _ = hand.tip
-            return float(scene.to_board(c)[2]) - r < 1e-4
-
-        points: list[TaughtPoint] = []
-        for i, (u, v) in enumerate(uv):
-            label = f"mark {i} ({u}, {v})"
-            # The tip touches the mark when its centre is r above it along n.
-            touch = scene.to_world((u, v, r))
-            above, hover = touch + s.approach_m * n, touch + s.hover_m * n
-            # Up along n to the approach height first (clear of the board's edge), then
-            # across to over the mark, turning the gripper to the grip.
-            here, _, _, _ = hand.target(system.now)
-            h = float((here - touch) @ n)
-            if h < s.approach_m - 1e-3:
-                hand.move(system.now, here + (s.approach_m - h) * n)
-                wait(f"{label}: lift", near, False)
-            hand.move(system.now, above, R_grip)
-            wait(f"{label}: approach", near, False)
-            hand.move(system.now, hover)
-            wait(f"{label}: hover", over_mark, True)
-            t_push = system.now
-            hand.push = True
-            hand.p0 = hand.p1 = touch.copy()  # across, the hand keeps the tip on the mark
-            wait(f"{label}: set down", lambda: resting() and over_mark(), True)
-            # What the seed records: the common-memory buffer, once the arm is still.
-            p_fb, R_fb, q_fb = feedback()
-            t_rec = system.now
-            contact_uv, _ = _contact(plant, board_geom, gripper_geom, scene)
-            if math.isnan(contact_uv[0]):  # between two flickers: where the tip is
-                c_b = scene.to_board(hand.tip[0])
-                contact_uv = (float(c_b[0]), float(c_b[1]))
-            # The mean over the still wait (the contact flickers).
-            window = forces[-max(1, round(s.still_s / cfg.servo.interface().tick_s)) :]
-            force = float(np.mean(window))
-            forces.clear()
-            true_p = plant.tool_position
-            # Off the board: the target starts where the tip is, so the push stops softly.
-            hand.push = False  # (the integral stays: it holds what float mode does not)
-            hand.p0 = hand.p1 = hand.tip[0]
-            hand.move(system.now, above)
-            wait(f"{label}: lift off", near, True)
-            # Let go in the air: float mode alone must hold the arm.
-            p_go = plant.tool_position
-            sag["ref"] = float(p_go[2])
-            hand.let_go()
-            system.run(s.release_s)
-            drift = 1e3 * float(np.linalg.norm(plant.tool_position - p_go))
-            sag["ref"] = math.nan
-            if drift > 1e3 * s.max_drift_m:
-                raise TeachError(
-                    f"{label}: float mode did not hold the arm: it moved {drift:.1f} mm in "
-                    f"{s.release_s} s once let go (allowed: {1e3 * s.max_drift_m:.0f} mm)"
-                )
-            hand.grab(system.now, R_grip)
-            points.append(
-                TaughtPoint(
-                    (float(u), float(v)),
-                    q_fb,
-                    p_fb,
-                    R_fb,
-                    true_p,
-                    contact_uv,
-                    force,
-                    t_rec,
-                    t_rec - t_push,
-                    drift,
-                )
-            )
-            if progress is not None:
-                progress(i + 1, len(uv))
-        hand.let_go()
-    P = np.array([pt.tool_p for pt in points])
-    D = np.array([pt.tool_R[:, 2] for pt in points])
-    source = (
-        f"teach_board(seed={seed}, config={config!r}) on BoardScene(tilt_deg="
-        f"{scene.tilt_deg}, edge_centre={scene.edge_centre}, yaw_deg={scene.yaw_deg})"
+    episode = TeachEpisode(
+        scene if scene is not None else BoardScene(),
+        marks,
+        seed,
+        config,
+        settings if settings is not None else HandSettings(),
     )
-    pose = BoardPose.from_points(P, uv, tool_axes=D, source=source)
-    err = pose.errors(scene.origin, scene.rotation)
-    return TeachResult(
-        pose,
-        scene.origin,
-        scene.rotation,
-        err["origin_error_mm"],
-        err["angle_error_deg"],
-        err["normal_error_deg"],
-        tuple(points),
-        z_min[0],
-        1e3 * sag["max"],
-        system.now,
-        time.perf_counter() - wall0,
-        s,
-    )
+    return run_episode(episode, record, progress)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

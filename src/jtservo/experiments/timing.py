@@ -8,31 +8,25 @@ and the plant measured.
 
 from __future__ import annotations
 
-import shutil
-from collections.abc import Callable
-from pathlib import Path
-from typing import Any
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
 
-from jtservo.experiments.scenes import scene_named
-from jtservo.record.system import (
-    RunRecord,
-    merge_parts,
-    parts_folder,
-    recording,
-    write_plant_log,
-    write_trace,
-)
+from jtservo.experiments.results import Result
+from jtservo.experiments.runner import Episode, Setup, run_episode
+from jtservo.experiments.scenes import SceneName, scene_named
+from jtservo.record.system import RunRecord
 from jtservo.robot import k1607
 from jtservo.sensory.settings import VisionSettings
 from jtservo.servo.command import ServoCommand
 from jtservo.servo.gains import FREE_SPACE
 from jtservo.sim.board import BallRolls
-from jtservo.sim.plant import Plant, real_arm
+from jtservo.sim.plant import real_arm
 from jtservo.spatial import quat_from_matrix
-from jtservo.system import LockstepSystem, RealtimeSystem, SystemConfig, held_on_interrupt
+from jtservo.system import LockstepSystem, RealtimeSystem, System, SystemConfig
 
 Array = NDArray[np.float64]
 Progress = Callable[[float, float], None]  # (done s, total s)
@@ -56,13 +50,204 @@ def hold_errors(t: Array, tool: Array, goal: Array, settle_s: float) -> dict[str
     }
 
 
+@dataclass(frozen=True)
+class LockstepTiming(Result):
+    """A lockstep hold's timing (seed Table 1, Figure 3) and hold error.
+
+    Attributes:
+        around_the_loop_ms: median feedback-sample-to-torque-applied time, ms (None:
+            no torque reached the arm); its p50, p99 and max beside it.
+        processes: each process's median execution time in the trace, ms.
+        host_processes: each process's median time on this host, ms.
+        overruns: each process's overruns.
+        config: the config's allocation and timing (``SystemConfig.describe``).
+        hold_error_max_mm, hold_error_final_mm, hold_error_max_from_start_mm: the tool
+            point's distance from the held pose: after settling, at the end, overall.
+        duration_s: simulated s; executor: "lockstep".
+    """
+
+    optional: ClassVar[frozenset[str]] = frozenset(
+        {"around_the_loop_p50_ms", "around_the_loop_p99_ms", "around_the_loop_max_ms"}
+    )
+    around_the_loop_ms: float | None
+    around_the_loop_p50_ms: float | None
+    around_the_loop_p99_ms: float | None
+    around_the_loop_max_ms: float | None
+    processes: Mapping[str, float]
+    host_processes: Mapping[str, float]
+    overruns: Mapping[str, int]
+    config: Mapping[str, Any]
+    hold_error_max_mm: float
+    hold_error_final_mm: float
+    hold_error_max_from_start_mm: float
+    duration_s: float
+    executor: str = "lockstep"
+
+
+@dataclass(frozen=True)
+class RealtimeTiming(Result):
+    """A real-time hold's timing: loads, overruns, jitter, the around-the-loop time, the
+    controller's state, the hold error (and, on the board, the vision's timing).
+
+    Attributes are those of the ``jtservo run --realtime`` JSON; times in ms.
+    """
+
+    optional: ClassVar[frozenset[str]] = frozenset({"vision"})
+    vision: Mapping[str, Any] | None
+    cpu_load: Mapping[str, float]
+    overruns: Mapping[str, int]
+    jitter: Mapping[str, Mapping[str, float | None]]
+    around_the_loop_p50_ms: float | None
+    around_the_loop_p99_ms: float | None
+    around_the_loop_ms: float | None
+    processes: Mapping[str, float]
+    controller: Mapping[str, Any]
+    execution_fault: str
+    rejected_commands: int
+    applied_torques: int
+    hold_error_max_mm: float
+    hold_error_final_mm: float
+    hold_error_max_from_start_mm: float
+    duration_s: float
+    settle_s: float
+    executor: str
+    braked_at_end: bool
+    config: Mapping[str, Any]
+
+
+class HoldEpisode(Episode):
+    """The ready pose held in world mode, for ``duration_s``: the timing experiment.
+
+    Args:
+        config: the process config.
+        duration_s: how long, s (simulated, or on the wall clock in real time).
+        realtime: run as OS processes (settle_s, window_s and scene are for it).
+        settle_s: a real-time hold's figures are taken after this, s.
+        window_s: the width of Figure 3's window, kept in the record, s.
+        scene: "none", "table" or "board" (in real time; on the board the vision runs
+            and a ball rolls every 3 s).
+        start_method: how the real-time OS processes start (for the report).
+    """
+
+    kind = "timing"
+
+    def __init__(
+        self,
+        config: SystemConfig,
+        duration_s: float,
+        realtime: bool = False,
+        settle_s: float = 2.0,
+        window_s: float = 0.03,
+        scene: str = "none",
+        start_method: str = "spawn",
+    ) -> None:
+        self.realtime, self.duration_s, self.scene = realtime, duration_s, scene
+        self.start_method = start_method
+        self.rolls = None
+        if scene == SceneName.BOARD:
+            if config.vision is None:
+                config = config.with_vision(VisionSettings.load())
+            self.rolls = BallRolls()
+        self.config = config
+        self.goal, self.cmd = ready_hold()
+        # A lockstep hold settles in its first 0.2 s (the arm starts on its brakes).
+        self.settle_s = settle_s if realtime else min(0.2, duration_s / 2)
+        self.window_s = window_s
+        self.name = f"realtime_{config.name}" if realtime else f"timing_{config.name}"
+        self.done = 0.0
+
+    def setup(self) -> Setup:
+        return Setup(self.config, real_arm(), scene_named(self.scene), rolls=self.rolls)
+
+    def info(self) -> dict[str, Any]:
+        if self.realtime:
+            return {
+                "config": self.config.describe(),
+                "settle_s": self.settle_s,
+                "window_s": self.window_s,
+                "scene": self.scene,
+            }
+        return {
+            "config": self.config.describe(),
+            "settle_s": self.settle_s,
+            "window_s": self.window_s,
+            "duration_s": self.duration_s,
+            "goal_m": self.goal.tolist(),
+        }
+
+    def initialize(self, system: System) -> None:
+        system.command(self.cmd)
+
+    def step(self, system: System) -> None:
+        # Lockstep in 0.25 s stretches, real time in 0.5 s ones (checking the children).
+        dt = min(0.5 if self.realtime else 0.25, self.duration_s - self.done)
+        system.run(dt)
+        self.done += dt
+
+    def should_end(self, system: System) -> bool:
+        return self.done >= self.duration_s - 1e-9
+
+    def progress(self) -> tuple[float, float]:
+        return self.done, self.duration_s
+
+    def result(self, system: System) -> LockstepTiming | RealtimeTiming:
+        if isinstance(system, RealtimeSystem):
+            return self._realtime(system)
+        assert isinstance(system, LockstepSystem)
+        out = system.summary(since_s=self.settle_s)
+        log = system.log.arrays() if system.log is not None else {}
+        errors = hold_errors(log["t"], log["tool"], self.goal, self.settle_s)
+        return LockstepTiming(
+            around_the_loop_ms=out["around_the_loop_ms"],
+            around_the_loop_p50_ms=out.get("around_the_loop_p50_ms"),
+            around_the_loop_p99_ms=out.get("around_the_loop_p99_ms"),
+            around_the_loop_max_ms=out.get("around_the_loop_max_ms"),
+            processes=out["processes"],
+            host_processes=out["host_processes"],
+            overruns=out["overruns"],
+            config=out["config"],
+            hold_error_max_mm=errors["hold_error_max_mm"],
+            hold_error_final_mm=errors["hold_error_final_mm"],
+            hold_error_max_from_start_mm=errors["hold_error_max_from_start_mm"],
+            duration_s=self.duration_s,
+        )
+
+    def _realtime(self, system: RealtimeSystem) -> RealtimeTiming:
+        log = system.plant_log()
+        out = system.report(since_s=self.settle_s)
+        t_end = float(log["t"][-1])
+        errors = hold_errors(log["t"], log["tool"], self.goal, min(self.settle_s, t_end / 2))
+        return RealtimeTiming(
+            vision=out.get("vision"),
+            cpu_load=out["cpu_load"],
+            overruns=out["overruns"],
+            jitter=out["jitter"],
+            around_the_loop_p50_ms=out["around_the_loop_p50_ms"],
+            around_the_loop_p99_ms=out["around_the_loop_p99_ms"],
+            around_the_loop_ms=out["around_the_loop_ms"],
+            processes=out["processes"],
+            controller=out["controller"],
+            execution_fault=out["execution_fault"],
+            rejected_commands=out["rejected_commands"],
+            applied_torques=out["applied_torques"],
+            hold_error_max_mm=errors["hold_error_max_mm"],
+            hold_error_final_mm=errors["hold_error_final_mm"],
+            hold_error_max_from_start_mm=errors["hold_error_max_from_start_mm"],
+            duration_s=t_end if self.interrupted else self.duration_s,
+            settle_s=self.settle_s,
+            executor=f"realtime ({self.start_method})",
+            braked_at_end=bool(log["braked"][-1]),
+            config=self.config.describe(),
+        )
+
+
 def lockstep_timing(
     config: SystemConfig,
     duration_s: float = 1.0,
     window_s: float = 0.03,
     progress: Progress | None = None,
     record: RunRecord | None = None,
-) -> dict[str, Any]:
+) -> LockstepTiming:
     """Runs the hold in lockstep and reports the seed's Table 1 and around-the-loop time.
 
     The figures come from the trace: execution times are finish − start of each run,
@@ -70,37 +255,8 @@ def lockstep_timing(
     plant of the torque computed from it. With ``record``, the run is a ``timing``
     segment of it (Figure 3 is drawn from the record, ``window_s`` wide).
     """
-    system = LockstepSystem(config, Plant(real_arm(), config.rcs.step_s))
-    goal, cmd = ready_hold()
-    settle = min(0.2, duration_s / 2)
-    info = {
-        "config": config.describe(),
-        "settle_s": settle,
-        "window_s": window_s,
-        "duration_s": duration_s,
-        "goal_m": goal.tolist(),
-    }
-    with (
-        recording(record, system, f"timing_{config.name}", "timing", info) as rec,
-        held_on_interrupt(system),
-    ):
-        system.command(cmd)
-        step = 0.25
-        done = 0.0
-        while done < duration_s - 1e-9:
-            dt = min(step, duration_s - done)
-            system.run(dt)
-            done += dt
-            if progress is not None:
-                progress(done, duration_s)
-        out = system.summary(since_s=settle)
-        log = system.log.arrays() if system.log is not None else {}
-        out.update(hold_errors(log["t"], log["tool"], goal, settle))
-        out["duration_s"] = duration_s
-        out["executor"] = "lockstep"
-        if rec is not None:
-            rec.result.update(out)
-    return out
+    episode = HoldEpisode(config, duration_s, window_s=window_s)
+    return run_episode(episode, record, progress)
 
 
 def realtime_hold(
@@ -111,7 +267,7 @@ def realtime_hold(
     progress: Progress | None = None,
     record: RunRecord | None = None,
     scene: str = "none",
-) -> dict[str, Any]:
+) -> RealtimeTiming:
     """Runs the hold with every processor and the plant as OS processes, in real time.
 
     Reports the hold error after ``settle_s`` (the arm starts on its brakes, which let it
@@ -125,81 +281,7 @@ def realtime_hold(
     Ball World Model on their own processors): a ball is released from the top every
     3 s, and the report has the vision's update period and latency as measured.
     """
-    goal, cmd = ready_hold()
-    sc = scene_named(scene)
-    rolls = None
-    if scene == "board":
-        if config.vision is None:
-            config = config.with_vision(VisionSettings.load())
-        rolls = BallRolls()
-    parts = None if record is None else parts_folder(record)
-    system = RealtimeSystem(
-        config, real_arm(), start_method=start_method, record_dir=parts, scene=sc, rolls=rolls
+    episode = HoldEpisode(
+        config, duration_s, True, settle_s, scene=scene, start_method=start_method
     )
-    interrupted = False
-    info = {
-        "config": config.describe(),
-        "settle_s": settle_s,
-        "window_s": 0.03,
-        "scene": scene,
-    }
-    out: dict[str, Any] = {}
-    try:
-        try:
-            system.start()
-            system.command(cmd)
-            done = 0.0
-            while done < duration_s - 1e-9:
-                dt = min(0.5, duration_s - done)
-                system.run(dt)
-                done += dt
-                if progress is not None:
-                    progress(done, duration_s)
-        except KeyboardInterrupt:
-            # The stop below holds the arm (the controller's watchdog sets its brakes);
-            # the record is still written.
-            interrupted = True
-        finally:
-            system.stop()
-        log = system.plant_log()
-        if interrupted and len(log["t"]) < 2:
-            raise KeyboardInterrupt  # before the arm's first tick: nothing to report
-        out = system.report(since_s=settle_s)
-        t_end = float(log["t"][-1])
-        out.update(hold_errors(log["t"], log["tool"], goal, min(settle_s, t_end / 2)))
-        out["duration_s"] = t_end if interrupted else duration_s
-        out["settle_s"] = settle_s
-        out["executor"] = f"realtime ({start_method})"
-        out["braked_at_end"] = bool(log["braked"][-1])
-        out["config"] = config.describe()
-    finally:
-        if record is not None and parts is not None:
-            record_realtime(record, system, f"realtime_{config.name}", "timing", info, parts, out)
-    if interrupted:
-        raise KeyboardInterrupt
-    return out
-
-
-def record_realtime(
-    record: RunRecord,
-    system: Any,
-    name: str,
-    kind: str,
-    info: dict[str, Any],
-    parts: Path,
-    result: dict[str, Any],
-) -> None:
-    """A real-time run, after its stop (whatever ended it), as a segment of ``record``:
-    the merged trace, the plant's log and every OS process's common-memory writes. A run
-    that never started leaves none; a process killed before it closed its file is named
-    in the segment's end (``lost_processes``)."""
-    results = getattr(system, "results", {}) or {}
-    if "plant" not in results:
-        shutil.rmtree(parts, ignore_errors=True)
-        return
-    trace = system.trace
-    seg = record.begin(name, kind, {**info, "realtime": True})
-    write_trace(record.writer, seg, trace)
-    write_plant_log(record.writer, seg, system.plant_log())
-    lost = merge_parts(record, seg, parts)
-    record.end(seg, {**result, "processors": dict(trace.processor), "lost_processes": lost})
+    return run_episode(episode, record, progress, realtime=True, start_method=start_method)

@@ -24,6 +24,7 @@ from matplotlib.patches import Circle, Rectangle
 from numpy.typing import NDArray
 
 from jtservo.exceptions import InvalidInputError
+from jtservo.experiments.catch_judge import CAUSES, wilson
 from jtservo.sim.board import BOARD_SIZE, BoardScene
 
 Array = NDArray[np.float64]
@@ -281,10 +282,6 @@ def catch_summary(
         InvalidInputError: no report, or a report lacks ``trials``, ``caught`` or
             ``misses`` (``field`` names it, e.g. ``report[1].misses``).
     """
-    # Imported here: the experiment imports this module's siblings lazily, and this keeps
-    # drawing a figure from pulling in the whole catch experiment at import time.
-    from jtservo.experiments.catch import CAUSES, wilson
-
     reports = _reports(report)
     causes = list(CAUSES)
     for r in reports:  # causes a report has beyond the known ones, in its order

@@ -84,6 +84,7 @@ class LockstepSystem:
         self.processes = registry.build(config.rcs.processes, config.levels)
         devices: dict[str, Any] = {}
         self.framegrabber: FrameGrabber | None = None
+        self._camera: object | None = None
         if config.vision is not None:
             if grab is None:
                 grab = self._board_camera(config.vision)
@@ -114,8 +115,16 @@ class LockstepSystem:
                 "vision", "the config runs the vision", "a plant whose scene has the board"
             ) from None
         camera = board_camera(vision, self.plant.model, self.plant.data)
+        self._camera = camera
         plant = self.plant
         return lambda: (camera.capture(plant.model, plant.data), plant.time)
+
+    def close(self) -> None:
+        """Frees the camera the system made (a renderer's GL context); safe to call twice."""
+        camera, self._camera = self._camera, None
+        close = getattr(camera, "close", None)
+        if close is not None:
+            close()
 
     def _record(self, t: float) -> None:
         if self.log is not None:
