@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from jtservo.exceptions import InvalidInputError
+from jtservo.experiments.catch_judge import ball_in_cup
 from jtservo.robot import k1607
 from jtservo.robot.spec import NJ
 from jtservo.sim.board import (
@@ -35,7 +36,6 @@ from jtservo.sim.board import (
     BoardScene,
     PinLayout,
     add_cup,
-    ball_in_cup,
 )
 from jtservo.sim.plant import Plant
 from jtservo.sim.scenes import InvalidSceneError

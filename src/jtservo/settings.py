@@ -22,7 +22,8 @@ it is decoded, so a value built in code (``CatchPlan(drop_m=5)``) would pass unc
 pydantic checks every construction. Scalars are strict (no bool for a number, no string
 for a float, NaN and infinities refused); a TOML array fills a tuple.
 
-:func:`read_toml` opens and parses a file (a path, or one packaged with jtservo);
+:func:`read_toml` opens and parses a file (a path, or one packaged with jtservo), and
+:func:`parse_toml` a text;
 :meth:`SettingsBase.load` and :meth:`SettingsBase.from_table` build a settings class from
 it, TOML sections mapped onto the flat fields by the class's ``sections``.
 """
@@ -416,7 +417,18 @@ def read_toml(
             raise error(
                 f"{name}: (file)", f"cannot read ({exc})", "a readable UTF-8 TOML file"
             ) from None
+    return name, parse_toml(text, name, error)
+
+
+def parse_toml(
+    text: str, source: str, error: type[InvalidInputError] = InvalidInputError
+) -> dict[str, Any]:
+    """The table a TOML text holds (the text of a file named ``source``).
+
+    Raises:
+        ``error`` with field ``"<source>: (file)"``: not TOML.
+    """
     try:
-        return name, tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise error(f"{name}: (file)", f"not TOML ({exc})", "valid TOML") from None
+        raise error(f"{source}: (file)", f"not TOML ({exc})", "valid TOML") from None

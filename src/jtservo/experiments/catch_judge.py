@@ -22,10 +22,11 @@ import math
 from dataclasses import dataclass, field
 from enum import StrEnum
 
+import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
-from jtservo.sim.board import BALL, BALL_RADIUS, CUP, BoardScene, ball_in_cup
+from jtservo.sim.board import BALL, BALL_RADIUS, CUP, BoardScene
 from jtservo.sim.plant import Plant
 
 Array = NDArray[np.float64]
@@ -55,6 +56,19 @@ def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
     c = (p + z * z / (2 * n)) / d
     h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
     return (max(0.0, c - h), min(1.0, c + h))
+
+
+def ball_in_cup(model: mujoco.MjModel, data: mujoco.MjData, cup: str = CUP) -> bool:
+    """True when the ball's centre is inside the cup's bore, below the rim.
+
+    Geometry only, at ``data``'s last kinematics (``mj_forward`` or a step): whether the
+    ball has settled is the caller's test (its speed).
+    """
+    site = model.site(f"{cup}_bore")
+    r, half_h = float(site.size[0]), float(site.size[1])
+    R = data.site_xmat[site.id].reshape(3, 3)
+    local = R.T @ (data.xpos[model.body(BALL).id] - data.site_xpos[site.id])
+    return bool(np.hypot(local[0], local[1]) < r and abs(local[2]) < half_h)
 
 
 @dataclass

@@ -37,7 +37,6 @@ and the surface points are s_i = c_i − r n, a common translation of the centre
 from __future__ import annotations
 
 import math
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass
 from importlib import resources
@@ -51,7 +50,16 @@ from pydantic import Field
 from jtservo._validate import rotation_matrix
 from jtservo.exceptions import InvalidInputError
 from jtservo.sensory.exceptions import SensoryError
-from jtservo.settings import Allowed, Real, SettingsBase, Text, Vector, read_toml, settings
+from jtservo.settings import (
+    Allowed,
+    Real,
+    SettingsBase,
+    Text,
+    Vector,
+    parse_toml,
+    read_toml,
+    settings,
+)
 
 Array = NDArray[np.float64]
 
@@ -406,11 +414,9 @@ class BoardPose:
     def from_toml(cls, text: str, source: str = "board pose") -> BoardPose:
         """Parses the text of a board pose file (``source`` names it in errors)."""
         try:
-            table = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as exc:
-            raise BoardPoseError(
-                f"{source}: (file)", f"not TOML ({exc})", "valid TOML", "(file)"
-            ) from None
+            table = parse_toml(text, source, BoardPoseError)
+        except BoardPoseError as exc:
+            raise BoardPoseError(exc.field, exc.problem, exc.allowed, "(file)") from None
         return cls.from_table(table, source)
 
     @classmethod

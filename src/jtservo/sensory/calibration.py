@@ -12,7 +12,6 @@ homography from the centroids to the points (:func:`fit_homography`, normalized 
 from __future__ import annotations
 
 import math
-import tomllib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,7 +22,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from jtservo.sensory.exceptions import InvalidVisionError
 from jtservo.sensory.image import DEFAULT_LEVEL, DEFAULT_MIN_PIXELS, Gray, Mask, locate
-from jtservo.settings import Int, Real, SettingsBase, Text, Vector, read_toml, settings
+from jtservo.settings import Int, Real, SettingsBase, Text, Vector, parse_toml, read_toml, settings
 
 Array = NDArray[np.float64]
 
@@ -321,11 +320,11 @@ class CameraCalibration:
                 (see :meth:`from_table`).
         """
         try:
-            table = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as exc:
+            table = parse_toml(text, source or "calibration", InvalidVisionError)
+        except InvalidVisionError as exc:
             where = f"'{source}' " if source else ""
             raise InvalidVisionError(
-                "calibration_file", f"{where}is not TOML ({exc})", "valid TOML"
+                "calibration_file", f"{where}is {exc.problem}", exc.allowed
             ) from None
         return cls.from_table(table, source)
 

@@ -36,7 +36,6 @@ inertia-box model, a negligible force (about 0.1 N on the largest link at 2 m/s)
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field, fields
 from importlib import resources
 from pathlib import Path
@@ -47,7 +46,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from pydantic import Strict
 
-from jtservo.settings import Allowed, Real, SettingsBase, Text, read_toml, settings
+from jtservo.settings import Allowed, Real, SettingsBase, Text, parse_toml, read_toml, settings
 from jtservo.sim.mjcf import GRIPPER_CONAFFINITY, GRIPPER_CONTYPE, SCENE_CONAFFINITY, SCENE_CONTYPE
 from jtservo.sim.scenes import InvalidSceneError, _finite, _pair, _positive
 from jtservo.spatial import quat_from_matrix
@@ -307,10 +306,10 @@ class PinLayout:
     def from_toml(cls, text: str, source: str = "") -> PinLayout:
         """Parses the text of a layout file (see :meth:`load`)."""
         try:
-            table = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as exc:
+            table = parse_toml(text, source, InvalidSceneError)
+        except InvalidSceneError as exc:
             raise InvalidSceneError(
-                "pin file", f"'{source}' is not TOML ({exc})", "valid TOML"
+                "pin file", f"'{source}' is {exc.problem}", exc.allowed
             ) from None
         return cls(*_pin_file(table, source))
 
@@ -393,7 +392,8 @@ def add_cup(
     handle is left out). Its frame (``pos``, ``quat`` in ``body``'s frame) has its origin
     at the centre of the inside of the base and +z along the axis, out of the mouth. It
     carries a site ``name`` there and an invisible cylinder site ``{name}_bore`` filling
-    the bore (radius inner_diameter/2, height ``depth``), which :func:`ball_in_cup` reads.
+    the bore (radius inner_diameter/2, height ``depth``), which the catch judge reads
+    (:func:`jtservo.experiments.catch_judge.ball_in_cup`).
 
     Args:
         spec: the spec being built (its step bounds ``solref``).
@@ -466,23 +466,10 @@ def add_cup(
         type=_CYL,
         size=[r, 0.5 * h, 0.0],
         pos=[0.0, 0.0, 0.5 * h],
-        group=5,  # hidden: a volume for ball_in_cup, not a shape to see
+        group=5,  # hidden: a volume for the catch judge, not a shape to see
         rgba=[0.0, 0.0, 0.0, 0.0],
     )
     return cup
-
-
-def ball_in_cup(model: mujoco.MjModel, data: mujoco.MjData, cup: str = CUP) -> bool:
-    """True when the ball's centre is inside the cup's bore, below the rim.
-
-    Geometry only, at ``data``'s last kinematics (``mj_forward`` or a step): whether the
-    ball has settled is the caller's test (its speed).
-    """
-    site = model.site(f"{cup}_bore")
-    r, half_h = float(site.size[0]), float(site.size[1])
-    R = data.site_xmat[site.id].reshape(3, 3)
-    local = R.T @ (data.xpos[model.body(BALL).id] - data.site_xpos[site.id])
-    return bool(np.hypot(local[0], local[1]) < r and abs(local[2]) < half_h)
 
 
 # --------------------------------------------------------------------------- board

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, replace
 from importlib import resources
@@ -33,7 +32,7 @@ from jtservo.sensory.exceptions import InvalidVisionError
 from jtservo.sensory.settings import VisionSettings
 from jtservo.servo import buffers as servo_buffers
 from jtservo.servo.settings import ServoSettings
-from jtservo.settings import Allowed, Real, SettingsBase, Text, settings
+from jtservo.settings import Allowed, Real, SettingsBase, Text, parse_toml, settings
 from jtservo.system import registry
 from jtservo.system.registry import LevelSettings
 
@@ -176,9 +175,9 @@ class SystemConfig:
                     "config", f"cannot read {path}: {exc}", "a UTF-8 TOML file"
                 ) from None
         try:
-            table = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError("config", f"{source} is not valid TOML ({exc})", "TOML") from None
+            table = parse_toml(text, source, ConfigError)
+        except ConfigError as exc:
+            raise ConfigError("config", f"{source} is {exc.problem}", "valid TOML") from None
         return cls.from_table(table, source)
 
     @classmethod
