@@ -179,6 +179,25 @@ def test_a_realtime_run_on_the_board_runs_the_vision_and_records_it(capsys, tmp_
     assert {"/rcs/camera_pair", "/rcs/ball_image", "/rcs/ball_state", "/ball"} <= topics
 
 
+def test_a_lockstep_run_on_the_board_rolls_balls_and_times_the_vision(capsys, tmp_path):
+    argv = ["run", "--scene", "board", "--duration", "2", "--json", "--out", str(tmp_path)]
+    assert main(argv) == 0
+    out = json.loads(capsys.readouterr().out)
+    v = out["vision"]
+    # 2 s at 66.7 ms: 30 pairs; one ball, released at 0.5 s, seen each update on its way.
+    assert v["camera_pairs"] == 30 and v["ball_releases"] == 1 and v["ball_positions"] >= 10
+    assert v["update_period_ms"] == pytest.approx(66.7, abs=0.1)
+    # The seed's 103 ms, less up to one 5 ms plant tick: the second exposure lands on
+    # the tick after it, which moves the pair's mid-time stamp later.
+    assert 100.0 <= v["latency_p50_ms"] <= 103.0 + 1e-6
+    assert out["hold_error_max_mm"] < 2.0
+
+
+def test_a_lockstep_hold_without_a_scene_reports_no_vision(capsys, tmp_path):
+    assert main(["run", "--duration", "0.5", "--json", "--out", str(tmp_path)]) == 0
+    assert "vision" not in json.loads(capsys.readouterr().out)
+
+
 def test_move_reports_its_error_at_the_end(capsys, tmp_path):
     argv = ["move", "--offset", "0", "0.05", "0", "--duration", "1", "--json"]
     assert main([*argv, "--out", str(tmp_path)]) == 0

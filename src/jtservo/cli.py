@@ -367,6 +367,7 @@ def _print_timing(s: dict[str, Any]) -> None:
         "jtservo run configs/tasks/free_space.toml",
         "jtservo run configs/tasks/table_contact.toml --scene table",
         "jtservo run --realtime --duration 10 --json",
+        "jtservo run --scene board --duration 6",
         "jtservo run --realtime --scene board --duration 10",
     )
 )
@@ -423,7 +424,13 @@ def run(
             )
         else:
             cfg = SystemConfig.load(config or "seed")
-            s = lockstep_timing(cfg, duration, progress=pr.stage("simulated s", 100), record=rec)
+            s = lockstep_timing(
+                cfg,
+                duration,
+                progress=pr.stage("simulated s", 100),
+                record=rec,
+                scene=scene.value,
+            )
         summary = _finish(rec, s, out, pr)
     _emit(summary, as_json, _print_run)
 

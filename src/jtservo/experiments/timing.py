@@ -21,10 +21,12 @@ from jtservo.experiments.scenes import SceneName, scene_named
 from jtservo.record.system import RunRecord
 from jtservo.robot import k1607
 from jtservo.sensory.settings import VisionSettings
+from jtservo.sensory.timing import vision_timing
 from jtservo.servo.command import ServoCommand
 from jtservo.servo.gains import FREE_SPACE
-from jtservo.sim.board import BallRolls
-from jtservo.sim.plant import real_arm
+from jtservo.sim.board import BallRolls, BoardScene
+from jtservo.sim.catching import CatchScene
+from jtservo.sim.plant import Plant, real_arm
 from jtservo.spatial import quat_from_matrix
 from jtservo.system import LockstepSystem, RealtimeSystem, System, SystemConfig
 
@@ -64,10 +66,17 @@ class LockstepTiming(Result):
         hold_error_max_mm, hold_error_final_mm, hold_error_max_from_start_mm: the tool
             point's distance from the held pose: after settling, at the end, overall.
         duration_s: simulated s; executor: "lockstep".
+        vision: on the board, the vision's timing (:func:`vision_timing`) and the
+            number of balls released; None (left out) elsewhere.
     """
 
     optional: ClassVar[frozenset[str]] = frozenset(
-        {"around_the_loop_p50_ms", "around_the_loop_p99_ms", "around_the_loop_max_ms"}
+        {
+            "around_the_loop_p50_ms",
+            "around_the_loop_p99_ms",
+            "around_the_loop_max_ms",
+            "vision",
+        }
     )
     around_the_loop_ms: float | None
     around_the_loop_p50_ms: float | None
@@ -82,6 +91,7 @@ class LockstepTiming(Result):
     hold_error_max_from_start_mm: float
     duration_s: float
     executor: str = "lockstep"
+    vision: Mapping[str, Any] | None = None
 
 
 @dataclass(frozen=True)
@@ -121,11 +131,11 @@ class HoldEpisode(Episode):
     Args:
         config: the process config.
         duration_s: how long, s (simulated, or on the wall clock in real time).
-        realtime: run as OS processes (settle_s, window_s and scene are for it).
+        realtime: run as OS processes (settle_s is for it).
         settle_s: a real-time hold's figures are taken after this, s.
         window_s: the width of Figure 3's window, kept in the record, s.
-        scene: "none", "table" or "board" (in real time; on the board the vision runs
-            and a ball rolls every 3 s).
+        scene: "none", "table" or "board" (on the board the vision runs and a ball
+            rolls down it every 3 s, from 0.5 s).
         start_method: how the real-time OS processes start (for the report).
     """
 
@@ -143,7 +153,9 @@ class HoldEpisode(Episode):
     ) -> None:
         self.realtime, self.duration_s, self.scene = realtime, duration_s, scene
         self.start_method = start_method
-        self.rolls = None
+        self.rolls: BallRolls | None = None
+        self.board: BoardScene | None = None
+        self.released = 0
         if scene == SceneName.BOARD:
             if config.vision is None:
                 config = config.with_vision(VisionSettings.load())
@@ -157,7 +169,11 @@ class HoldEpisode(Episode):
         self.done = 0.0
 
     def setup(self) -> Setup:
-        return Setup(self.config, real_arm(), scene_named(self.scene), rolls=self.rolls)
+        scene = scene_named(self.scene)
+        if isinstance(scene, CatchScene) and self.rolls is not None:
+            self.board = scene.board
+            self.rng = np.random.default_rng(self.rolls.seed)
+        return Setup(self.config, real_arm(), scene, rolls=self.rolls)
 
     def info(self) -> dict[str, Any]:
         if self.realtime:
@@ -173,10 +189,20 @@ class HoldEpisode(Episode):
             "window_s": self.window_s,
             "duration_s": self.duration_s,
             "goal_m": self.goal.tolist(),
+            **({} if self.scene == SceneName.NONE else {"scene": self.scene}),
         }
 
     def initialize(self, system: System) -> None:
         system.command(self.cmd)
+
+    def after_tick(self, t: float, plant: Plant) -> None:
+        # A lockstep hold on the board releases its balls as the real-time plant does
+        # (the same schedule and seed), before the tick's physics step.
+        if self.board is None or self.rolls is None:
+            return
+        if t >= self.rolls.release_s(self.released) - 1e-9:
+            self.board.release(plant.model, plant.data, self.rng)
+            self.released += 1
 
     def step(self, system: System) -> None:
         # Lockstep in 0.25 s stretches, real time in 0.5 s ones (checking the children).
@@ -210,7 +236,16 @@ class HoldEpisode(Episode):
             hold_error_final_mm=errors["hold_error_final_mm"],
             hold_error_max_from_start_mm=errors["hold_error_max_from_start_mm"],
             duration_s=self.duration_s,
+            vision=self._vision(system),
         )
+
+    def _vision(self, system: LockstepSystem) -> dict[str, Any] | None:
+        if self.config.vision is None:
+            return None
+        return {
+            **vision_timing(system.trace, self.config.vision),
+            "ball_releases": self.released,
+        }
 
     def _realtime(self, system: RealtimeSystem) -> RealtimeTiming:
         log = system.plant_log()
@@ -247,15 +282,18 @@ def lockstep_timing(
     window_s: float = 0.03,
     progress: Progress | None = None,
     record: RunRecord | None = None,
+    scene: str = "none",
 ) -> LockstepTiming:
     """Runs the hold in lockstep and reports the seed's Table 1 and around-the-loop time.
 
     The figures come from the trace: execution times are finish − start of each run,
     and the around-the-loop time is from the feedback sample to the application at the
     plant of the torque computed from it. With ``record``, the run is a ``timing``
-    segment of it (Figure 3 is drawn from the record, ``window_s`` wide).
+    segment of it (Figure 3 is drawn from the record, ``window_s`` wide). With
+    ``scene="board"`` the vision runs and balls roll as in :func:`realtime_hold`, and
+    the report has the vision's timing.
     """
-    episode = HoldEpisode(config, duration_s, window_s=window_s)
+    episode = HoldEpisode(config, duration_s, window_s=window_s, scene=scene)
     return run_episode(episode, record, progress)
 
 

@@ -5,6 +5,12 @@ The Ball World Model's writes carry the sample time of the image pair behind the
 mid time of its two exposures), so the trace alone gives both figures, in lockstep
 (where they are the configured ones) and in real time (where they are what the host
 managed).
+
+The first exposure is taken as the pair's mid time less half a frame interval. An
+exposure sees the plant at its last tick and is stamped with that tick's time, so when
+the second exposure falls between ticks the mid time moves later by up to half a tick:
+a lockstep run on the seed's 5 ms plant tick reads about 1 ms under its configured
+latency (103 ms reads 101.8 ms).
 """
 
 from __future__ import annotations
