@@ -40,12 +40,17 @@ _WITHOUT_MUJOCO = textwrap.dedent(
     else:
         raise SystemExit("mujoco was not blocked")
 
-    import jtservo.primitive
-    import jtservo.rcs
-    import jtservo.robot
-    import jtservo.sensory
-    import jtservo.servo
-    import jtservo.workcell
+    import importlib
+    import pkgutil
+
+    # Every module of the controller's packages, and every name they export (their
+    # __init__ loads lazily: importing the package alone would prove nothing).
+    for pkg in ("spatial", "robot", "workcell", "rcs", "servo", "primitive", "sensory"):
+        package = importlib.import_module(f"jtservo.{pkg}")
+        for info in pkgutil.walk_packages(package.__path__, f"{package.__name__}."):
+            importlib.import_module(info.name)
+        for name in package.__all__:
+            getattr(package, name)
     from jtservo.primitive.processes import FACTORIES as PRIMITIVE
     from jtservo.primitive.settings import PrimitiveSettings
     from jtservo.sensory.processes import FACTORIES as VISION
@@ -77,3 +82,33 @@ def test_the_controller_runs_without_mujoco() -> None:
         [sys.executable, "-c", _WITHOUT_MUJOCO], capture_output=True, text=True, timeout=300
     )
     assert r.returncode == 0 and r.stdout.strip().endswith("ok"), r.stdout + r.stderr
+
+
+def _packages_with_stubs() -> list[str]:
+    src = ROOT / "src" / "jtservo"
+    return sorted(p.parent.name for p in src.glob("*/__init__.pyi"))
+
+
+@pytest.mark.parametrize("pkg", _packages_with_stubs())
+def test_a_packages_stub_and_its_lazy_names_agree(pkg: str) -> None:
+    """The type stub a package's __init__ loads from names what the package exports: its
+    ``__all__`` is the stub's imports, and each resolves to the object of its module."""
+    import ast
+    import importlib
+
+    stub = ROOT / "src" / "jtservo" / pkg / "__init__.pyi"
+    tree = ast.parse(stub.read_text())
+    imported = {a.name for n in tree.body if isinstance(n, ast.ImportFrom) for a in n.names}
+    (declared,) = [
+        ast.literal_eval(n.value)
+        for n in tree.body
+        if isinstance(n, ast.Assign) and getattr(n.targets[0], "id", "") == "__all__"
+    ]
+    assert set(declared) == imported
+    package = importlib.import_module(f"jtservo.{pkg}")
+    assert set(package.__all__) == imported and set(dir(package)) >= imported
+    for n in tree.body:
+        if isinstance(n, ast.ImportFrom) and n.module:
+            module = importlib.import_module(f"jtservo.{pkg}.{n.module}")
+            for a in n.names:
+                assert getattr(package, a.name) is getattr(module, a.name)

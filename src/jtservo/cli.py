@@ -26,10 +26,10 @@ from typing import Annotated, Any
 import typer
 
 from jtservo.exceptions import InvalidInputError, JtservoError
-from jtservo.experiments.scenes import SceneName
 from jtservo.primitive.codes import Strategy, Trajectory
 from jtservo.rcs.supervisor import StartMethod
 from jtservo.sensory.settings import Camera
+from jtservo.workcell.scenes import SceneName
 
 EXIT_BAD_INPUT = 2
 EXIT_FAILURE = 1  # the run itself failed (a child process died, a start timed out)

@@ -8,22 +8,15 @@ the vision).
 
 from __future__ import annotations
 
-from enum import StrEnum
-
 from jtservo.exceptions import InvalidInputError
 from jtservo.robot import k1607
 from jtservo.sim.board import BoardScene
 from jtservo.sim.catching import CatchScene
 from jtservo.sim.plant import Scene
 from jtservo.sim.scenes import TableScene
+from jtservo.workcell.scenes import SceneName
 
-
-class SceneName(StrEnum):
-    """What is around the arm."""
-
-    NONE = "none"
-    TABLE = "table"
-    BOARD = "board"
+__all__ = ["SceneName", "ready_table", "scene_named"]
 
 
 def ready_table(clearance_m: float = 0.1, sensor_thickness_m: float = 0.025) -> TableScene:

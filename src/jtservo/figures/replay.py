@@ -23,8 +23,16 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from jtservo.figures.catch import catch_paths, catch_summary
+from jtservo.figures.contact import contact_forces
+from jtservo.figures.timing import around_the_loop_histogram, timing_diagram
+from jtservo.figures.torques import joint_torques
+from jtservo.figures.tracking import tracking_errors
+from jtservo.primitive.buffers import STATES
 from jtservo.rcs.trace import Trace
+from jtservo.record.exceptions import RecordError
 from jtservo.record.reader import RunReader
+from jtservo.sim.board import BoardScene, PinLayout
 
 Array = NDArray[np.float64]
 NS = 1_000_000_000
@@ -100,15 +108,11 @@ def torque_limits(reader: RunReader) -> Array:
     """The arm's joint torque limits kept in the record's metadata, N·m (7,)."""
     arm = reader.metadata().get("arm", {})
     if "torque_limits_Nm" not in arm:
-        from jtservo.record.exceptions import RecordError
-
         raise RecordError(f"{reader.path}: no arm metadata (torque limits)")
     return np.asarray(json.loads(arm["torque_limits_Nm"]), dtype=float)
 
 
 def _timing(reader: RunReader, seg: SegmentView, out: Path) -> list[Path]:
-    from jtservo.figures.timing import around_the_loop_histogram, timing_diagram
-
     if not _has(reader, "/rcs/trace"):
         return []
     tr = trace_of(reader, seg)
@@ -142,9 +146,7 @@ def _running_code(reader: RunReader) -> int:
     codes = reader.metadata().get("codes", {})
     if "primitive_states" in codes:
         return int(json.loads(codes["primitive_states"]).index("running"))
-    from jtservo.primitive.buffers import STATES  # a record without its codes
-
-    return STATES.index("running")
+    return STATES.index("running")  # a record without its codes: this version's
 
 
 def _desired(reader: RunReader, lo: int, hi: int) -> tuple[Array, Array, Array]:
@@ -158,8 +160,6 @@ def _desired(reader: RunReader, lo: int, hi: int) -> tuple[Array, Array, Array]:
 
 
 def _tracking(reader: RunReader, seg: SegmentView, out: Path) -> list[Path]:
-    from jtservo.figures.tracking import tracking_errors
-
     lo, hi = seg.span()
     if not _has(reader, "/truth/tool", "/rcs/primitive_status"):
         return []  # no Primitive motion in this run (float mode, a hold)
@@ -191,8 +191,6 @@ def _tracking(reader: RunReader, seg: SegmentView, out: Path) -> list[Path]:
 
 
 def _torques(reader: RunReader, seg: SegmentView, out: Path) -> list[Path]:
-    from jtservo.figures.torques import joint_torques
-
     lo, hi = seg.span()
     if not _has(reader, "/joint_torque_command"):
         return []
@@ -216,8 +214,6 @@ def _torques(reader: RunReader, seg: SegmentView, out: Path) -> list[Path]:
 
 
 def _contact(reader: RunReader, seg: SegmentView, out: Path) -> list[Path]:
-    from jtservo.figures.contact import contact_forces
-
     lo, hi = seg.span()
     figs = _tracking(reader, seg, out) + _torques(reader, seg, out)
     if not _has(reader, "/ft_sensor", "/rcs/primitive_status") or "kp_z_n_per_m" not in seg.info:
@@ -242,9 +238,6 @@ def _contact(reader: RunReader, seg: SegmentView, out: Path) -> list[Path]:
 
 
 def _catch_trial(reader: RunReader, seg: SegmentView, out: Path, first: bool) -> list[Path]:
-    from jtservo.figures.catch import catch_paths
-    from jtservo.sim.board import BoardScene, PinLayout
-
     lo, hi = seg.span()
     if (
         not _has(reader, "/truth/ball", "/truth/cup_mouth", "/catch/goal")
@@ -324,8 +317,6 @@ def _plot(
     catch_paths: int,
     extra_trials: tuple[int, ...],
 ) -> list[Path]:
-    from jtservo.record.exceptions import RecordError
-
     segs = segments(reader)
     if not segs:
         raise RecordError(f"{path}: no /run/segment messages: not a jtservo run record")
@@ -355,8 +346,6 @@ def _plot(
         if progress is not None:
             progress(k + 1, len(segs))
     if series:
-        from jtservo.figures.catch import catch_summary
-
         figures.append(catch_summary(series, out / "catch_outcomes.png"))
     _replace_manifest(out, figures)
     return figures

@@ -4,35 +4,7 @@ Planning reads the trapezoid's acceleration fraction from a planning file and th
 gains from a file keyed by contact-object name; Execution samples a trajectory each cycle.
 """
 
-from jtservo.primitive.exceptions import (
-    InvalidMotionError,
-    PlanningFileError,
-    PrimitiveError,
-    UnknownObjectError,
-)
-from jtservo.primitive.planning import GainsTable, PlanningSettings
-from jtservo.primitive.profile import Profile, QuinticProfile, TrapezoidProfile
-from jtservo.primitive.trajectory import (
-    DOF_NAMES,
-    CartesianSample,
-    CartesianTrajectory,
-    DofPlan,
-    JointTrajectory,
-)
+import lazy_loader
 
-__all__ = [
-    "DOF_NAMES",
-    "CartesianSample",
-    "CartesianTrajectory",
-    "DofPlan",
-    "GainsTable",
-    "InvalidMotionError",
-    "JointTrajectory",
-    "PlanningFileError",
-    "PlanningSettings",
-    "PrimitiveError",
-    "Profile",
-    "QuinticProfile",
-    "TrapezoidProfile",
-    "UnknownObjectError",
-]
+# The names are in __init__.pyi; each submodule loads when first used.
+__getattr__, __dir__, __all__ = lazy_loader.attach_stub(__name__, __file__)

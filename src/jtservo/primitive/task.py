@@ -50,6 +50,7 @@ from jtservo.primitive.motion import (
     Motion,
     Step,
 )
+from jtservo.robot import k1607
 from jtservo.settings import Allowed, Real, SettingsBase, Text, read_toml, settings
 from jtservo.spatial import quat_from_matrix
 
@@ -277,8 +278,6 @@ class Task:
             TaskFileError: a key or value is bad (with the step and key named).
         """
         if pose_of is None:
-            from jtservo.robot import k1607
-
             pose_of = k1607.nominal(with_gripper=True).pose
         out: list[Step] = []
         p, quat = p_start.copy(), quat_from_matrix(R_start)

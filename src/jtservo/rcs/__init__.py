@@ -8,45 +8,7 @@
 - :mod:`~jtservo.rcs.trace`: the timing trace and what is measured from it.
 """
 
-from jtservo.rcs.config import ProcessorSpec, ProcessSpec, RcsConfig, parse
-from jtservo.rcs.exceptions import (
-    BufferUsageError,
-    ConfigError,
-    ProcessFailedError,
-    RcsError,
-    ReadTimeoutError,
-    StartTimeoutError,
-)
-from jtservo.rcs.lockstep import LockstepExecutor
-from jtservo.rcs.process import Await, CyclicProcess, Free, Io, OnNew, Period, State
-from jtservo.rcs.schema import Field, RecordSchema
-from jtservo.rcs.store import LocalStore, Record, SharedStore, Store
-from jtservo.rcs.trace import Trace
+import lazy_loader
 
-__all__ = [
-    "Await",
-    "BufferUsageError",
-    "ConfigError",
-    "CyclicProcess",
-    "Field",
-    "Free",
-    "Io",
-    "LocalStore",
-    "LockstepExecutor",
-    "OnNew",
-    "Period",
-    "ProcessFailedError",
-    "ProcessSpec",
-    "ProcessorSpec",
-    "RcsConfig",
-    "RcsError",
-    "ReadTimeoutError",
-    "Record",
-    "RecordSchema",
-    "SharedStore",
-    "StartTimeoutError",
-    "State",
-    "Store",
-    "Trace",
-    "parse",
-]
+# The names are in __init__.pyi; each submodule loads when first used.
+__getattr__, __dir__, __all__ = lazy_loader.attach_stub(__name__, __file__)

@@ -9,43 +9,7 @@ tools open.
   the ROS 2 message definitions.
 """
 
-from jtservo.record.exceptions import RecordError
-from jtservo.record.reader import RunReader, TopicInfo
-from jtservo.record.schemas import (
-    COMPRESSED_IMAGE,
-    JOINT_STATE,
-    POINT_STAMPED,
-    POSE_STAMPED,
-    ROS2_MSGDEFS,
-    WRENCH_STAMPED,
-    json_schema,
-)
-from jtservo.record.writer import (
-    RunWriter,
-    header,
-    joint_state,
-    point_stamped,
-    pose_stamped,
-    ros2_time,
-    wrench_stamped,
-)
+import lazy_loader
 
-__all__ = [
-    "COMPRESSED_IMAGE",
-    "JOINT_STATE",
-    "POINT_STAMPED",
-    "POSE_STAMPED",
-    "ROS2_MSGDEFS",
-    "WRENCH_STAMPED",
-    "RecordError",
-    "RunReader",
-    "RunWriter",
-    "TopicInfo",
-    "header",
-    "joint_state",
-    "json_schema",
-    "point_stamped",
-    "pose_stamped",
-    "ros2_time",
-    "wrench_stamped",
-]
+# The names are in __init__.pyi; each submodule loads when first used.
+__getattr__, __dir__, __all__ = lazy_loader.attach_stub(__name__, __file__)

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import json
 import platform
+import shutil
 import time
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
@@ -39,9 +40,13 @@ from typing import Any
 
 import numpy as np
 
+from jtservo import __version__
 from jtservo._json import json_safe
+from jtservo.primitive.buffers import REASONS, STATES
+from jtservo.rcs import interrupt
 from jtservo.rcs.schema import RecordSchema
 from jtservo.rcs.trace import Trace
+from jtservo.record.exceptions import RecordError
 from jtservo.record.writer import (
     RunWriter,
     joint_state,
@@ -49,6 +54,11 @@ from jtservo.record.writer import (
     pose_stamped,
     wrench_stamped,
 )
+from jtservo.robot import k1607
+from jtservo.servo.buffers import FAULTS, MODES
+from jtservo.servo.command import Mode
+from jtservo.sim.controller import ControllerState
+from jtservo.spatial import quat_from_matrix
 
 NS = 1_000_000_000
 #: The gap between two segments on the file's clock, ns.
@@ -132,8 +142,6 @@ class RunRecord:
     """
 
     def __init__(self, path: str | Path, command: str, argv: list[str] | None = None) -> None:
-        from jtservo import __version__
-
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         # Written aside and renamed when finished: a run refused or killed half-way never
@@ -155,8 +163,6 @@ class RunRecord:
                 "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
             },
         )
-        from jtservo.robot import k1607
-
         lim = k1607.spec().limits
         self.writer.add_metadata(
             "arm",
@@ -169,10 +175,6 @@ class RunRecord:
                 "jtservo, (x, y, z, w) in the ROS 2 messages",
             },
         )
-        from jtservo.primitive.buffers import REASONS, STATES
-        from jtservo.servo.buffers import FAULTS, MODES
-        from jtservo.sim.controller import ControllerState
-
         # What the integer codes in the records mean, as this version numbers them.
         self.writer.add_metadata(
             "codes",
@@ -275,8 +277,6 @@ class RunRecord:
     def close(self) -> None:
         """Finishes the file (its summary and index) under its name; safe to call twice.
         A Ctrl-C meanwhile waits until the file is whole (then it is raised)."""
-        from jtservo.rcs import interrupt
-
         if not self.closed:
             with interrupt.simulating():  # the signal is held back, not lost
                 self.writer.close()
@@ -312,9 +312,6 @@ class BufferRecorder:
             if "camera_pair" in self._schemas
             else None
         )
-        from jtservo.servo.buffers import MODES
-        from jtservo.servo.command import Mode
-
         cartesian = (Mode.WORLD, Mode.TOOL, Mode.OBJECT, Mode.ELBOW)
         self._cartesian_codes = {MODES.index(m) for m in cartesian}
 
@@ -493,10 +490,6 @@ def merge_parts(record: RunRecord, seg: Segment, folder: str | Path) -> list[str
     """Merges the files a real-time run's OS processes wrote (:func:`store_recording`)
     into ``seg``, then removes the folder; returns the processes whose file was lost
     (killed before they closed it)."""
-    import shutil
-
-    from jtservo.record.exceptions import RecordError
-
     lost: list[str] = []
     try:
         for f in sorted(Path(folder).glob("*.mcap")):
@@ -555,6 +548,4 @@ def _has_sensor(plant: Any, name: str) -> bool:
 
 
 def _quat(R: np.ndarray) -> np.ndarray:
-    from jtservo.spatial import quat_from_matrix
-
     return quat_from_matrix(np.asarray(R, dtype=float))

@@ -43,6 +43,7 @@ from jtservo import __version__
 from jtservo.exceptions import InvalidInputError, ShapeError
 from jtservo.rcs.schema import RecordSchema
 from jtservo.record.exceptions import RecordError
+from jtservo.record.reader import RunReader
 from jtservo.record.schemas import (
     COMPRESSED_IMAGE,
     JOINT_STATE,
@@ -498,8 +499,6 @@ class RunWriter:
             RecordError: the other file is missing or malformed, one of its topics has
                 another schema here, or a shifted time is out of range.
         """
-        from jtservo.record.reader import RunReader  # the reader imports nothing from here
-
         self._check_open()
         copied: dict[str, int] = {}
         with RunReader(other_path) as other:

@@ -1,16 +1,6 @@
 """The arm: its data, and the controller's world model of it (kinematics and dynamics)."""
 
-from jtservo.robot import k1607
-from jtservo.robot.exceptions import ArmDataError
-from jtservo.robot.model import ArmModel, nullspace_projector_of
-from jtservo.robot.spec import ArmSpec, RigidBodyInertia, load
+import lazy_loader
 
-__all__ = [
-    "ArmDataError",
-    "ArmModel",
-    "ArmSpec",
-    "RigidBodyInertia",
-    "k1607",
-    "load",
-    "nullspace_projector_of",
-]
+# The names are in __init__.pyi; each submodule loads when first used.
+__getattr__, __dir__, __all__ = lazy_loader.attach_stub(__name__, __file__)

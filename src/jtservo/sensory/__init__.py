@@ -8,47 +8,7 @@ thresholded, and the cumulative x and y histograms give the moving ball's centro
 model and the pixel convention.
 """
 
-from jtservo.sensory.calibration import (
-    DEFAULT_GRID,
-    CameraCalibration,
-    Homography,
-    calibrate,
-    default_grid,
-    fit_homography,
-)
-from jtservo.sensory.exceptions import InvalidVisionError, SensoryError
-from jtservo.sensory.image import (
-    Centroid,
-    centroid,
-    cumulative,
-    difference,
-    histograms,
-    locate,
-    median,
-    polygon_mask,
-    threshold,
-    to_gray,
-)
-from jtservo.sensory.pinhole import PinholeCamera
+import lazy_loader
 
-__all__ = [
-    "DEFAULT_GRID",
-    "CameraCalibration",
-    "Centroid",
-    "Homography",
-    "InvalidVisionError",
-    "PinholeCamera",
-    "SensoryError",
-    "calibrate",
-    "centroid",
-    "cumulative",
-    "default_grid",
-    "difference",
-    "fit_homography",
-    "histograms",
-    "locate",
-    "median",
-    "polygon_mask",
-    "threshold",
-    "to_gray",
-]
+# The names are in __init__.pyi; each submodule loads when first used.
+__getattr__, __dir__, __all__ = lazy_loader.attach_stub(__name__, __file__)

@@ -17,6 +17,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from jtservo._validate import finite_array
+from jtservo.sensory.exceptions import InvalidVisionError
 
 Array = NDArray[np.float64]
 
@@ -36,8 +37,6 @@ def predict(p_n: ArrayLike, p_prev: ArrayLike, w: float = 1.0) -> Array:
     a = finite_array("p_n", a, a.shape)
     b = finite_array("p_prev", p_prev, a.shape)
     if not (math.isfinite(w) and w >= 0.0):
-        from jtservo.sensory.exceptions import InvalidVisionError
-
         raise InvalidVisionError("w", f"{w!r}", "a finite number ≥ 0")
     return a + w * (a - b)  # seed §4.2, P_est = P_n + w(P_n − P_{n−1})
 

@@ -1,32 +1,6 @@
 """The Servo Level: Cartesian error, the terms of seed eqs. (1)–(8), and the composed law."""
 
-from jtservo.servo.command import Mode, ServoCommand
-from jtservo.servo.exceptions import (
-    InvalidCommandError,
-    InvalidGainsError,
-    NonFiniteTorqueError,
-    ServoError,
-)
-from jtservo.servo.gains import FREE_SPACE, TABLE, Gains, joint_gains_from_cartesian
-from jtservo.servo.law import JacobianTransposeServo, ServoOutput, WorldModel, world_model
-from jtservo.servo.leadlag import LeadLag
-from jtservo.servo.params import ServoParams
+import lazy_loader
 
-__all__ = [
-    "FREE_SPACE",
-    "TABLE",
-    "Gains",
-    "InvalidCommandError",
-    "InvalidGainsError",
-    "JacobianTransposeServo",
-    "LeadLag",
-    "Mode",
-    "NonFiniteTorqueError",
-    "ServoCommand",
-    "ServoError",
-    "ServoOutput",
-    "ServoParams",
-    "WorldModel",
-    "joint_gains_from_cartesian",
-    "world_model",
-]
+# The names are in __init__.pyi; each submodule loads when first used.
+__getattr__, __dir__, __all__ = lazy_loader.attach_stub(__name__, __file__)

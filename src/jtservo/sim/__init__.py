@@ -1,8 +1,6 @@
 """The simulated K-1607: MuJoCo plant, and a lockstep closed loop around it."""
 
-from jtservo.sim.exceptions import SimulationError
-from jtservo.sim.loop import ClosedLoop, Trace
-from jtservo.sim.mjcf import arm_spec, arm_xml
-from jtservo.sim.plant import Plant
+import lazy_loader
 
-__all__ = ["ClosedLoop", "Plant", "SimulationError", "Trace", "arm_spec", "arm_xml"]
+# The names are in __init__.pyi; each submodule loads when first used.
+__getattr__, __dir__, __all__ = lazy_loader.attach_stub(__name__, __file__)

@@ -1,23 +1,6 @@
 """Rotations and poses. Quaternions are (w, x, y, z), unit norm."""
 
-from jtservo.spatial.quaternion import (
-    InvalidQuaternionError,
-    quat_conj,
-    quat_from_matrix,
-    quat_from_rotvec,
-    quat_mul,
-    quat_to_matrix,
-    quat_to_rotvec,
-    unit_quaternion,
-)
+import lazy_loader
 
-__all__ = [
-    "InvalidQuaternionError",
-    "quat_conj",
-    "quat_from_matrix",
-    "quat_from_rotvec",
-    "quat_mul",
-    "quat_to_matrix",
-    "quat_to_rotvec",
-    "unit_quaternion",
-]
+# The names are in __init__.pyi; each submodule loads when first used.
+__getattr__, __dir__, __all__ = lazy_loader.attach_stub(__name__, __file__)

@@ -11,19 +11,7 @@ The levels below (``servo``, ``primitive``, ``sensory``) know nothing of one ano
 settings or of the simulator; only this package (and what is above it) does.
 """
 
-from jtservo.system.config import PRESETS, SystemConfig
-from jtservo.system.interface import System, held_on_interrupt
-from jtservo.system.lockstep import LockstepSystem, measure_exec_times
-from jtservo.system.realtime import RealtimeSystem
-from jtservo.system.registry import LevelSettings
+import lazy_loader
 
-__all__ = [
-    "PRESETS",
-    "LevelSettings",
-    "LockstepSystem",
-    "RealtimeSystem",
-    "System",
-    "SystemConfig",
-    "held_on_interrupt",
-    "measure_exec_times",
-]
+# The names are in __init__.pyi; each submodule loads when first used.
+__getattr__, __dir__, __all__ = lazy_loader.attach_stub(__name__, __file__)

@@ -4,17 +4,7 @@ One data file, ``data/workcell.toml``, that the simulator and the controller bot
 (as both read ``robot/data/k1607.toml`` for the arm). A leaf: it imports no other layer.
 """
 
-from jtservo.workcell.exceptions import WorkcellError
-from jtservo.workcell.geometry import Ball, Board, Chute, Cup, Pins, Table, Workcell, workcell
+import lazy_loader
 
-__all__ = [
-    "Ball",
-    "Board",
-    "Chute",
-    "Cup",
-    "Pins",
-    "Table",
-    "Workcell",
-    "WorkcellError",
-    "workcell",
-]
+# The names are in __init__.pyi; each submodule loads when first used.
+__getattr__, __dir__, __all__ = lazy_loader.attach_stub(__name__, __file__)
