@@ -171,6 +171,16 @@ def _let_go(episode: Episode) -> Iterator[None]:
         raise
 
 
+def _drive(episode: Episode, system: System, progress: Progress | None) -> None:
+    """The episode's lifecycle on a built system: initialise, then step to its end."""
+    episode.initialize(system)
+    while not episode.should_end(system):
+        episode.step(system)
+        done = episode.progress()
+        if progress is not None and done is not None:
+            progress(*done)
+
+
 def lockstep_system(setup: Setup) -> LockstepSystem:
     """The lockstep system an episode's setup asks for (the plant built, reset to the
     start pose; a board scene's camera built by the system)."""
@@ -216,12 +226,7 @@ def run_episode(
         with live as rec, held_on_interrupt(system), _let_go(episode):
             if _has_after_tick(episode):
                 system.recorders.append(episode.after_tick)
-            episode.initialize(system)
-            while not episode.should_end(system):
-                episode.step(system)
-                done = episode.progress()
-                if progress is not None and done is not None:
-                    progress(*done)
+            _drive(episode, system, progress)
             result = episode.result(system)
             if rec is not None:
                 rec.result.update(summary_of(result))
@@ -259,12 +264,7 @@ def _run_realtime(
     try:
         try:
             system.start()
-            episode.initialize(system)
-            while not episode.should_end(system):
-                episode.step(system)
-                done = episode.progress()
-                if progress is not None and done is not None:
-                    progress(*done)
+            _drive(episode, system, progress)
         except KeyboardInterrupt:
             episode.interrupted = True
             episode.on_interrupt()
