@@ -119,14 +119,12 @@ class CatchJudge:
         self.t_exit: float | None = None
         self.exit_u = math.nan
         self.exit_speed = math.nan
-        self.exit_down = math.nan
         self.prev_v: float | None = None
         self.touched = False
         self.entered = False
         self.cross: tuple[Array, Array, Array] | None = None  # ball, mouth, mouth velocity
         self.prev_mouth: tuple[float, Array] | None = None
         self.settled_since: float | None = None
-        self.settled = False
         self.released = False
         self.start_mouth: Array | None = None
         self.moved_m = 0.0  # the farthest the mouth got from where it was at the release
@@ -162,7 +160,6 @@ class CatchJudge:
             self.t_exit = t
             self.exit_u = float(self.board.to_board(p)[0])
             self.exit_speed = float(np.linalg.norm(v))
-            self.exit_down = float(-(self.board.rotation.T @ v)[1])
         self.prev_v = bv
         if self.t_exit is None:
             return  # on the board: nothing to judge yet
@@ -172,7 +169,7 @@ class CatchJudge:
                 self.touched = True
         inside = ball_in_cup(self.m, self.d)
         self.entered |= inside
-        if self.cross is None and self.t_exit is not None:
+        if self.cross is None:
             rel = p - mouth
             if float(rel @ axis) < 0.0 or self.touched:
                 self.cross = (p.copy(), mouth.copy(), vm.copy())

@@ -18,7 +18,7 @@ forces, not on the brief impact spike, which the seed also shows as large.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from typing import Annotated, Any, ClassVar
 
@@ -26,7 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from jtservo.experiments.results import Result
-from jtservo.experiments.runner import Episode, Setup, run_episode
+from jtservo.experiments.runner import Episode, Progress, Setup, run_episode
 from jtservo.experiments.scenes import ready_table
 from jtservo.primitive.exceptions import PrimitiveError
 from jtservo.primitive.motion import Dwell, Motion
@@ -35,13 +35,12 @@ from jtservo.primitive.runner import Operator, StepResult
 from jtservo.record.system import RunRecord
 from jtservo.robot import k1607
 from jtservo.settings import Flag, Int, Real, SettingsBase, Text, settings
-from jtservo.sim.plant import Plant
+from jtservo.sim.plant import Plant, real_arm
 from jtservo.sim.scenes import FT_FORCE
 from jtservo.spatial import quat_from_matrix
 from jtservo.system import System, SystemConfig
 
 Array = NDArray[np.float64]
-Progress = Callable[[float, float], None]
 
 
 MAX_SLIDE_M = 0.25  # the sensor plate is 0.6 m across, centred under the start
@@ -177,7 +176,7 @@ class ContactEpisode(Episode):
 
     def setup(self) -> Setup:
         s = self.settings
-        arm = k1607.spec().perturbed(s.seed, s.mass_error, s.com_error)
+        arm = real_arm(s.seed, s.mass_error, s.com_error)
         return Setup(self.config, arm, self.table)
 
     def info(self) -> dict[str, Any]:

@@ -73,7 +73,7 @@ class Setup:
         scene: what is around the arm, or None.
         start_q: the arm's joint angles at the start, rad (None: the ready pose).
         log_plant: keep the plant's truth at every tick in the system's log.
-        rolls: in real time, when the ball is released down the board.
+        rolls: when the ball is released down the board (the scene must have it).
     """
 
     config: SystemConfig
@@ -188,7 +188,7 @@ def lockstep_system(setup: Setup) -> LockstepSystem:
     plant = Plant(setup.arm, config.rcs.step_s, setup.scene)
     if setup.start_q is not None:
         plant.reset(setup.start_q)
-    return LockstepSystem(config, plant, log_plant=setup.log_plant)
+    return LockstepSystem(config, plant, log_plant=setup.log_plant, rolls=setup.rolls)
 
 
 def run_episode(

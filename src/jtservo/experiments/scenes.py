@@ -10,13 +10,15 @@ from __future__ import annotations
 
 from jtservo.exceptions import InvalidInputError
 from jtservo.robot import k1607
-from jtservo.sim.board import BoardScene
+from jtservo.sensory.settings import VisionSettings
+from jtservo.sim.board import BallRolls, BoardScene
 from jtservo.sim.catching import CatchScene
 from jtservo.sim.plant import Scene
 from jtservo.sim.scenes import TableScene
+from jtservo.system import SystemConfig
 from jtservo.workcell.scenes import SceneName
 
-__all__ = ["SceneName", "ready_table", "scene_named"]
+__all__ = ["SceneName", "config_for", "ready_table", "rolls_for", "scene_named"]
 
 
 def ready_table(clearance_m: float = 0.1, sensor_thickness_m: float = 0.025) -> TableScene:
@@ -44,3 +46,16 @@ def scene_named(name: str) -> Scene | None:
     if name == SceneName.BOARD:
         return CatchScene(BoardScene())
     raise InvalidInputError("scene", f"'{name}'", ", ".join(SceneName))
+
+
+def config_for(config: SystemConfig, scene: str) -> SystemConfig:
+    """The config a run in ``scene`` needs: on the board, the vision runs (the packaged
+    vision settings, unless the config has its own)."""
+    if scene == SceneName.BOARD and config.vision is None:
+        return config.with_vision(VisionSettings.load())
+    return config
+
+
+def rolls_for(scene: str) -> BallRolls | None:
+    """The balls a run in ``scene`` rolls: on the board, one every 3 s from 0.5 s."""
+    return BallRolls() if scene == SceneName.BOARD else None

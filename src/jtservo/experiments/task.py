@@ -3,7 +3,6 @@ in lockstep or in real time."""
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
@@ -11,17 +10,14 @@ from typing import Any, ClassVar
 import numpy as np
 
 from jtservo.experiments.results import Result
-from jtservo.experiments.runner import Episode, Setup, run_episode
-from jtservo.experiments.scenes import SceneName, scene_named
+from jtservo.experiments.runner import Episode, Progress, Setup, run_episode
+from jtservo.experiments.scenes import config_for, rolls_for, scene_named
 from jtservo.primitive.motion import Dwell, JointMotion, Motion, Step
 from jtservo.primitive.runner import Operator
 from jtservo.primitive.task import Task
 from jtservo.record.system import RunRecord
-from jtservo.robot import k1607
-from jtservo.sensory.settings import VisionSettings
+from jtservo.sim.plant import real_arm
 from jtservo.system import System, SystemConfig
-
-Progress = Callable[[float, float], None]
 
 
 @dataclass(frozen=True)
@@ -66,9 +62,8 @@ class TaskEpisode(Episode):
         realtime: bool = False,
         kind: str = "task",
     ) -> None:
-        if scene == SceneName.BOARD and config.vision is None:
-            config = config.with_vision(VisionSettings.load())  # the board has its camera
-        self.task, self.config, self.scene, self.realtime = task, config, scene, realtime
+        self.task, self.scene, self.realtime = task, scene, realtime
+        self.config = config = config_for(config, scene)
         self.name = f"realtime_{config.name}" if realtime else kind
         self.kind = "task" if realtime else kind
         self.steps: list[Step] = []
@@ -76,8 +71,7 @@ class TaskEpisode(Episode):
         self.total = self.done = 0.0
 
     def setup(self) -> Setup:
-        arm = k1607.spec().perturbed(0, 0.02, 0.002)
-        return Setup(self.config, arm, scene_named(self.scene))
+        return Setup(self.config, real_arm(), scene_named(self.scene), rolls=rolls_for(self.scene))
 
     def info(self) -> dict[str, Any]:
         task = self.task

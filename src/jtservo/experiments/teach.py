@@ -60,7 +60,7 @@ from numpy.typing import NDArray
 
 from jtservo.exceptions import InvalidInputError
 from jtservo.experiments.results import Result
-from jtservo.experiments.runner import Episode, Setup, run_episode
+from jtservo.experiments.runner import Episode, Progress, Setup, run_episode
 from jtservo.experiments.timing import ready_hold
 from jtservo.primitive.exceptions import PrimitiveError, UnreachableGoalError
 from jtservo.primitive.reach import ReachCheck
@@ -77,7 +77,6 @@ from jtservo.system import System, SystemConfig
 
 Array = NDArray[np.float64]
 #: Called with (points done, points in all) after each taught point.
-Progress = Callable[[float, float], None]
 
 #: Three marks, board (u, v) m: as far apart as the arm reaches with the gripper held
 #: leaned 30° (about 200 mm up the board at the centre, 150 mm at the sides, by

@@ -8,7 +8,7 @@ and the plant measured.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -16,22 +16,17 @@ import numpy as np
 from numpy.typing import NDArray
 
 from jtservo.experiments.results import Result
-from jtservo.experiments.runner import Episode, Setup, run_episode
-from jtservo.experiments.scenes import SceneName, scene_named
+from jtservo.experiments.runner import Episode, Progress, Setup, run_episode
+from jtservo.experiments.scenes import SceneName, config_for, rolls_for, scene_named
 from jtservo.record.system import RunRecord
 from jtservo.robot import k1607
-from jtservo.sensory.settings import VisionSettings
-from jtservo.sensory.timing import vision_timing
 from jtservo.servo.command import ServoCommand
 from jtservo.servo.gains import FREE_SPACE
-from jtservo.sim.board import BallRolls, BoardScene
-from jtservo.sim.catching import CatchScene
-from jtservo.sim.plant import Plant, real_arm
+from jtservo.sim.plant import real_arm
 from jtservo.spatial import quat_from_matrix
 from jtservo.system import LockstepSystem, RealtimeSystem, System, SystemConfig
 
 Array = NDArray[np.float64]
-Progress = Callable[[float, float], None]  # (done s, total s)
 
 
 def ready_hold() -> tuple[Array, ServoCommand]:
@@ -153,56 +148,30 @@ class HoldEpisode(Episode):
     ) -> None:
         self.realtime, self.duration_s, self.scene = realtime, duration_s, scene
         self.start_method = start_method
-        self.rolls: BallRolls | None = None
-        self.board: BoardScene | None = None
-        self.released = 0
-        if scene == SceneName.BOARD:
-            if config.vision is None:
-                config = config.with_vision(VisionSettings.load())
-            self.rolls = BallRolls()
-        self.config = config
+        self.config = config_for(config, scene)
         self.goal, self.cmd = ready_hold()
         # A lockstep hold settles in its first 0.2 s (the arm starts on its brakes).
         self.settle_s = settle_s if realtime else min(0.2, duration_s / 2)
         self.window_s = window_s
-        self.name = f"realtime_{config.name}" if realtime else f"timing_{config.name}"
+        self.name = f"{'realtime' if realtime else 'timing'}_{self.config.name}"
         self.done = 0.0
 
     def setup(self) -> Setup:
-        scene = scene_named(self.scene)
-        if isinstance(scene, CatchScene) and self.rolls is not None:
-            self.board = scene.board
-            self.rng = np.random.default_rng(self.rolls.seed)
-        return Setup(self.config, real_arm(), scene, rolls=self.rolls)
+        return Setup(self.config, real_arm(), scene_named(self.scene), rolls=rolls_for(self.scene))
 
     def info(self) -> dict[str, Any]:
-        if self.realtime:
-            return {
-                "config": self.config.describe(),
-                "settle_s": self.settle_s,
-                "window_s": self.window_s,
-                "scene": self.scene,
-            }
-        return {
+        info = {
             "config": self.config.describe(),
             "settle_s": self.settle_s,
             "window_s": self.window_s,
-            "duration_s": self.duration_s,
-            "goal_m": self.goal.tolist(),
-            **({} if self.scene == SceneName.NONE else {"scene": self.scene}),
         }
+        if self.realtime:
+            return {**info, "scene": self.scene}
+        info |= {"duration_s": self.duration_s, "goal_m": self.goal.tolist()}
+        return info if self.scene == SceneName.NONE else {**info, "scene": self.scene}
 
     def initialize(self, system: System) -> None:
         system.command(self.cmd)
-
-    def after_tick(self, t: float, plant: Plant) -> None:
-        # A lockstep hold on the board releases its balls as the real-time plant does
-        # (the same schedule and seed), before the tick's physics step.
-        if self.board is None or self.rolls is None:
-            return
-        if t >= self.rolls.release_s(self.released) - 1e-9:
-            self.board.release(plant.model, plant.data, self.rng)
-            self.released += 1
 
     def step(self, system: System) -> None:
         # Lockstep in 0.25 s stretches, real time in 0.5 s ones (checking the children).
@@ -221,7 +190,8 @@ class HoldEpisode(Episode):
             return self._realtime(system)
         assert isinstance(system, LockstepSystem)
         out = system.summary(since_s=self.settle_s)
-        log = system.log.arrays() if system.log is not None else {}
+        assert system.log is not None  # a hold's setup logs the plant
+        log = system.log.arrays()
         errors = hold_errors(log["t"], log["tool"], self.goal, self.settle_s)
         return LockstepTiming(
             around_the_loop_ms=out["around_the_loop_ms"],
@@ -236,16 +206,8 @@ class HoldEpisode(Episode):
             hold_error_final_mm=errors["hold_error_final_mm"],
             hold_error_max_from_start_mm=errors["hold_error_max_from_start_mm"],
             duration_s=self.duration_s,
-            vision=self._vision(system),
+            vision=out.get("vision"),
         )
-
-    def _vision(self, system: LockstepSystem) -> dict[str, Any] | None:
-        if self.config.vision is None:
-            return None
-        return {
-            **vision_timing(system.trace, self.config.vision),
-            "ball_releases": self.released,
-        }
 
     def _realtime(self, system: RealtimeSystem) -> RealtimeTiming:
         log = system.plant_log()

@@ -19,7 +19,7 @@ from jtservo.primitive.motion import Dwell, Motion, Step
 from jtservo.primitive.runner import Operator
 from jtservo.record.system import RunRecord
 from jtservo.robot import k1607
-from jtservo.sim.plant import Plant
+from jtservo.sim.plant import Plant, real_arm
 from jtservo.spatial import quat_from_matrix, quat_from_rotvec, quat_mul
 from jtservo.system import System, SystemConfig
 
@@ -81,7 +81,7 @@ class MoveEpisode(Episode):
         self.k = 0
 
     def setup(self) -> Setup:
-        return Setup(self.config, k1607.spec().perturbed(self.seed, 0.02, 0.002))
+        return Setup(self.config, real_arm(self.seed))
 
     def info(self) -> dict[str, Any]:
         return {

@@ -17,11 +17,10 @@ from typing import Annotated, Any
 
 from pydantic import Field, Strict
 
+from jtservo.rcs.clock import NS
 from jtservo.rcs.exceptions import ConfigError
 from jtservo.rcs.process import Free, OnNew, Period, Trigger
 from jtservo.settings import Allowed, Real, SettingsBase, Text, settings
-
-NS = 1_000_000_000  # the executors' integer time base, ns per s
 
 
 def to_ns(seconds: float) -> int:

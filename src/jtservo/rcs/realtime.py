@@ -26,15 +26,14 @@ from jtservo.rcs.exceptions import BufferUsageError, RcsError, ReadTimeoutError,
 from jtservo.rcs.process import Await, CyclicProcess, State
 from jtservo.rcs.schedule import ProcessorSchedule
 from jtservo.rcs.schema import RecordSchema
-from jtservo.rcs.store import Record, SharedStore, Store
+from jtservo.rcs.store import POLL_S, Record, SharedStore, Store
 from jtservo.rcs.supervisor import ChildControl, PipeSupervisor, Supervisor, child_life
 from jtservo.rcs.trace import FINISH, START, WRITE, Trace
 from jtservo.rcs.transport import Transport
 
-#: How long an idle processor sleeps between looks at a second trigger buffer, s (it
-#: sleeps in ``wait_new`` on the first).
-POLL_S = 0.00025
-#: The longest an idle processor sleeps before it looks at the stop again, s.
+#: The longest an idle processor sleeps before it looks at the stop again, s. (With a
+#: second trigger buffer it looks at it every ``store.POLL_S``, sleeping in
+#: ``wait_new`` on the first.)
 IDLE_MAX_S = 0.01
 
 
@@ -77,7 +76,7 @@ class _RtIo:
 
     @property
     def now(self) -> float:
-        return self._clock.ns() / NS
+        return self._clock.now()
 
     @property
     def clock(self) -> ClockDomain:
@@ -203,9 +202,11 @@ def _idle(sched: ProcessorSchedule, store: Store, clock: Clock, now: int) -> Non
     waits = sched.waiting()
     if not waits:
         # Only periodic processes, or none active yet (an activation is looked for).
-        clock.sleep_until(nxt if nxt is not None else now + to_ns(POLL_S))
+        until = min(nxt, now + to_ns(IDLE_MAX_S)) if nxt is not None else now + to_ns(POLL_S)
+        clock.sleep_until(until)
         return
-    until = nxt if nxt is not None else now + to_ns(IDLE_MAX_S)
+    cap = now + to_ns(IDLE_MAX_S)  # the stop is looked at this often, at least
+    until = min(nxt, cap) if nxt is not None else cap
     left = max(until - clock.ns(), 0)
     buffer, seen = waits[0]
     if len({b for b, _ in waits}) > 1:
@@ -331,7 +332,7 @@ class RealtimeExecutor:
         """Seconds since the common epoch."""
         if self.clock is None:
             raise RcsError("the executor has not started")
-        return self.clock.ns() / NS
+        return self.clock.now()
 
     def check(self) -> None:
         """Raises :class:`ProcessFailedError` (after stopping the rest) if a child failed."""
@@ -370,13 +371,9 @@ class RealtimeExecutor:
         return results
 
     def _teardown(self) -> None:
-        teardown = getattr(self.supervisor, "teardown", None)
-        if teardown is not None:
-            teardown()
+        self.supervisor.teardown()
         if self.store is not None and self.store is not self._owner:
-            close = getattr(self.store, "close", None)
-            if close is not None:
-                close()
+            self.store.close()
         self.store = None
         if self._owner is not None:  # the segment goes with it
             self._owner.close()

@@ -127,7 +127,8 @@ class ProcessorSchedule:
 
     def waiting(self) -> list[tuple[str, int]]:
         """(buffer, the write count last seen) of each active process that waits for new
-        data, in round-robin order: what an idle processor may sleep on."""
+        data, in the processor's declared order (an idle processor sleeps on the first,
+        the process that comes first in its chain, and looks at the others)."""
         return [
             (trig.buffer, self._seen[n])
             for n in self.members

@@ -79,7 +79,11 @@ class Record:
         """True if the buffer was never written."""
         return self.seq == 0
 
-    def _same_clock(self, clock: ClockDomain) -> None:
+    def check_clock(self, clock: ClockDomain) -> None:
+        """Raises :class:`ClockDomainError` if the value was written on another clock than
+        ``clock`` (a never-written value passes)."""
+        if self.seq == 0:
+            return
         if self.clock != clock.id:
             raise ClockDomainError(
                 f"{self.name}: stamped on another clock than the reader's ({clock.name}); "
@@ -98,7 +102,7 @@ class Record:
         """
         if self.seq == 0:
             return math.inf
-        self._same_clock(clock)
+        self.check_clock(clock)
         return now - self.stamp
 
     def sample_age(self, now: float, clock: ClockDomain) -> float:
@@ -109,7 +113,7 @@ class Record:
         """
         if self.seq == 0 or math.isnan(self.t_sample):
             return math.inf
-        self._same_clock(clock)
+        self.check_clock(clock)
         return now - self.t_sample
 
     def written_after(self, other: Record) -> bool:
@@ -174,6 +178,9 @@ class Store(ABC):
     @abstractmethod
     def seq(self, name: str) -> int:
         """The write count of ``name``, without copying the value."""
+
+    def close(self) -> None:  # noqa: B027 - a store that holds nothing to free
+        """Frees what the store holds in this process (a shared segment's mapping)."""
 
     @abstractmethod
     def wait_new(self, name: str, after_seq: int, timeout_s: float) -> int:
@@ -320,8 +327,8 @@ class SharedStore(Store):
         owner: bool,
         clock: ClockDomain | None = None,
     ):
-        # Until the run's clock is known (its epoch), writes are stamped "unstarted", and
-        # no reader on the run's clock takes their age.
+        # Until the run's clock is known (its epoch), writes are stamped "unstarted": a
+        # reader on the run's clock that takes their age gets a ClockDomainError.
         super().__init__(layout.schemas, clock or UNSTARTED)
         self.layout = layout
         self._shm = shm

@@ -24,7 +24,7 @@ import os
 import signal
 import time
 import traceback
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from enum import StrEnum
@@ -253,8 +253,9 @@ class Supervisor(Protocol):
         """Kills a child at once (failure injection: its board loses power)."""
         ...
 
-    def states(self) -> Mapping[str, State]:
-        """Each child's state."""
+    def teardown(self) -> None:
+        """Stops and reaps every child, whatever state it is in (safe to call twice: a
+        failed start, check or stop has already done it)."""
         ...
 
 
@@ -370,9 +371,6 @@ class PipeSupervisor:
         c.process.kill()
         c.process.join(timeout=5)
         c.state = State.KILLED
-
-    def states(self) -> Mapping[str, State]:
-        return {n: c.state for n, c in self.children.items()}
 
     def teardown(self) -> None:
         """Stops and reaps every child, whatever state it is in."""

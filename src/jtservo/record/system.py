@@ -31,14 +31,16 @@ from __future__ import annotations
 import json
 import platform
 import shutil
+import tempfile
 import time
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from mcap.reader import make_reader
 
 from jtservo import __version__
 from jtservo._json import json_safe
@@ -196,8 +198,6 @@ class RunRecord:
         """Keeps a :class:`~jtservo.system.SystemConfig` as ``config_<name>.json``:
         its table (what its TOML said), its source, the allocation it gave and the
         vision's settings, if it runs the vision."""
-        from dataclasses import asdict
-
         vision = None if config.vision is None else asdict(config.vision)
         self.add_config(
             f"config_{name}",
@@ -249,8 +249,6 @@ class RunRecord:
     def merge(self, seg: Segment, path: str | Path, duration_s: float = 0.0) -> None:
         """Copies a worker's record of one simulation into ``seg`` (at its offset); the
         segment lasts ``duration_s`` or up to the file's last message, if later."""
-        from mcap.reader import make_reader
-
         self.writer.merge(path, seg.offset_ns)  # a malformed file raises RecordError here
         with open(path, "rb") as f:
             summary = make_reader(f).get_summary()
@@ -504,8 +502,6 @@ def merge_parts(record: RunRecord, seg: Segment, folder: str | Path) -> list[str
 
 def parts_folder(record: RunRecord) -> Path:
     """A new folder beside the record for the parts of a real-time run."""
-    import tempfile
-
     return Path(tempfile.mkdtemp(prefix=".realtime-", dir=record.path.parent))
 
 

@@ -46,7 +46,17 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from pydantic import Strict
 
-from jtservo.settings import Allowed, Real, SettingsBase, Text, parse_toml, read_toml, settings
+from jtservo.rcs.config import to_ns
+from jtservo.settings import (
+    Allowed,
+    Int,
+    Real,
+    SettingsBase,
+    Text,
+    parse_toml,
+    read_toml,
+    settings,
+)
 from jtservo.sim.mjcf import GRIPPER_CONAFFINITY, GRIPPER_CONTYPE, SCENE_CONAFFINITY, SCENE_CONTYPE
 from jtservo.sim.scenes import InvalidSceneError, _finite, _pair, _positive
 from jtservo.spatial import quat_from_matrix
@@ -490,29 +500,49 @@ class BallRelease:
     velocity: tuple[float, float]
 
 
-@dataclass(frozen=True)
-class BallRolls:
+@settings
+class BallRolls(SettingsBase):
     """A schedule of releases: the ball is started from the top of the board at
-    ``first_s`` and every ``every_s`` after it (a real-time run's rolls), each release
-    random as :meth:`BoardScene.release` makes it, from ``seed``.
+    ``first_s`` and every ``every_s`` after it, each release random as
+    :meth:`BoardScene.release` makes it, from ``seed``.
 
     Raises:
-        InvalidSceneError: a time out of range.
+        InvalidSceneError: a time or the seed out of range.
     """
 
-    first_s: float = 0.5
-    every_s: float = 3.0
-    seed: int = 0
-
-    def __post_init__(self) -> None:
-        _in_range("first_s", self.first_s, 0.0, 3600.0, "s")
-        _in_range("every_s", self.every_s, 0.5, 3600.0, "s")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
-            raise InvalidSceneError("seed", repr(self.seed), "an integer ≥ 0")
+    error = InvalidSceneError
+    first_s: Annotated[float, Real(0.0, 3600.0, "s")] = 0.5
+    every_s: Annotated[float, Real(0.5, 3600.0, "s")] = 3.0
+    seed: Annotated[int, Int(0, 2**63 - 1)] = 0
 
     def release_s(self, k: int) -> float:
         """When release ``k`` (0, 1, …) is due, s."""
         return self.first_s + k * self.every_s
+
+
+class BallReleaser:
+    """Releases the ball down the board on a :class:`BallRolls` schedule: the plant's
+    side of the schedule, the same in lockstep and in real time.
+
+    Args:
+        board: the board scene the plant was built with.
+        rolls: the schedule.
+
+    Attributes:
+        released: how many balls were released so far.
+    """
+
+    def __init__(self, board: BoardScene, rolls: BallRolls) -> None:
+        self.board, self.rolls = board, rolls
+        self.rng = np.random.default_rng(rolls.seed)
+        self.released = 0
+
+    def at(self, t_ns: int, model: mujoco.MjModel, data: mujoco.MjData) -> None:
+        """At a controller tick (the run's clock, ns), before its physics step: releases
+        the ball if the next release is due."""
+        if t_ns >= to_ns(self.rolls.release_s(self.released)):
+            self.board.release(model, data, self.rng)
+            self.released += 1
 
 
 @dataclass(frozen=True)

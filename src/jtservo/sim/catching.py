@@ -64,3 +64,10 @@ class CatchScene:
         pos = np.array(self.cup_in_tool) + np.array([0.0, 0.0, tool_length])
         # Mouth along the tool's −z: a half turn about the tool's x.
         add_cup(spec, spec.body("gripper"), pos=pos, quat=(0.0, 1.0, 0.0, 0.0), name=CUP)
+
+
+def board_of(scene: object) -> BoardScene | None:
+    """The board of a scene (the catching scene's, or the board scene itself), or None."""
+    if isinstance(scene, CatchScene):
+        return scene.board
+    return scene if isinstance(scene, BoardScene) else None

@@ -24,9 +24,9 @@ from jtservo.servo.link import COMMAND, FEEDBACK
 
 
 def _arrived(rec: Record, transfer_s: float, now: float, clock: ClockDomain) -> bool:
-    # In integer ns, so a packet due exactly at a tick is there at that tick; the age
-    # check refuses a packet stamped on another clock than the receiver's.
-    rec.age(now, clock)
+    # In integer ns, so a packet due exactly at a tick is there at that tick; a packet
+    # stamped on another clock than the receiver's is refused.
+    rec.check_clock(clock)
     return to_ns(now) >= to_ns(rec.stamp) + to_ns(transfer_s)
 
 

@@ -45,6 +45,7 @@ class Plant:
         if not (1e-5 <= timestep <= 0.005):
             raise SimulationError(f"timestep: {timestep} s (allowed: 1e-5 to 5e-3 s)")
         self.arm = arm
+        self.scene = scene  # what was added around the arm (the board: its releases)
         spec = arm_spec(arm, timestep)
         if scene is not None:
             scene(spec)

@@ -236,12 +236,14 @@ class SystemConfig:
         )
         try:
             iface = servo.interface()
-        except ArmDataError as exc:
-            raise ConfigError("interface", str(exc), "positive times, watchdog ≥ tick") from None
+        except ArmDataError as exc:  # the interface data with this config's changes
+            key = f"interface.{exc.field.rpartition('.')[2]}"
+            raise ConfigError(key, exc.problem, exc.allowed) from None
         try:  # here, not in a child process after the start
             servo.servo_params()
         except InvalidInputError as exc:
-            raise ConfigError("execution.servo_file", str(exc), "a valid servo file") from None
+            key = f"execution.servo_file: {exc.field}"
+            raise ConfigError(key, exc.problem, exc.allowed) from None
         rcs_config.multiple_of("interface.tick_s", iface.tick_s, step)
         # The link paces RRC Communications: an exchange takes the round trip, rounded up
         # to the next tick. That is the servo period; the config must say the same.

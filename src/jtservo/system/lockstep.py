@@ -22,11 +22,13 @@ from jtservo.rcs.store import LocalStore
 from jtservo.rcs.trace import APPLY, WRITE, Trace
 from jtservo.robot import k1607
 from jtservo.sensory.settings import VisionSettings
+from jtservo.sensory.timing import vision_timing
 from jtservo.servo import buffers as bufs
 from jtservo.servo.command import ServoCommand
 from jtservo.servo.gains import FREE_SPACE
-from jtservo.sim.board import BOARD_CAMERA
+from jtservo.sim.board import BOARD_CAMERA, BallReleaser, BallRolls
 from jtservo.sim.camera import board_camera
+from jtservo.sim.catching import board_of
 from jtservo.sim.controller import ControllerDevice, K1607Controller
 from jtservo.sim.framegrabber import FrameGrabber, Grab
 from jtservo.sim.link import SerialLink
@@ -49,6 +51,11 @@ class LockstepSystem:
         log_plant: record the plant's truth every tick.
         grab: the camera (takes an image of the plant's scene now) when the config runs
             the vision; default: the scene's board camera, as the vision settings name it.
+        rolls: when to release the ball from the top of the board (the plant's scene
+            must have the board), or None.
+
+    Raises:
+        ConfigError: the plant's timestep is not the config's, or rolls without a board.
     """
 
     def __init__(
@@ -57,6 +64,7 @@ class LockstepSystem:
         plant: Plant | None = None,
         log_plant: bool = True,
         grab: Grab | None = None,
+        rolls: BallRolls | None = None,
     ):
         if config.measure:
             # Measured on the Servo and Primitive processes alone: the vision's times stay
@@ -81,6 +89,13 @@ class LockstepSystem:
         self.log = PlantLog() if log_plant else None
         #: Called with (t s, plant) at every controller tick, before the physics step.
         self.recorders: list[Callable[[float, Plant], None]] = []
+        self.releaser: BallReleaser | None = None
+        if rolls is not None:
+            board = board_of(self.plant.scene)
+            if board is None:
+                raise ConfigError("rolls", "balls to release", "a plant whose scene has the board")
+            releaser = self.releaser = BallReleaser(board, rolls)
+            self.recorders.append(lambda t, p: releaser.at(rcs_config.to_ns(t), p.model, p.data))
         self.processes = registry.build(config.rcs.processes, config.levels)
         devices: dict[str, Any] = {}
         self.framegrabber: FrameGrabber | None = None
@@ -192,6 +207,12 @@ class LockstepSystem:
         stats = self.executor.stats()
         out["overruns"] = {n: s["overruns"] for n, s in stats.items()}
         out["config"] = self.config.describe()
+        if self.config.vision is not None:
+            releases = 0 if self.releaser is None else self.releaser.released
+            out["vision"] = {
+                **vision_timing(self.trace, self.config.vision),
+                "ball_releases": releases,
+            }
         return out
 
 

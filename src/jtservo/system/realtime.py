@@ -35,9 +35,9 @@ from jtservo.sensory.timing import vision_timing
 from jtservo.servo import buffers as bufs
 from jtservo.servo.command import ServoCommand
 from jtservo.servo.settings import ServoSettings
-from jtservo.sim.board import BallRolls, BoardScene
+from jtservo.sim.board import BallReleaser, BallRolls, BoardScene
 from jtservo.sim.camera import board_camera
-from jtservo.sim.catching import CatchScene
+from jtservo.sim.catching import board_of
 from jtservo.sim.controller import K1607Controller
 from jtservo.sim.framegrabber import FrameGrabber
 from jtservo.sim.link import SerialLink
@@ -104,9 +104,7 @@ class PlantSpec:
 
     def board(self) -> BoardScene | None:
         """The board of the scene, if it has one."""
-        if isinstance(self.scene, CatchScene):
-            return self.scene.board
-        return self.scene if isinstance(self.scene, BoardScene) else None
+        return board_of(self.scene)
 
 
 def plant_main(
@@ -151,8 +149,11 @@ def plant_main(
 
             grabber = FrameGrabber(store, spec.vision, grab, grabbed)
         board = spec.board()
-        rng = np.random.default_rng(spec.rolls.seed if spec.rolls is not None else 0)
-        released = 0
+        releaser = (
+            BallReleaser(board, spec.rolls)
+            if board is not None and spec.rolls is not None
+            else None
+        )
         clock = await_start(control, store, "plant", start_timeout_s)
         lateness: list[int] = []
         k = 0
@@ -163,10 +164,8 @@ def plant_main(
                 clock.sleep_until(t_tick)  # late ticks run back to back: physics keeps pace
                 now = clock.ns()
                 lateness.append(now - t_tick)
-                if board is not None and spec.rolls is not None:
-                    if t_tick >= to_ns(spec.rolls.release_s(released)):
-                        board.release(plant.model, plant.data, rng)
-                        released += 1
+                if releaser is not None:
+                    releaser.at(t_tick, plant.model, plant.data)
                 if grabber is not None:  # an exposure sees the plant before this tick's step
                     grabber.advance(t_tick)
                 controller.tick(now / NS)
@@ -186,7 +185,7 @@ def plant_main(
                 "cpu_s": time.process_time() - cpu0,
                 "controller": ctl,
                 "camera_pairs": 0 if grabber is None else grabber.pairs,
-                "ball_releases": released,
+                "ball_releases": 0 if releaser is None else releaser.released,
             }
         )
 
