@@ -13,8 +13,12 @@ import pytest
 from jtservo.exceptions import InvalidInputError
 from jtservo.rcs.clock import ClockDomain
 from jtservo.rcs.exceptions import BufferUsageError, ClockDomainError, ConfigError, ReadTimeoutError
+from jtservo.rcs.network import Endpoints, ZenohTransport
 from jtservo.rcs.schema import HEADER, Field, RecordSchema
 from jtservo.rcs.store import LocalStore, SharedStore
+from zenoh_helpers import free_port, wait_connected
+
+EXPORTED = frozenset({"sample", "other"})
 
 N = 64
 
@@ -92,10 +96,68 @@ def test_two_records_of_one_name_are_rejected():
 # -- both stores ---------------------------------------------------------------------
 
 
-@pytest.fixture(params=["local", "shared"])
+class _OverZenoh:
+    """Two nodes' stores over Zenoh seen as one: writes on node A, reads on node B
+    (after the write has arrived), so every contract below crosses the network."""
+
+    def __init__(self) -> None:
+        port = free_port()
+        self.a = ZenohTransport(
+            Endpoints((f"tcp/127.0.0.1:{port}",)), "contract", (SAMPLE, OTHER), EXPORTED
+        ).connect()
+        self.b = ZenohTransport(
+            Endpoints((), (f"tcp/127.0.0.1:{port}",)),
+            "contract",
+            (SAMPLE, OTHER),
+            imports=EXPORTED,
+        ).connect()
+        wait_connected(self.a, self.b)
+
+    @property
+    def clock(self) -> ClockDomain:
+        return self.b.clock
+
+    @clock.setter
+    def clock(self, value: ClockDomain) -> None:
+        self.a.clock = self.b.clock = value  # one clock: records cross unchanged
+
+    def write(self, name, values, stamp, t_sample=math.nan):
+        return self.a.write(name, values, stamp, t_sample)
+
+    def read(self, name):
+        self._arrived(name)
+        return self.b.read(name)
+
+    def seq(self, name):
+        self._arrived(name)
+        return self.b.seq(name)
+
+    def wait_new(self, name, after_seq, timeout_s):
+        return self.b.wait_new(name, after_seq, timeout_s)
+
+    def schema(self, name):
+        return self.b.schema(name)
+
+    def _arrived(self, name) -> None:
+        want = self.a.seq(name)
+        self.b.wait_new(name, want - 1, 5.0)
+
+    def close(self) -> None:
+        self.a.close()
+        self.b.close()
+
+
+@pytest.fixture(params=["local", "shared", "zenoh"])
 def store(request):
     if request.param == "local":
         yield LocalStore([SAMPLE, OTHER])
+        return
+    if request.param == "zenoh":
+        pair = _OverZenoh()
+        try:
+            yield pair
+        finally:
+            pair.close()
         return
     s = SharedStore.create([SAMPLE, OTHER])
     try:

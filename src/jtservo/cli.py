@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -369,6 +370,7 @@ def _print_timing(s: dict[str, Any]) -> None:
         "jtservo run --realtime --duration 10 --json",
         "jtservo run --scene board --duration 6",
         "jtservo run --realtime --scene board --duration 10",
+        "jtservo run --realtime --deployment loopback --duration 10",
     )
 )
 def run(
@@ -382,6 +384,16 @@ def run(
     ] = None,
     duration: Annotated[float, typer.Option(help="hold duration without a task, s")] = 10.0,
     start_method: Annotated[StartMethod, typer.Option(help="real time")] = StartMethod.SPAWN,
+    deployment: Annotated[
+        str | None,
+        typer.Option(
+            help="real time on a deployment's nodes over Zenoh: 'loopback' or a TOML file"
+        ),
+    ] = None,
+    listen: Annotated[
+        list[str] | None,
+        typer.Option(help="with --deployment: an endpoint the operator also listens on"),
+    ] = None,
     out: Annotated[Path, typer.Option(help="run folder: figures and run.mcap")] = Path("runs/run"),
     as_json: JsonOpt = False,
 ) -> None:
@@ -391,12 +403,22 @@ def run(
     one, the arm holds the ready pose in world mode with the seed's free-space gains. With
     --realtime each processor and the plant are OS processes on shared memory. With
     --scene board the board's camera, Image Processing and the Ball World Model run
-    too, and a ball rolls down the board every 3 s.
+    too, and a ball rolls down the board every 3 s. With --deployment the boards run on
+    the deployment's nodes (each its own OS process and Zenoh session; the embedded
+    default is 'loopback', three nodes on this machine), and the report adds the
+    transport, the nodes and each link's latency.
     """
     from jtservo.experiments.timing import lockstep_timing, realtime_hold
     from jtservo.system import SystemConfig
+    from jtservo.system.deployment import Deployment
 
     _check_duration(duration)
+    dep = None
+    if deployment is not None:
+        dep = Deployment.load(deployment)
+        realtime = True
+        config = config or dep.config
+    endpoints = tuple(_endpoints(listen or []))
     out = _out_dir(out)
     with _Progress(not as_json) as pr, _recorded("run", out) as rec:
         s: Any
@@ -411,6 +433,8 @@ def run(
                 start_method.value,
                 progress=pr.stage("task, simulated s", 100),
                 record=rec,
+                deployment=dep,
+                listen=endpoints,
             )
         elif realtime:
             cfg = SystemConfig.load(config or "realtime")
@@ -421,6 +445,8 @@ def run(
                 progress=pr.stage("real time, s", 100),
                 record=rec,
                 scene=scene.value,
+                deployment=dep,
+                listen=endpoints,
             )
         else:
             cfg = SystemConfig.load(config or "seed")
@@ -433,6 +459,42 @@ def run(
             )
         summary = _finish(rec, s, out, pr)
     _emit(summary, as_json, _print_run)
+
+
+def _endpoints(values: list[str]) -> Iterator[str]:
+    """Zenoh endpoints from the command line, checked."""
+    for v in values:
+        if not re.fullmatch(r"(tcp|udp|tls|quic)/\S+:\d{1,5}", v):
+            raise OptionError(
+                f"--listen: {v!r} is not a Zenoh endpoint such as 'tcp/192.168.1.10:7460'"
+            )
+        yield v
+
+
+@app.command(
+    epilog=_examples(
+        "jtservo node --deployment configs/deployments/two_hosts.toml --node world",
+    )
+)
+def node(
+    deployment: Annotated[str, typer.Option(help="'loopback' or a deployment TOML file")],
+    node: Annotated[str, typer.Option(help="the node of the deployment to run here")],
+    idle_timeout: Annotated[
+        float, typer.Option(help="exit if no run comes within this many s")
+    ] = 600.0,
+) -> None:
+    """Runs one node of a deployment on this host for one run: its boards on this
+    host's shared memory, Zenoh to the other nodes. Start it before `jtservo run
+    --realtime --deployment FILE` on the operator's host; it exits after the run.
+    """
+    from jtservo.system.deployment import Deployment
+    from jtservo.system.node import serve
+
+    if not (math.isfinite(idle_timeout) and 0 < idle_timeout <= 86400):
+        raise OptionError(f"--idle-timeout: {idle_timeout} s, allowed more than 0 to 86400 s")
+    dep = Deployment.load(deployment)
+    dep.node(node)  # a bad name: exit 2 before anything opens
+    raise typer.Exit(serve(dep, node, idle_timeout))
 
 
 def _print_task(s: dict[str, Any]) -> None:

@@ -420,6 +420,37 @@ def read_toml(
     return name, parse_toml(text, name, error)
 
 
+def preset_or_file(
+    name_or_path: str | Path,
+    presets: tuple[str, ...],
+    package: str,
+    folder: str,
+    key: str,
+    error: type[InvalidInputError] = InvalidInputError,
+) -> tuple[str, str]:
+    """(the text, its name for messages) of a packaged preset (``folder/<name>.toml`` in
+    ``package``) or of a TOML file.
+
+    Raises:
+        ``error`` with field ``key``: neither a preset nor a file, or unreadable.
+    """
+    name = str(name_or_path)
+    if name in presets:
+        ref = resources.files(package).joinpath(f"{folder}/{name}.toml")
+        return ref.read_text(), f"preset '{name}'"
+    path = Path(name)
+    if not path.is_file():
+        raise error(
+            key,
+            f"'{name}' is neither a preset nor a file",
+            f"one of {', '.join(presets)}, or a TOML file",
+        )
+    try:
+        return path.read_text(encoding="utf-8"), str(path)
+    except (OSError, UnicodeDecodeError) as exc:
+        raise error(key, f"cannot read {path}: {exc}", "a UTF-8 TOML file") from None
+
+
 def parse_toml(
     text: str, source: str, error: type[InvalidInputError] = InvalidInputError
 ) -> dict[str, Any]:

@@ -58,6 +58,8 @@ from jtservo.system import (
     SystemConfig,
     held_on_interrupt,
 )
+from jtservo.system.deployed import DeployedSystem
+from jtservo.system.deployment import Deployment
 
 #: A progress callback: (done, total) in the episode's units.
 Progress = Callable[[float, float], None]
@@ -199,6 +201,8 @@ def run_episode(
     record_file: str | Path | None = None,
     realtime: bool = False,
     start_method: str = "spawn",
+    deployment: Deployment | None = None,
+    listen: tuple[str, ...] = (),
 ) -> Any:
     """Runs one episode to its end and returns its result.
 
@@ -209,13 +213,16 @@ def run_episode(
         record_file: record it in a file of its own instead (a pool worker's).
         realtime: every processor and the plant as OS processes, on the wall clock.
         start_method: how the real-time OS processes start.
+        deployment: in real time, spread the boards over these nodes (Zenoh between
+            them) instead of one host's shared memory.
+        listen: with a deployment, where the operator's session also listens.
 
     Raises:
         KeyboardInterrupt: after Ctrl-C, once the arm holds and the record is written.
     """
     episode.recorded = record is not None or record_file is not None
     if realtime:
-        return _run_realtime(episode, record, progress, start_method)
+        return _run_realtime(episode, record, progress, start_method, deployment, listen)
     system = lockstep_system(episode.setup())
     file_recorder = None
     if record_file is not None:
@@ -244,22 +251,31 @@ def run_episode(
 
 
 def _run_realtime(
-    episode: Episode, record: RunRecord | None, progress: Progress | None, start_method: str
+    episode: Episode,
+    record: RunRecord | None,
+    progress: Progress | None,
+    start_method: str,
+    deployment: Deployment | None = None,
+    listen: tuple[str, ...] = (),
 ) -> Any:
     """A real-time episode: the OS processes start, the episode runs on the wall clock,
     they stop (after Ctrl-C too: the controller's watchdog then sets the brakes), and
     the record is made from what every OS process recorded."""
     setup = episode.setup()
     parts = None if record is None else parts_folder(record)
-    system = RealtimeSystem(
-        setup.config,
-        setup.arm,
-        start_method=start_method,
-        record_dir=parts,
-        scene=setup.scene,
-        start_q=setup.start_q,
-        rolls=setup.rolls,
-    )
+    system: RealtimeSystem | DeployedSystem
+    common: dict[str, Any] = {
+        "arm": setup.arm,
+        "start_method": start_method,
+        "record_dir": parts,
+        "scene": setup.scene,
+        "start_q": setup.start_q,
+        "rolls": setup.rolls,
+    }
+    if deployment is None:
+        system = RealtimeSystem(setup.config, **common)
+    else:
+        system = DeployedSystem(setup.config, deployment, listen=listen, **common)
     result: Any = None
     try:
         try:
@@ -286,7 +302,7 @@ def _run_realtime(
 
 def record_realtime(
     record: RunRecord,
-    system: RealtimeSystem,
+    system: RealtimeSystem | DeployedSystem,
     name: str,
     kind: str,
     info: dict[str, Any],
@@ -305,8 +321,18 @@ def record_realtime(
     seg = record.begin(name, kind, {**info, "realtime": True})
     write_trace(record.writer, seg, trace)
     write_plant_log(record.writer, seg, system.plant_log())
-    lost = merge_parts(record, seg, parts)
-    record.end(seg, {**result, "processors": dict(trace.processor), "lost_processes": lost})
+    end: dict[str, Any] = {}
+    shifts: dict[str, int] = {}
+    if isinstance(system, DeployedSystem):
+        shifts = system.shifts_ns()
+        end = {
+            "transport": "zenoh",
+            "nodes": {n: system.deployment.node(n).boards for n in system.names},
+            "lost_nodes": system.lost,
+            "clock_shift_ns": shifts,
+        }
+    lost = merge_parts(record, seg, parts, shifts)
+    record.end(seg, {**result, **end, "processors": dict(trace.processor), "lost_processes": lost})
 
 
 # -- many episodes ------------------------------------------------------------------------

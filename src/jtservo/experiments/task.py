@@ -18,6 +18,7 @@ from jtservo.primitive.task import Task
 from jtservo.record.system import RunRecord
 from jtservo.sim.plant import real_arm
 from jtservo.system import System, SystemConfig
+from jtservo.system.deployment import Deployment
 
 
 @dataclass(frozen=True)
@@ -139,11 +140,13 @@ def run_task(
     progress: Progress | None = None,
     record: RunRecord | None = None,
     kind: str = "task",
+    deployment: Deployment | None = None,
+    listen: tuple[str, ...] = (),
 ) -> TaskResult:
     """Loads, checks (before anything moves) and runs a task file (or a :class:`Task`);
     returns a summary. With ``record``, the run is a ``kind`` segment of it (in real
     time, made from every OS process's writes after the stop). Ctrl-C brings the arm to
-    a safe hold.
+    a safe hold. With ``deployment`` (real time), the boards run on its nodes.
 
     Raises:
         TaskFileError, UnreachableGoalError, UnknownObjectError: before any motion.
@@ -151,4 +154,12 @@ def run_task(
     task = path if isinstance(path, Task) else Task.load(path)
     cfg = SystemConfig.load(config or ("realtime" if realtime else "seed"))
     episode = TaskEpisode(task, cfg, scene, realtime, kind)
-    return run_episode(episode, record, progress, realtime=realtime, start_method=start_method)
+    return run_episode(
+        episode,
+        record,
+        progress,
+        realtime=realtime,
+        start_method=start_method,
+        deployment=deployment,
+        listen=listen,
+    )

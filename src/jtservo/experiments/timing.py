@@ -25,6 +25,11 @@ from jtservo.servo.gains import FREE_SPACE
 from jtservo.sim.plant import real_arm
 from jtservo.spatial import quat_from_matrix
 from jtservo.system import LockstepSystem, RealtimeSystem, System, SystemConfig
+from jtservo.system.deployed import DeployedSystem
+from jtservo.system.deployment import Deployment
+
+#: A deployment's part of the real-time report.
+_NETWORK = ("transport", "deployment", "nodes", "links", "lost_nodes", "failures")
 
 Array = NDArray[np.float64]
 
@@ -97,7 +102,7 @@ class RealtimeTiming(Result):
     Attributes are those of the ``jtservo run --realtime`` JSON; times in ms.
     """
 
-    optional: ClassVar[frozenset[str]] = frozenset({"vision"})
+    optional: ClassVar[frozenset[str]] = frozenset({"vision", "network"})
     vision: Mapping[str, Any] | None
     cpu_load: Mapping[str, float]
     overruns: Mapping[str, int]
@@ -118,6 +123,9 @@ class RealtimeTiming(Result):
     executor: str
     braked_at_end: bool
     config: Mapping[str, Any]
+    #: On a deployment: the transport, the nodes (name, pid, boards), per-link latency,
+    #: clock offsets, and the nodes lost.
+    network: Mapping[str, Any] | None = None
 
 
 class HoldEpisode(Episode):
@@ -186,7 +194,7 @@ class HoldEpisode(Episode):
         return self.done, self.duration_s
 
     def result(self, system: System) -> LockstepTiming | RealtimeTiming:
-        if isinstance(system, RealtimeSystem):
+        if isinstance(system, RealtimeSystem | DeployedSystem):
             return self._realtime(system)
         assert isinstance(system, LockstepSystem)
         out = system.summary(since_s=self.settle_s)
@@ -209,7 +217,7 @@ class HoldEpisode(Episode):
             vision=out.get("vision"),
         )
 
-    def _realtime(self, system: RealtimeSystem) -> RealtimeTiming:
+    def _realtime(self, system: RealtimeSystem | DeployedSystem) -> RealtimeTiming:
         log = system.plant_log()
         out = system.report(since_s=self.settle_s)
         t_end = float(log["t"][-1])
@@ -235,6 +243,7 @@ class HoldEpisode(Episode):
             executor=f"realtime ({self.start_method})",
             braked_at_end=bool(log["braked"][-1]),
             config=self.config.describe(),
+            network={k: out[k] for k in _NETWORK if k in out} or None,
         )
 
 
@@ -267,6 +276,8 @@ def realtime_hold(
     progress: Progress | None = None,
     record: RunRecord | None = None,
     scene: str = "none",
+    deployment: Deployment | None = None,
+    listen: tuple[str, ...] = (),
 ) -> RealtimeTiming:
     """Runs the hold with every processor and the plant as OS processes, in real time.
 
@@ -280,8 +291,19 @@ def realtime_hold(
     runs the vision (the frame grabber in the plant's process, Image Processing and the
     Ball World Model on their own processors): a ball is released from the top every
     3 s, and the report has the vision's update period and latency as measured.
+
+    With ``deployment`` the boards run on its nodes, Zenoh between them, and the report
+    also has the transport, the nodes and each link's latency.
     """
     episode = HoldEpisode(
         config, duration_s, True, settle_s, scene=scene, start_method=start_method
     )
-    return run_episode(episode, record, progress, realtime=True, start_method=start_method)
+    return run_episode(
+        episode,
+        record,
+        progress,
+        realtime=True,
+        start_method=start_method,
+        deployment=deployment,
+        listen=listen,
+    )

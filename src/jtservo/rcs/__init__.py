@@ -1,7 +1,8 @@
 """The process model: common memory, cyclic processes on processors, and two executors.
 
 - :mod:`~jtservo.rcs.schema` and :mod:`~jtservo.rcs.store`: typed records and the stores
-  that hold them (process-local, or shared memory under a seqlock); the transport seam.
+  that hold them (process-local, or shared memory under a seqlock); the transport seam;
+  :mod:`~jtservo.rcs.network`, the same records between nodes over Zenoh.
 - :mod:`~jtservo.rcs.process`: cyclic processes and their triggers.
 - :mod:`~jtservo.rcs.config`: allocation of processes to processors, checked once.
 - :mod:`~jtservo.rcs.lockstep` and :mod:`~jtservo.rcs.realtime`: the executors.

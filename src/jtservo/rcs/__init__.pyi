@@ -11,6 +11,7 @@ from .exceptions import (
     StartTimeoutError,
 )
 from .lockstep import LockstepExecutor
+from .network import Endpoints, Liveliness, ZenohStore, ZenohTransport
 from .process import Await, CyclicProcess, Free, Io, OnNew, Period, State
 from .schema import Field, RecordSchema
 from .store import LocalStore, Record, SharedStore, Store
@@ -21,9 +22,11 @@ __all__ = [
     "BufferUsageError",
     "ConfigError",
     "CyclicProcess",
+    "Endpoints",
     "Field",
     "Free",
     "Io",
+    "Liveliness",
     "LocalStore",
     "LockstepExecutor",
     "OnNew",
@@ -41,5 +44,7 @@ __all__ = [
     "State",
     "Store",
     "Trace",
+    "ZenohStore",
+    "ZenohTransport",
     "parse",
 ]

@@ -63,16 +63,19 @@ class Clock:
 
     Attributes:
         epoch_ns: the epoch, CLOCK_MONOTONIC ns.
+        start_ns: what the clock reads at the epoch: 0, but for a test of a host whose
+            clock differs from the others' (a deployment node's ``clock_offset_s``).
         domain: the clock domain of the times it reads.
     """
 
-    def __init__(self, epoch_ns: int) -> None:
+    def __init__(self, epoch_ns: int, offset_ns: int = 0) -> None:
         self.epoch_ns = epoch_ns
-        self.domain = monotonic_domain(epoch_ns)
+        self.start_ns = offset_ns
+        self.domain = monotonic_domain(epoch_ns - offset_ns)
 
     def ns(self) -> int:
-        """Now, ns since the epoch."""
-        return time.monotonic_ns() - self.epoch_ns
+        """Now, ns since the epoch (plus the offset)."""
+        return time.monotonic_ns() - self.epoch_ns + self.start_ns
 
     def now(self) -> float:
         """Now, s since the epoch."""

@@ -149,10 +149,10 @@ def await_start(control: ChildControl, store: Store, who: str, timeout_s: float)
     """
     control.ready()
     try:
-        epoch = control.wait_start(timeout_s)
+        start = control.wait_start(timeout_s)
     except StartTimeoutError as exc:
         raise StartTimeoutError(f"{who}: {exc}") from None
-    clock = Clock(epoch)
+    clock = Clock(start.epoch_ns, start.offset_ns)
     store.clock = clock.domain
     return clock
 
@@ -176,8 +176,9 @@ def processor_main(
         for n in spec.processes:
             trace.processor[n] = spec.name
         clock = await_start(control, store, spec.name, start_timeout_s)
+        sched.begin(clock.start_ns)
         ios = {n: _RtIo(store, clock, p, trace, endpoints) for n, p in procs.items()}
-        clock.sleep_until(0)
+        clock.sleep_until(clock.start_ns)
         cpu0 = time.process_time()
         recording = getattr(factory, "recording", None)  # the factory may record the writes
         with recording(store, spec.name) if recording is not None else nullcontext():
@@ -298,7 +299,18 @@ class RealtimeExecutor:
         )
 
     def start(self, lead_s: float = 0.1) -> None:
-        """Starts every child, waits until all are ready, then releases them together.
+        """Starts every child, waits until all are ready, then releases them together
+        ``lead_s`` from now (:meth:`prepare`, then :meth:`release`).
+
+        Raises:
+            StartTimeoutError: a child was not ready in time.
+            ProcessFailedError: a child failed while setting up.
+        """
+        self.prepare()
+        self.release(time.monotonic_ns() + to_ns(lead_s))
+
+    def prepare(self) -> None:
+        """Starts every child and waits until all are ready (they wait for the epoch).
 
         Raises:
             StartTimeoutError: a child was not ready in time.
@@ -322,10 +334,17 @@ class RealtimeExecutor:
             self.state = State.FAILED
             self._teardown()
             raise
-        epoch = time.monotonic_ns() + to_ns(lead_s)
-        self.clock = Clock(epoch)
+        self.state = State.READY
+
+    def release(self, epoch_ns: int, offset_ns: int = 0) -> None:
+        """Starts every (ready) child on the common epoch, CLOCK_MONOTONIC ns; their
+        clocks read ``offset_ns`` then (0, but for a test of a host whose clock differs:
+        :class:`~jtservo.rcs.clock.Clock`)."""
+        if self.state is not State.READY or self.store is None:
+            raise RcsError(f"release of an executor that is {self.state.value}, not ready")
+        self.clock = Clock(epoch_ns, offset_ns)
         self.store.clock = self.clock.domain
-        self.supervisor.release(epoch)
+        self.supervisor.release(epoch_ns, offset_ns)
         self.state = State.RUNNING
 
     def now(self) -> float:
@@ -369,6 +388,12 @@ class RealtimeExecutor:
             self._teardown()
         self.state = State.STOPPED
         return results
+
+    def teardown(self) -> None:
+        """Stops and reaps every child at once, whatever its state, and frees common
+        memory (without collecting results: :meth:`stop` does that)."""
+        self.state = State.STOPPED if self.state is State.RUNNING else self.state
+        self._teardown()
 
     def _teardown(self) -> None:
         self.supervisor.teardown()

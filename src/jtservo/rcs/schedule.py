@@ -82,6 +82,11 @@ class ProcessorSchedule:
         if isinstance(trig, OnNew):
             self._seen[name] = self.store.seq(trig.buffer)
 
+    def begin(self, start_ns: int) -> None:
+        """Counts the periodic releases from ``start_ns`` (the clock's reading at the
+        start) instead of 0."""
+        self._release = {n: ph + start_ns for n, (_, ph) in self._period.items()}
+
     def pick(self, now: int) -> str | None:
         """The next process to start at ``now`` (ns), in round-robin order, or None."""
         n = len(self.members)

@@ -45,12 +45,16 @@ class Field:
         shape: its array shape, () for a scalar.
         dtype: "f8" (float64), "i8" (int64) or "u1" (uint8).
         doc: units and frame.
+        writer_time: True for a time on the writer's clock, s (like the header's
+            ``stamp``): a transport that carries the record to another clock moves it
+            onto the reader's clock with the header (:mod:`jtservo.rcs.network`).
     """
 
     name: str
     shape: tuple[int, ...] = ()
     dtype: str = "f8"
     doc: str = ""
+    writer_time: bool = False
 
     def __post_init__(self) -> None:
         if self.dtype not in _KINDS:
@@ -88,6 +92,10 @@ class RecordSchema:
     def nbytes(self) -> int:
         """Size of one record, bytes."""
         return int(self.dtype.itemsize)
+
+    def writer_times(self) -> tuple[str, ...]:
+        """The fields that hold times on the writer's clock (:attr:`Field.writer_time`)."""
+        return tuple(f.name for f in self.fields if f.writer_time)
 
     def field_names(self) -> tuple[str, ...]:
         """The schema's own field names (without the header)."""

@@ -179,6 +179,15 @@ class Store(ABC):
     def seq(self, name: str) -> int:
         """The write count of ``name``, without copying the value."""
 
+    @abstractmethod
+    def put_record(self, name: str, rec: np.ndarray) -> int:
+        """Stores a whole record as it comes, its header's times and clock included (a
+        transport's import of a value written elsewhere), as the next write: its seq is
+        renumbered in this store's count, so that a record with writers on two nodes
+        (an operator's and the Primitive's Servo commands) is still one latest value.
+        Taps are not called (a value is recorded where it was written). Returns the seq.
+        """
+
     def close(self) -> None:  # noqa: B027 - a store that holds nothing to free
         """Frees what the store holds in this process (a shared segment's mapping)."""
 
@@ -223,6 +232,19 @@ class LocalStore(Store):
     def seq(self, name: str) -> int:
         self.schema(name)
         return int(self._recs[name]["seq"][0])
+
+    def put_record(self, name: str, rec: np.ndarray) -> int:
+        s = self.schema(name)
+        if rec.dtype != s.dtype or rec.shape != (1,):
+            raise BufferUsageError(f"{name}: a record of another layout")
+        rec = rec.copy()
+        seq = int(self._recs[name]["seq"][0]) + 1
+        rec["seq"] = seq
+        self._recs[name] = rec
+        if self._waiting:
+            with self._changed:
+                self._changed.notify_all()
+        return seq
 
     def wait_new(self, name: str, after_seq: int, timeout_s: float) -> int:
         seq = self.seq(name)
@@ -401,6 +423,13 @@ class SharedStore(Store):
         self, name: str, values: Mapping[str, Any], stamp: float, t_sample: float = math.nan
     ) -> int:
         rec = self._pack(name, values, stamp, t_sample)
+        seq = self._store(name, rec)
+        for tap in self.taps:
+            tap(name, rec)
+        return seq
+
+    def _store(self, name: str, rec: np.ndarray) -> int:
+        """Writes ``rec`` under the seqlock as the next value; its seq is set here."""
         ctr = self._ctr[name]
         c = int(ctr[0])
         if c & 1:  # a previous writer died mid-write: its value is lost anyway
@@ -412,13 +441,17 @@ class SharedStore(Store):
         ctr[0] = c + 2
         if _FUTEX is not None:
             _FUTEX.wake(self._addr[name])
-        for tap in self.taps:
-            tap(name, rec)
         return seq
 
     def seq(self, name: str) -> int:
         self.schema(name)
         return int(self._ctr[name][0]) // 2
+
+    def put_record(self, name: str, rec: np.ndarray) -> int:
+        s = self.schema(name)
+        if rec.dtype != s.dtype or rec.shape != (1,):
+            raise BufferUsageError(f"{name}: a record of another layout")
+        return self._store(name, rec.copy())
 
     def wait_new(self, name: str, after_seq: int, timeout_s: float) -> int:
         self.schema(name)

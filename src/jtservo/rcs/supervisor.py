@@ -55,9 +55,11 @@ class Ready:
 
 @dataclass(frozen=True)
 class Start:
-    """Every child starts on this common epoch (CLOCK_MONOTONIC ns)."""
+    """Every child starts on this common epoch (CLOCK_MONOTONIC ns), where its clock
+    reads ``offset_ns`` (0 but in a test of a host whose clock differs)."""
 
     epoch_ns: int
+    offset_ns: int = 0
 
 
 @dataclass(frozen=True)
@@ -113,8 +115,8 @@ class ChildControl(Protocol):
         """Reports that the child is set up."""
         ...
 
-    def wait_start(self, timeout_s: float) -> int:
-        """Waits for the common epoch (CLOCK_MONOTONIC ns); returns it.
+    def wait_start(self, timeout_s: float) -> Start:
+        """Waits for the start (the common epoch, CLOCK_MONOTONIC ns); returns it.
 
         Raises:
             StartTimeoutError: none came in ``timeout_s``, or the run was stopped first.
@@ -171,7 +173,7 @@ class PipeControl:
         self._ppid = os.getppid()
         self._conn.send(Ready(os.getpid()))
 
-    def wait_start(self, timeout_s: float) -> int:
+    def wait_start(self, timeout_s: float) -> Start:
         deadline = time.monotonic() + timeout_s
         while not self._conn.poll(0.05):
             if self._stop.is_set():
@@ -181,7 +183,7 @@ class PipeControl:
         msg = self._conn.recv()
         if not isinstance(msg, Start):
             raise StartTimeoutError(f"expected the start, got {type(msg).__name__}")
-        return msg.epoch_ns
+        return msg
 
     def stopping(self) -> bool:
         if self._stop.is_set():
@@ -233,8 +235,8 @@ class Supervisor(Protocol):
         """
         ...
 
-    def release(self, epoch_ns: int) -> None:
-        """Starts every child on the common epoch."""
+    def release(self, epoch_ns: int, offset_ns: int = 0) -> None:
+        """Starts every child on the common epoch (their clocks reading ``offset_ns``)."""
         ...
 
     def check(self) -> None:
@@ -322,9 +324,9 @@ class PipeSupervisor:
             self.teardown()
             raise
 
-    def release(self, epoch_ns: int) -> None:
+    def release(self, epoch_ns: int, offset_ns: int = 0) -> None:
         for c in self.children.values():
-            c.conn.send(Start(epoch_ns))
+            c.conn.send(Start(epoch_ns, offset_ns))
             c.state = State.RUNNING
 
     def check(self) -> None:

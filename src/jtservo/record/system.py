@@ -246,10 +246,14 @@ class RunRecord:
         payload.update(extra)
         self.writer.write_json("/run/segment", "jtservo/Segment", _SEGMENT_SCHEMA, payload, t)
 
-    def merge(self, seg: Segment, path: str | Path, duration_s: float = 0.0) -> None:
-        """Copies a worker's record of one simulation into ``seg`` (at its offset); the
-        segment lasts ``duration_s`` or up to the file's last message, if later."""
-        self.writer.merge(path, seg.offset_ns)  # a malformed file raises RecordError here
+    def merge(
+        self, seg: Segment, path: str | Path, duration_s: float = 0.0, shift_ns: int = 0
+    ) -> None:
+        """Copies a worker's record of one simulation into ``seg`` (at its offset, its
+        times moved by ``shift_ns`` onto the run's clock); the segment lasts
+        ``duration_s`` or up to the file's last message, if later."""
+        # A malformed file raises RecordError here.
+        self.writer.merge(path, seg.offset_ns + shift_ns, floor_at_zero=shift_ns != 0)
         with open(path, "rb") as f:
             summary = make_reader(f).get_summary()
         last = 0
@@ -484,15 +488,24 @@ def write_plant_log(writer: RunWriter, segment: Segment, log: Mapping[str, np.nd
         )
 
 
-def merge_parts(record: RunRecord, seg: Segment, folder: str | Path) -> list[str]:
+def merge_parts(
+    record: RunRecord, seg: Segment, folder: str | Path, shift_ns: Mapping[str, int] | None = None
+) -> list[str]:
     """Merges the files a real-time run's OS processes wrote (:func:`store_recording`)
     into ``seg``, then removes the folder; returns the processes whose file was lost
-    (killed before they closed it)."""
+    (killed before they closed it).
+
+    Args:
+        shift_ns: for a deployment's files (``<node>.<board>.mcap``), what puts each
+            node's times on the run's clock, ns, by node.
+    """
     lost: list[str] = []
+    shifts = dict(shift_ns or {})
     try:
         for f in sorted(Path(folder).glob("*.mcap")):
+            node = f.stem.split(".")[0] if "." in f.stem else ""
             try:
-                record.merge(seg, f)
+                record.merge(seg, f, shift_ns=shifts.get(node, 0))
             except RecordError:  # a process killed before it closed its file
                 lost.append(f.stem)
     finally:

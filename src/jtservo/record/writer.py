@@ -479,7 +479,9 @@ class RunWriter:
         self._check_open()
         self._mcap.add_attachment(0, log_time_ns, name, media_type, bytes(data))
 
-    def merge(self, other_path: str | os.PathLike[str], offset_ns: int = 0) -> dict[str, int]:
+    def merge(
+        self, other_path: str | os.PathLike[str], offset_ns: int = 0, floor_at_zero: bool = False
+    ) -> dict[str, int]:
         """Copies every message of another MCAP file into this one, payloads untouched.
 
         Each topic of the other file joins this file's channel of the same topic (which
@@ -491,6 +493,8 @@ class RunWriter:
         Args:
             other_path: a finished MCAP file.
             offset_ns: added to every message's times, ns.
+            floor_at_zero: a time shifted below 0 becomes 0 instead of an error (a
+                deployment's node whose clock read ahead of the run's by a little).
 
         Returns:
             The messages copied, by topic.
@@ -514,6 +518,8 @@ class RunWriter:
                     )
                 t = message.log_time + offset_ns
                 p = message.publish_time + offset_ns
+                if floor_at_zero:
+                    t, p = max(t, 0), max(p, 0)
                 if not (0 <= t < _U64 and 0 <= p < _U64):
                     raise RecordError(
                         f"{other.path}: message on '{channel.topic}' at {message.log_time} ns "

@@ -105,7 +105,7 @@ NULLSPACE = RecordSchema(
     "nullspace",
     (
         Field("P", (7, 7), "f8", "I − J⁺J, seed eq. (6)"),
-        Field("source_stamp", (), "f8", "stamp of the Jacobian it was computed from, s"),
+        Field("source_stamp", (), "f8", "stamp of the Jacobian it was computed from, s", True),
     ),
     "Nullspace output",
 )
@@ -120,6 +120,12 @@ ACTIVATION = RecordSchema(
     (Field("active", (len(PROCESSES),), "u1", "1 if the process in PROCESSES is active"),),
     "written by the Job Assigner",
 )
+ALIVE = RecordSchema(
+    "alive",
+    (Field("alive", (len(PROCESSES),), "u1", "1 if the process in PROCESSES is alive"),),
+    "written by a deployment's node from the processes' liveliness tokens (never on one "
+    "host, where the ages alone catch a dead process)",
+)
 JA_STATUS = RecordSchema(
     "ja_status",
     (
@@ -127,6 +133,7 @@ JA_STATUS = RecordSchema(
         Field("pending", (), "i8", "mode being switched to, −1 if none"),
         Field("rejected", (), "i8", "count of servo commands rejected as invalid"),
         Field("abandoned", (), "i8", "count of switches abandoned after max_switch_s"),
+        Field("refused", (), "i8", "count of commands refused: a process they need is dead"),
     ),
     "Job Assigner state",
 )
@@ -154,6 +161,7 @@ SCHEMAS: tuple[RecordSchema, ...] = (
     SERVO_COMMAND,
     EXCMD,
     ACTIVATION,
+    ALIVE,
     JA_STATUS,
     TORQUE,
     *LINK_SCHEMAS,
@@ -174,6 +182,7 @@ class Fault(StrEnum):
     NON_FINITE_TORQUE = "non-finite torque"
     INVALID_EXCMD = "invalid excmd"
     STALE_EXCMD = "stale excmd"
+    LOST_PROCESS = "lost process"  # its liveliness token went: a dead process or node
 
 
 #: The code table of :class:`Fault` (a member compares equal to its string).
@@ -294,6 +303,15 @@ class ActivationTable:
                 mask = self.store.read(ACTIVATION.name)["active"]
                 self._active = frozenset(p for p, a in zip(PROCESSES, mask, strict=True) if a)
         return name in self._active
+
+
+def alive_of(store_or_io: Any) -> frozenset[str] | None:
+    """The servo processes alive per the ``alive`` record, or None if it was never
+    written (no liveliness there: one host)."""
+    rec = store_or_io.read(ALIVE.name)
+    if rec.empty:
+        return None
+    return frozenset(p for p, a in zip(PROCESSES, rec["alive"], strict=True) if a)
 
 
 def activation_mask(active: frozenset[str]) -> np.ndarray:

@@ -212,7 +212,7 @@ class JobAssigner(CyclicProcess):
     """
 
     name = "job_assigner"
-    reads = ("servo_command", "activation", *OUTPUT.values())
+    reads = ("servo_command", "activation", "alive", *OUTPUT.values())
     writes = ("excmd", "activation", "ja_status")
 
     def __init__(self, settings: ServoSettings) -> None:
@@ -226,6 +226,7 @@ class JobAssigner(CyclicProcess):
         self._switches = 0
         self._rejected = 0
         self._abandoned = 0
+        self._refused = 0
         self._pending_since = 0.0
 
     def _fresh(self, io: Io, need: frozenset[str]) -> bool:
@@ -249,6 +250,11 @@ class JobAssigner(CyclicProcess):
                 self._target = bufs.decode(rec)
             except InvalidInputError:
                 self._rejected += 1
+            else:
+                alive = bufs.alive_of(io)
+                if alive is not None and not bufs.needed(self._target) <= alive:
+                    self._refused += 1  # a mode whose processes are dead: keep the old one
+                    self._target = self._issued
         tgt = self._target
         if tgt is not None:
             need = bufs.needed(tgt)
@@ -280,6 +286,7 @@ class JobAssigner(CyclicProcess):
             pending=-1 if self._pending is None else bufs.MODES.index(self._pending[0]),
             rejected=self._rejected,
             abandoned=self._abandoned,
+            refused=self._refused,
         )
 
 
@@ -293,7 +300,7 @@ class Execution(CyclicProcess):
     """
 
     name = "execution"
-    reads = ("joint_feedback", "excmd", *OUTPUT.values())
+    reads = ("joint_feedback", "excmd", "alive", *OUTPUT.values())
     writes = ("torque",)
 
     def __init__(self, settings: ServoSettings) -> None:
@@ -356,6 +363,9 @@ class Execution(CyclicProcess):
         if jf.sample_age(now, io.clock) > s.max_feedback_age_s:
             return self._hold(io, bufs.FAULTS.index("stale joint feedback"), jf.t_sample)
         need = bufs.needed(cmd)
+        alive = bufs.alive_of(io)
+        if alive is not None and not need <= alive:  # a needed process is gone: hold now
+            return self._hold(io, bufs.FAULTS.index(bufs.Fault.LOST_PROCESS), jf.t_sample)
         recs: dict[str, Any] = {}
         for p in need:
             rec = io.read(OUTPUT[p])

@@ -14,7 +14,6 @@ import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, replace
-from importlib import resources
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -32,7 +31,15 @@ from jtservo.sensory.exceptions import InvalidVisionError
 from jtservo.sensory.settings import VisionSettings
 from jtservo.servo import buffers as servo_buffers
 from jtservo.servo.settings import ServoSettings
-from jtservo.settings import Allowed, Real, SettingsBase, Text, parse_toml, settings
+from jtservo.settings import (
+    Allowed,
+    Real,
+    SettingsBase,
+    Text,
+    parse_toml,
+    preset_or_file,
+    settings,
+)
 from jtservo.system import registry
 from jtservo.system.registry import LevelSettings
 
@@ -156,24 +163,9 @@ class SystemConfig:
         Raises:
             ConfigError: unknown preset, missing or malformed file, or a bad entry.
         """
-        text_name = str(name_or_path)
-        if text_name in PRESETS:
-            ref = resources.files("jtservo.system").joinpath(f"data/{text_name}.toml")
-            text, source = ref.read_text(), f"preset '{text_name}'"
-        else:
-            path = Path(text_name)
-            if not path.is_file():
-                raise ConfigError(
-                    "config",
-                    f"'{text_name}' is neither a preset nor a file",
-                    f"one of {', '.join(PRESETS)}, or a TOML file",
-                )
-            try:
-                text, source = path.read_text(encoding="utf-8"), str(path)
-            except (OSError, UnicodeDecodeError) as exc:
-                raise ConfigError(
-                    "config", f"cannot read {path}: {exc}", "a UTF-8 TOML file"
-                ) from None
+        text, source = preset_or_file(
+            name_or_path, PRESETS, "jtservo.system", "data", "config", ConfigError
+        )
         try:
             table = parse_toml(text, source, ConfigError)
         except ConfigError as exc:

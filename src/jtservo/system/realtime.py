@@ -106,6 +106,26 @@ class PlantSpec:
         """The board of the scene, if it has one."""
         return board_of(self.scene)
 
+    @classmethod
+    def of(
+        cls,
+        config: SystemConfig,
+        arm: ArmSpec | None,
+        scene: Scene | None,
+        start_q: tuple[float, ...] | None,
+        rolls: BallRolls | None,
+    ) -> PlantSpec:
+        """The plant a system config runs (the nominal K-1607 if ``arm`` is None).
+
+        Raises:
+            ConfigError: the config runs the vision but the scene has no board.
+        """
+        arm = arm if arm is not None else k1607.spec()
+        plant = cls(arm, config.rcs.step_s, scene, start_q, config.vision, rolls)
+        if config.vision is not None and plant.board() is None:
+            raise ConfigError("scene", "the config runs the vision", "a scene with the board")
+        return plant
+
 
 def plant_main(
     control: ChildControl,
@@ -160,7 +180,7 @@ def plant_main(
         cpu0 = time.process_time()
         with _recording(record_dir, store, "plant"):
             while not control.stopping():
-                t_tick = k * tick
+                t_tick = clock.start_ns + k * tick
                 clock.sleep_until(t_tick)  # late ticks run back to back: physics keeps pace
                 now = clock.ns()
                 lateness.append(now - t_tick)
@@ -224,11 +244,8 @@ class RealtimeSystem:
         rolls: BallRolls | None = None,
     ):
         self.config = config
-        arm = arm if arm is not None else k1607.spec()
         self.record_dir = None if record_dir is None else str(record_dir)
-        plant = PlantSpec(arm, config.rcs.step_s, scene, start_q, config.vision, rolls)
-        if config.vision is not None and plant.board() is None:
-            raise ConfigError("scene", "the config runs the vision", "a scene with the board")
+        plant = PlantSpec.of(config, arm, scene, start_q, rolls)
         extra = {"plant": (plant_main, (plant, config.servo, self.record_dir))}
         self.executor = RealtimeExecutor.on_shared_memory(
             config.rcs,
@@ -323,63 +340,71 @@ class RealtimeSystem:
         return self.results["plant"]["log"]
 
     def report(self, since_s: float = 0.0) -> dict[str, Any]:
-        """Overruns per process, jitter p50/p99 and around-the-loop p50/p99, in ms.
+        """Overruns per process, jitter p50/p99 and around-the-loop p50/p99, in ms
+        (:func:`realtime_report`)."""
+        return realtime_report(self.config, self.results, self.trace, self.final, since_s)
 
-        Jitter is the release lateness (start − release) of periodic processes, the
-        plant tick's lateness, and for RRC Communications and Execution the deviation of
-        each cycle (start to start) from the servo period.
-        """
-        since = to_ns(since_s)
-        overruns: dict[str, int] = {}
-        jitter: dict[str, dict[str, float | None]] = {}
-        for r in self.results.values():
-            for proc, st in r.get("stats", {}).items():
-                overruns[proc] = st["overruns"]
-                trig = self.config.rcs.processes[proc].trigger
-                if isinstance(trig, Period) and st["jitter_ns"]:
-                    jitter[proc] = {
-                        "p50_ms": _pct(st["jitter_ns"], 50),
-                        "p99_ms": _pct(st["jitter_ns"], 99),
-                    }
-        late = self.results["plant"]["lateness_ns"]
-        jitter["plant_tick"] = {"p50_ms": _pct(late, 50), "p99_ms": _pct(late, 99)}
-        tick = self.config.servo.interface().tick_s
-        plant_overruns = int(sum(1 for x in late if x > tick * NS))
-        tr = self.trace
-        period = self.config.period_s * 1e3
-        for proc in ("rrc_communications", "execution"):
-            starts = tr.spans(proc)[:, 0]
-            starts = starts[starts >= since]
-            if len(starts) > 2:
-                dev = np.abs(np.diff(starts) / 1e6 - period)
-                jitter[f"{proc}_cycle"] = {
-                    "p50_ms": float(np.percentile(dev, 50)),
-                    "p99_ms": float(np.percentile(dev, 99)),
+
+def realtime_report(
+    config: SystemConfig,
+    results: Mapping[str, Any],
+    tr: Trace,
+    final: Mapping[str, Any],
+    since_s: float = 0.0,
+) -> dict[str, Any]:
+    """A real-time run's report from its children's results: overruns per process,
+    jitter p50/p99 and around-the-loop p50/p99, in ms.
+
+    Jitter is the release lateness (start − release) of periodic processes, the
+    plant tick's lateness, and for RRC Communications and Execution the deviation of
+    each cycle (start to start) from the servo period.
+    """
+    since = to_ns(since_s)
+    overruns: dict[str, int] = {}
+    jitter: dict[str, dict[str, float | None]] = {}
+    for r in results.values():
+        for proc, st in r.get("stats", {}).items():
+            overruns[proc] = st["overruns"]
+            trig = config.rcs.processes[proc].trigger
+            if isinstance(trig, Period) and st["jitter_ns"]:
+                jitter[proc] = {
+                    "p50_ms": _pct(st["jitter_ns"], 50),
+                    "p99_ms": _pct(st["jitter_ns"], 99),
                 }
-        atl = tr.around_the_loop_ns(since)
-        wall = (
-            self.results["plant"]["log"]["t"][-1] if len(self.results["plant"]["log"]["t"]) else 0
-        )
-        cpu = {
-            n: round(r["cpu_s"] / wall, 3) for n, r in self.results.items() if wall and "cpu_s" in r
-        }
-        out: dict[str, Any] = {}
-        if self.config.vision is not None:
-            plant = self.results["plant"]
-            out["vision"] = {  # over the whole run: the ball rolls from the start
-                **vision_timing(tr, self.config.vision),
-                "ball_releases": plant.get("ball_releases", 0),
+    late = results["plant"]["lateness_ns"]
+    jitter["plant_tick"] = {"p50_ms": _pct(late, 50), "p99_ms": _pct(late, 99)}
+    tick = config.servo.interface().tick_s
+    plant_overruns = int(sum(1 for x in late if x > tick * NS))
+    period = config.period_s * 1e3
+    for proc in ("rrc_communications", "execution"):
+        starts = tr.spans(proc)[:, 0]
+        starts = starts[starts >= since]
+        if len(starts) > 2:
+            dev = np.abs(np.diff(starts) / 1e6 - period)
+            jitter[f"{proc}_cycle"] = {
+                "p50_ms": float(np.percentile(dev, 50)),
+                "p99_ms": float(np.percentile(dev, 99)),
             }
-        return {
-            **out,
-            "cpu_load": cpu,
-            "overruns": {**overruns, "plant": plant_overruns},
-            "jitter": jitter,
-            "around_the_loop_p50_ms": _pct(atl, 50),
-            "around_the_loop_p99_ms": _pct(atl, 99),
-            "around_the_loop_ms": _pct(atl, 50),
-            "processes": tr.exec_ms(),
-            "controller": self.results["plant"]["controller"],
-            **self.final,
-            "applied_torques": len(atl),
+    atl = tr.around_the_loop_ns(since)
+    wall = results["plant"]["log"]["t"][-1] if len(results["plant"]["log"]["t"]) else 0
+    cpu = {n: round(r["cpu_s"] / wall, 3) for n, r in results.items() if wall and "cpu_s" in r}
+    out: dict[str, Any] = {}
+    if config.vision is not None:
+        plant = results["plant"]
+        out["vision"] = {  # over the whole run: the ball rolls from the start
+            **vision_timing(tr, config.vision),
+            "ball_releases": plant.get("ball_releases", 0),
         }
+    return {
+        **out,
+        "cpu_load": cpu,
+        "overruns": {**overruns, "plant": plant_overruns},
+        "jitter": jitter,
+        "around_the_loop_p50_ms": _pct(atl, 50),
+        "around_the_loop_p99_ms": _pct(atl, 99),
+        "around_the_loop_ms": _pct(atl, 50),
+        "processes": tr.exec_ms(),
+        "controller": results["plant"]["controller"],
+        **final,
+        "applied_torques": len(atl),
+    }

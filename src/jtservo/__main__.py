@@ -1,0 +1,7 @@
+"""``python -m jtservo``: the command line."""
+
+import sys
+
+from jtservo.cli import main
+
+sys.exit(main())

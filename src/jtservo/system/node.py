@@ -1,0 +1,334 @@
+"""One node of a deployment: its boards as OS processes on the node's shared memory,
+bridged to the other nodes over Zenoh, under the operator's control.
+
+A node is started by ``jtservo run --deployment`` (its ``host = "here"`` nodes) or by
+``jtservo node`` on another host; either way it is this loop. It opens its Zenoh
+session, declares a liveliness token for itself, and answers the operator's queries on
+``jtservo/<system>/node/<name>/control``:
+
+``prepare`` (a :class:`RunSpec`)
+    makes the node's shared memory and its :class:`~jtservo.rcs.network.ZenohStore`
+    bridge (the records it exports and imports), spawns its boards (and the plant if it
+    has it) and waits until each is set up; then a liveliness token per process;
+``start`` (the lead, s)
+    releases the boards on the node's own clock, ``lead`` from when the start arrives
+    (hosts do not share a clock; the operator measures each node's offset afterwards
+    with ``clock`` queries);
+``clock``
+    the node's clock now, ns;
+``kill`` (a board)
+    SIGKILLs one of its boards (failure injection);
+``stop``
+    stops the boards and answers with their results (traces, statistics, the plant's
+    log) and the node's record files, then the node exits.
+
+While running it watches its boards: a board that fails takes the node's processes down
+(their tokens go with them, which every other node sees at once), and the failure, with
+its type, is published on ``jtservo/<system>/node/<name>/event``. If the operator's token
+goes, the node stops its boards (the arm's watchdog then sets the brakes) and exits.
+
+The payloads are pickles: the nodes of a deployment trust each other (the issue on
+authentication makes them prove it).
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+import shutil
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from jtservo.rcs.clock import NS
+from jtservo.rcs.config import to_ns
+from jtservo.rcs.exceptions import ProcessFailedError, RcsError
+from jtservo.rcs.network import KEY_ROOT, Liveliness, ZenohStore, declare_alive
+from jtservo.rcs.realtime import RealtimeExecutor
+from jtservo.rcs.store import SharedMemoryTransport, SharedStore
+from jtservo.rcs.supervisor import Failure, PipeSupervisor
+from jtservo.servo import buffers as bufs
+from jtservo.system.config import SystemConfig
+from jtservo.system.deployment import PLANT, Deployment
+from jtservo.system.realtime import PlantSpec, SystemFactory, plant_main
+
+
+def control_key(system: str, node: str) -> str:
+    """Where a node answers the operator's queries."""
+    return f"{KEY_ROOT}/{system}/node/{node}/control"
+
+
+def node_token_key(system: str, node: str) -> str:
+    """A node's own liveliness token."""
+    return f"{KEY_ROOT}/{system}/node/{node}"
+
+
+def event_key(system: str, node: str) -> str:
+    """Where a node publishes a board's failure."""
+    return f"{KEY_ROOT}/{system}/node/{node}/event"
+
+
+def operator_key(system: str) -> str:
+    """The operator's liveliness token."""
+    return f"{KEY_ROOT}/{system}/operator"
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """What a run asks of every node (picklable).
+
+    Attributes:
+        config: the system config.
+        plant: the plant's spec (used by the node that runs it).
+        record: whether each board records its common-memory writes.
+        start_method: how the boards' OS processes start.
+        start_timeout_s: how long the boards may take to set up.
+    """
+
+    config: SystemConfig
+    plant: PlantSpec
+    record: bool = True
+    start_method: str = "spawn"
+    start_timeout_s: float = 120.0
+
+
+class Node:
+    """One node's life (see the module).
+
+    Args:
+        deployment: the deployment.
+        name: this node's name in it.
+        idle_timeout_s: how long it waits for a run before it exits.
+    """
+
+    def __init__(self, deployment: Deployment, name: str, idle_timeout_s: float = 600.0) -> None:
+        self.deployment = deployment
+        self.entry = deployment.node(name)
+        self.name = name
+        self.system = deployment.system
+        self.idle_timeout_s = idle_timeout_s
+        self.executor: RealtimeExecutor | None = None
+        self.store: SharedStore | None = None
+        self.bridge: ZenohStore | None = None
+        self.boards: tuple[str, ...] = ()
+        self.record_dir: str | None = None
+        self.failure: ProcessFailedError | None = None
+        self._tokens: dict[str, Any] = {}
+        self._liveliness: Liveliness | None = None
+        self._alive_lock = threading.Lock()
+        self._operator_gone = threading.Event()
+        self._running = False
+
+    # -- the loop ------------------------------------------------------------------------
+
+    def serve(self) -> int:
+        """Serves one run; returns the exit status (0: stopped as asked)."""
+        session = self.deployment.endpoints(self.name).open()
+        try:
+            token = session.liveliness().declare_token(node_token_key(self.system, self.name))
+            events = session.declare_publisher(event_key(self.system, self.name))
+            queries = session.declare_queryable(control_key(self.system, self.name))
+            watch = session.liveliness().declare_subscriber(
+                operator_key(self.system), self._on_operator
+            )
+            try:
+                return self._loop(session, queries, events)
+            finally:
+                watch.undeclare()
+                queries.undeclare()
+                token.undeclare()
+        finally:
+            self._teardown()
+            session.close()
+
+    def _loop(self, session: zenoh.Session, queries: Any, events: Any) -> int:
+        idle_until = time.monotonic() + self.idle_timeout_s
+        next_check = 0.0
+        while True:
+            q = queries.try_recv()
+            if q is None:
+                now = time.monotonic()
+                if self._running and now >= next_check:
+                    next_check = now + 0.02
+                    self._check(events)
+                if self._running and self._operator_gone.is_set():
+                    self._stop()  # nobody to answer: the boards stop, the brakes set
+                    return 1
+                if not self._running and self.executor is None and now > idle_until:
+                    return 1
+                time.sleep(0.002)
+                continue
+            payload = q.payload
+            try:
+                op, arg = pickle.loads(payload.to_bytes()) if payload is not None else ("", None)
+                value = self._handle(session, op, arg)
+                answer: tuple[str, Any] = ("ok", value)
+            except Exception as exc:
+                answer = ("error", Failure.of(exc))
+                op = locals().get("op", "")
+            q.reply(q.key_expr, pickle.dumps(answer))
+            q.drop()
+            if op == "stop":
+                return 0
+
+    def _handle(self, session: zenoh.Session, op: str, arg: Any) -> Any:
+        if op == "prepare":
+            return self._prepare(session, arg)
+        if op == "start":
+            return self._start(float(arg))
+        if op == "clock":
+            if self.executor is None or self.executor.clock is None:
+                raise RcsError(f"node {self.name} has not started")
+            return self.executor.clock.ns()
+        if op == "kill":
+            if self.executor is None:
+                raise RcsError(f"node {self.name} has no boards")
+            self.executor.kill(str(arg))
+            return None
+        if op == "stop":
+            return self._stop()
+        raise RcsError(f"node {self.name}: unknown request '{op}'")
+
+    # -- the run -------------------------------------------------------------------------
+
+    def _prepare(self, session: zenoh.Session, spec: RunSpec) -> dict[str, Any]:
+        config = spec.config
+        self.deployment.check(config)
+        self.boards = self.deployment.boards(self.name, config)
+        flows = self.deployment.flows(config)[self.name]
+        self.store = SharedStore.create(config.schemas())
+        self.bridge = ZenohStore(self.store, session, self.system, flows.exports, flows.imports)
+        self.record_dir = tempfile.mkdtemp(prefix=f"jtservo-{self.name}-") if spec.record else None
+        procs = tuple(p for p in config.rcs.processors if p.name in self.boards)
+        extra = {}
+        if PLANT in self.boards:
+            extra[PLANT] = (plant_main, (spec.plant, config.servo, self.record_dir))
+        self.executor = RealtimeExecutor(
+            replace(config.rcs, processors=procs),
+            SharedMemoryTransport(self.store.layout),
+            SystemFactory(config.levels, self.record_dir),
+            extra,
+            PipeSupervisor(spec.start_method),
+            spec.start_timeout_s,
+        )
+        self.executor.prepare()
+        processes = [n for p in procs for n in p.processes]
+        if PLANT in self.boards:
+            processes.append(PLANT)
+        self._tokens = declare_alive(session, self.system, self.name, processes)
+        self._liveliness = Liveliness(session, self.system, self._write_alive)
+        sup = self.executor.supervisor
+        pids = {n: c.pid for n, c in getattr(sup, "children", {}).items()}
+        return {
+            "pid": os.getpid(),
+            "boards": list(self.boards),
+            "pids": pids,
+            "exports": sorted(flows.exports),
+            "imports": sorted(flows.imports),
+        }
+
+    def _write_alive(self, alive: frozenset[str]) -> None:
+        """The ``alive`` record of this node's common memory, from the tokens."""
+        store = self.store
+        if store is None:
+            return
+        with self._alive_lock:
+            ex = self.executor
+            now = ex.clock.now() if ex is not None and ex.clock is not None else 0.0
+            store.write(
+                bufs.ALIVE.name, {"alive": bufs.activation_mask(alive & set(bufs.PROCESSES))}, now
+            )
+
+    def _start(self, lead_s: float) -> int:
+        assert self.executor is not None and self.bridge is not None
+        epoch = time.monotonic_ns() + to_ns(lead_s)
+        self.executor.release(epoch, round(self.entry.clock_offset_s * NS))
+        clock = self.executor.clock
+        assert clock is not None
+        self.bridge.clock = clock.domain
+        self.bridge.timer = clock
+        self._running = True
+        if self._liveliness is not None:
+            self._write_alive(self._liveliness.processes())
+        return clock.ns()
+
+    def _check(self, events: Any) -> None:
+        assert self.executor is not None
+        try:
+            self.executor.check()
+        except ProcessFailedError as exc:  # the node's boards are down now
+            self._running = False
+            self.failure = ProcessFailedError(
+                f"{self.name}/{exc.who}", exc.remote_traceback, exc.error_type, exc.message
+            )
+            self._drop_tokens()
+            events.put(pickle.dumps(self.failure))
+
+    def _drop_tokens(self) -> None:
+        for t in self._tokens.values():
+            t.undeclare()
+        self._tokens = {}
+
+    def _stop(self) -> dict[str, Any]:
+        """Stops the boards; their results, the bridge's statistics, the record files."""
+        results: dict[str, Any] = {}
+        error = self.failure
+        if self.executor is not None and self._running:
+            try:
+                results = self.executor.stop()
+            except ProcessFailedError as exc:
+                error = error or ProcessFailedError(
+                    f"{self.name}/{exc.who}", exc.remote_traceback, exc.error_type, exc.message
+                )
+        self._running = False
+        self._drop_tokens()
+        files: dict[str, bytes] = {}
+        if self.record_dir is not None:
+            for f in sorted(Path(self.record_dir).glob("*.mcap")):
+                files[f.name] = f.read_bytes()
+        bridge = self.bridge
+        return {
+            "node": self.name,
+            "pid": os.getpid(),
+            "boards": list(self.boards),
+            "results": results,
+            "error": error,
+            "files": files,
+            "links": bridge.link_latency() if bridge is not None else {},
+            "sent": dict(bridge.sent) if bridge is not None else {},
+            "cpu_s": time.process_time(),
+        }
+
+    def _on_operator(self, sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.DELETE:
+            self._operator_gone.set()
+
+    def _teardown(self) -> None:
+        if self._liveliness is not None:
+            self._liveliness.close()
+            self._liveliness = None
+        if self.executor is not None and self.executor.state.value in ("running", "ready"):
+            self.executor.teardown()
+        if self.bridge is not None:
+            self.bridge.close()
+            self.bridge = None
+        if self.store is not None:
+            self.store.close()
+            self.store = None
+        if self.record_dir is not None:
+            shutil.rmtree(self.record_dir, ignore_errors=True)
+            self.record_dir = None
+
+
+def serve(deployment: Deployment, name: str, idle_timeout_s: float = 600.0) -> int:
+    """Runs node ``name`` of ``deployment`` for one run (``jtservo node``); its exit
+    status."""
+    return Node(deployment, name, idle_timeout_s).serve()
+
+
+__all__ = ["Node", "RunSpec", "control_key", "event_key", "node_token_key", "operator_key", "serve"]
