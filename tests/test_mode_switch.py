@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
+from jtservo.experiments.timing import ready_hold
 from jtservo.rcs.config import to_ns
 from jtservo.rcs.trace import START
 from jtservo.robot import k1607
@@ -348,3 +349,30 @@ def test_a_switch_whose_process_never_answers_is_abandoned_and_the_old_mode_stay
     assert system.controller.state is ControllerState.RUNNING
     assert not system.read("activation")["active"][bufs.PROCESSES.index("jacobian_tool")]
     assert np.linalg.norm(system.plant.tool_position - P0) < 0.002
+
+
+# -- liveliness (a deployment's `alive` record) ---------------------------------------------
+
+
+def test_a_mode_whose_processes_are_not_alive_is_refused_and_a_lost_one_holds_at_once():
+    """On a deployment each node writes the processes alive into its `alive` record;
+    on one host it is never written and only the ages decide (the other tests)."""
+    system = LockstepSystem(CFG, Plant(SPEC.perturbed(0, 0.02, 0.002)))
+    _, cmd = ready_hold()
+    assert "gravity" in bufs.needed(cmd)
+    everyone = frozenset(bufs.PROCESSES)
+    system.write("alive", {"alive": bufs.activation_mask(everyone - {"gravity"})})
+    system.command(cmd)
+    system.run(0.3)
+    ja = system.read("ja_status")
+    assert int(ja["refused"]) == 1 and int(ja["mode"]) == -1  # refused: no mode
+    assert system.read("torque").empty  # nothing commanded: the arm stays on its brakes
+    system.write("alive", {"alive": bufs.activation_mask(everyone)})
+    system.command(cmd)
+    system.run(0.3)
+    assert bufs.MODES[int(system.read("ja_status")["mode"])] is Mode.WORLD
+    assert int(system.read("torque")["fault"]) == 0
+    system.write("alive", {"alive": bufs.activation_mask(everyone - {"nullspace"})})
+    system.run(0.02)
+    tq = system.read("torque")
+    assert bufs.FAULTS[int(tq["fault"])] == bufs.Fault.LOST_PROCESS and int(tq["hold"]) == 1

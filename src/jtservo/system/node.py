@@ -278,6 +278,10 @@ class Node:
         """Stops the boards; their results, the bridge's statistics, the record files."""
         results: dict[str, Any] = {}
         error = self.failure
+        bridge = self.bridge
+        # The links' figures up to the stop (the stop itself stalls this process's
+        # receiving for ~0.1 s while its boards are torn down: not the run's latency).
+        links = bridge.link_latency() if bridge is not None else {}
         if self.executor is not None and self._running:
             try:
                 results = self.executor.stop()
@@ -291,7 +295,6 @@ class Node:
         if self.record_dir is not None:
             for f in sorted(Path(self.record_dir).glob("*.mcap")):
                 files[f.name] = f.read_bytes()
-        bridge = self.bridge
         return {
             "node": self.name,
             "pid": os.getpid(),
@@ -299,7 +302,7 @@ class Node:
             "results": results,
             "error": error,
             "files": files,
-            "links": bridge.link_latency() if bridge is not None else {},
+            "links": links,
             "sent": dict(bridge.sent) if bridge is not None else {},
             "cpu_s": time.process_time(),
         }
