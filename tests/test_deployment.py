@@ -14,8 +14,11 @@ import pytest
 from mcap.reader import make_reader
 
 from jtservo.experiments.timing import ready_hold
+from jtservo.primitive.motion import Motion
+from jtservo.primitive.runner import Operator
 from jtservo.rcs.exceptions import ConfigError
 from jtservo.servo.buffers import FAULTS
+from jtservo.spatial import quat_from_matrix
 from jtservo.system import SystemConfig
 from jtservo.system.deployed import DeployedSystem, NodeLostError
 from jtservo.system.deployment import OPERATOR, Deployment
@@ -208,3 +211,34 @@ def test_a_killed_node_holds_the_arm_at_once_and_the_record_keeps_the_rest(tmp_p
     files = sorted(p.name for p in (tmp_path / "parts").glob("*.mcap"))
     assert any(f.startswith("servo.") for f in files)
     assert not any(f.startswith("world.") for f in files)
+
+
+def test_a_primitive_node_killed_during_a_move_leaves_the_arm_holding_its_last_goal(tmp_path):
+    """The Primitive Level's node dies mid-motion: the servo keeps the last goal it was
+    sent (its processes are all alive), the run stops with the node named, and the arm
+    stays on it, neither falling nor running on."""
+    dep = Deployment.load(deployment_file(tmp_path))
+    system = DeployedSystem(SystemConfig.load("realtime"), dep, start_timeout_s=180.0)
+    system.start()
+    try:
+        p0 = _hold(system)
+        system.run(1.0)
+        op = Operator(system)
+        goal = p0 + np.array([0.0, 0.15, 0.0])
+        op.send(Motion(goal, quat_from_matrix(op.pose_now()[1]), 3.0))
+        system.run(1.2)
+        system.kill_node("primitive")
+        with pytest.raises(NodeLostError, match="primitive"):
+            system.run(3.0)
+        excmd = system.read("excmd")["p_desired"].copy()
+        time.sleep(1.0)  # the servo node runs on until the stop
+    finally:
+        system.stop()
+    assert system.final["execution_fault"] == "none"
+    log = system.plant_log()
+    assert not log["braked"][-1]  # held by the servo, not dropped onto the brakes
+    tool = log["tool"]
+    moved = np.linalg.norm(tool[-1] - p0)
+    assert 0.02 < moved < 0.14  # stopped part-way, not at the goal
+    assert np.linalg.norm(tool[-1] - excmd) < 0.01  # on the last goal it was sent
+    assert np.linalg.norm(tool[-1] - tool[-200]) < 0.002  # still (the last 0.5 s)

@@ -809,7 +809,17 @@ def catch(
     catch_file: Annotated[
         Path | None, typer.Option(help="a catch plan (default: catch.toml)")
     ] = None,
-    config: Annotated[str, typer.Option(help="process preset or TOML file")] = "seed",
+    config: Annotated[
+        str | None,
+        typer.Option(help="process preset or TOML file (default: seed, or realtime)"),
+    ] = None,
+    realtime: Annotated[
+        bool, typer.Option(help="each trial on OS processes on the wall clock, one by one")
+    ] = False,
+    deployment: Annotated[
+        str | None,
+        typer.Option(help="real time on a deployment's nodes over Zenoh ('loopback', a file)"),
+    ] = None,
     workers: Annotated[int | None, typer.Option(help="parallel trials (default 2)")] = None,
     plot_trial: Annotated[
         int | None, typer.Option(help="also draw this trial's paths (the first 10 always are)")
@@ -826,11 +836,21 @@ def catch(
     while the camera, Image Processing and the Ball World Model run at the vision's
     update period and latency, and the arm catches it in the cup, through every process.
     Reports the catch rate with its Wilson 95 % interval and the misses by cause.
+    With --realtime (or --deployment, the vision on its own node: frames cross Zenoh)
+    the trials run one by one on the wall clock, judged in the plant's process; the
+    vision's latency is then the host's, not the modelled one.
     """
     from dataclasses import replace
 
-    from jtservo.experiments.catch import CatchSettings, run_catch, run_trial
+    from jtservo.experiments.catch import CatchSettings, run_catch, run_catch_realtime, run_trial
     from jtservo.primitive.catch import STRATEGIES
+    from jtservo.system.deployment import Deployment
+
+    dep = Deployment.load(deployment) if deployment is not None else None
+    realtime = realtime or dep is not None
+    if realtime and (dump or video is not None or plot_trial is not None):
+        raise OptionError("--dump, --video and --plot-trial: lockstep only, not with --realtime")
+    config = config or ("realtime" if realtime else "seed")
 
     _finite("--vision-period-ms", vision_period_ms)
     _finite("--vision-latency-ms", vision_latency_ms)
@@ -873,14 +893,24 @@ def catch(
                 rec.add_file(f.name, f)
         reports = []
         for name in strategies:
-            rep = run_catch(
-                replace(base, strategy=name),
-                trials,
-                seed,
-                workers,
-                pr.stage(f"{name}, trials"),
-                record=rec,
-            )
+            if realtime:
+                rep = run_catch_realtime(
+                    replace(base, strategy=name),
+                    trials,
+                    seed,
+                    dep,
+                    pr.stage(f"{name}, real-time trials"),
+                    record=rec,
+                )
+            else:
+                rep = run_catch(
+                    replace(base, strategy=name),
+                    trials,
+                    seed,
+                    workers,
+                    pr.stage(f"{name}, trials"),
+                    record=rec,
+                )
             reports.append(rep)
         result: dict[str, Any] = (
             reports[0].summary()

@@ -17,7 +17,7 @@ import math
 import os
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import Annotated, Any, ClassVar
 
 import numpy as np
@@ -36,6 +36,7 @@ from jtservo.primitive.exceptions import InvalidMotionError, PrimitiveError
 from jtservo.primitive.motion import CatchMotion, JointMotion
 from jtservo.primitive.processes import catch_reach, reach_check
 from jtservo.primitive.runner import Operator
+from jtservo.rcs.store import Store
 from jtservo.record.system import RunRecord, SystemRecorder
 from jtservo.robot import k1607
 from jtservo.sensory.board_pose import BoardPose
@@ -57,6 +58,7 @@ from jtservo.sim.plant import Plant, real_arm
 from jtservo.sim.video import VideoRecorder
 from jtservo.spatial import quat_from_matrix, quat_from_rotvec, quat_to_matrix
 from jtservo.system import System, SystemConfig
+from jtservo.system.deployment import Deployment
 
 Array = NDArray[np.float64]
 Progress = Callable[[int, int], None]  # (trials done, trials)
@@ -416,6 +418,169 @@ class CatchTrial(Episode):
     def close(self) -> None:
         if self.video is not None:
             self.video.close()
+
+
+class CatchReferee:
+    """A real-time trial's judge, in the plant's OS process (where the truth is): it
+    holds the ball at the top of the board until the catch motion is seen running in
+    ``primitive_status``, lets it go with the trial's release, and judges every tick as
+    :class:`CatchTrial` does in lockstep. Picklable (it travels to the plant's process,
+    on this host or a deployment's node).
+
+    Args:
+        board: the trial's board.
+        rng: the trial's generator, after the arm's draw (so the release is the one the
+            lockstep trial draws).
+        settle_s: a catch is the ball resting in the cup this long, s.
+    """
+
+    def __init__(self, board: BoardScene, rng: np.random.Generator, settle_s: float) -> None:
+        self.board, self.rng, self.settle_s = board, rng, settle_s
+        self.judge: CatchJudge | None = None
+        self.release: Any = None
+        self.t_release: float | None = None
+        self.caught = False
+
+    def tick(self, t_s: float, plant: Plant, store: Store) -> None:
+        if self.judge is None:
+            self.judge = CatchJudge(plant, self.board, False)
+            self.release = self.board.release(plant.model, plant.data, self.rng)
+        r, judge = self.release, self.judge
+        if self.t_release is None:
+            status = store.read("primitive_status")
+            if status.empty or STATES[int(status["state"])] != MotionState.RUNNING:
+                self.board.place_ball(plant.model, plant.data, r.u, r.v)  # waits at the top
+                return
+            self.board.place_ball(plant.model, plant.data, r.u, r.v, r.velocity)
+            judge.released, self.t_release = True, t_s
+        judge(t_s, plant)
+        self.caught |= judge.settled_for(t_s) >= self.settle_s
+
+    def result(self) -> dict[str, Any]:
+        judge = self.judge
+        if judge is None or self.t_release is None:
+            return {"released": False}
+        outcome, detail, miss = judge.outcome(self.caught)
+        miss_u, miss_out = judge.miss_parts()
+        exit_t = judge.t_exit - self.t_release if judge.t_exit is not None else math.nan
+        return {
+            "released": True,
+            "t_release": self.t_release,
+            "outcome": str(outcome),
+            "detail": detail,
+            "exit_u": judge.exit_u,
+            "exit_speed": judge.exit_speed,
+            "exit_t": exit_t,
+            "miss_m": miss,
+            "miss_u_m": miss_u,
+            "miss_out_m": miss_out,
+        }
+
+
+class RealtimeCatchTrial(CatchTrial):
+    """One trial in real time (each processor and the plant an OS process; on a
+    deployment's nodes with ``run_episode(..., deployment=...)``): the same board,
+    layout, arm and release as :class:`CatchTrial` for its seed and index, judged in the
+    plant's process by a :class:`CatchReferee`. The trial ends when the catch motion
+    does. No dump, paths or video (those need the plant in this process)."""
+
+    kind = "catch_trial_realtime"
+
+    def setup(self) -> Setup:
+        base = super().setup()
+        self.referee = CatchReferee(self.board, self.rng, self.settings.settle_s)
+        return replace(base, referee=self.referee, log_plant=True)
+
+    def initialize(self, system: System) -> None:
+        s = self.settings
+        self.system = system
+        system.command(ServoCommand.cartesian(self.p0, quat_from_matrix(self.R0), FREE_SPACE))
+        system.run(s.hold_s)
+        self.operator = Operator(system)
+        motion = CatchMotion(s.strategy, s.roll_timeout_s + 2.0)
+        self.operator.check([motion])
+        self.mid = self.operator.send(motion)
+        deadline = system.now + 1.0
+        while True:
+            system.run(0.01)
+            status = system.read("primitive_status")
+            if (
+                not status.empty
+                and int(status["motion_id"]) == self.mid
+                and STATES[int(status["state"])] == MotionState.RUNNING
+            ):
+                break
+            if system.now > deadline:
+                why = "" if status.empty else REASONS[int(status["reason"])]
+                raise PrimitiveError(f"the catch motion did not start ({why or 'no status'})")
+        self.t_release = system.now
+
+    def step(self, system: System) -> None:
+        system.run(0.05)
+
+    def should_end(self, system: System) -> bool:
+        status = system.read("primitive_status")
+        over = int(status["motion_id"]) == self.mid and STATES[int(status["state"])] not in (
+            MotionState.RUNNING,
+        )
+        return over or system.now - self.t_release > self.settings.roll_timeout_s + 3.0
+
+    def result(self, system: System) -> TrialResult:
+        r = system.results["plant"]["referee"]  # type: ignore[attr-defined]
+        if not r.get("released"):
+            raise PrimitiveError("the ball was never let go (the catch motion was not seen)")
+        return TrialResult(
+            self.index,
+            self.seed,
+            r["outcome"],
+            r["detail"],
+            r["exit_u"],
+            r["exit_speed"],
+            r["exit_t"],
+            r["miss_m"],
+            r["miss_u_m"],
+            r["miss_out_m"],
+            time.perf_counter() - self.wall0,
+            system.now,
+        )
+
+    def record_extra(self, recorder: SystemRecorder) -> None:
+        pass
+
+
+def run_catch_realtime(
+    settings: CatchSettings,
+    trials: int,
+    seed: int = 0,
+    deployment: Deployment | None = None,
+    progress: Progress | None = None,
+    record: RunRecord | None = None,
+    first: int = 0,
+) -> CatchReport:
+    """Runs trials ``first`` … ``first + trials − 1`` one after the other in real time
+    (a fresh system for each: every processor and the plant as OS processes, on
+    ``deployment``'s nodes if given) and reports as :func:`run_catch` does."""
+    if isinstance(trials, bool) or not isinstance(trials, int) or trials < 1:
+        raise InvalidInputError("trials", repr(trials), "an integer ≥ 1")
+    config, plan, _ = check_settings(settings)
+    if settings.dump:
+        raise InvalidInputError("dump", "True", "False in real time (not implemented there)")
+    wall0 = time.perf_counter()
+    if record is not None:
+        record.add_system_config(f"catch_{settings.strategy}", config)
+        record.add_config(f"catch_plan_{settings.strategy}", asdict(plan))
+    results: list[TrialResult] = []
+    for k, i in enumerate(range(first, first + trials)):
+        episode = RealtimeCatchTrial(settings, seed, i)
+        results.append(run_episode(episode, record, realtime=True, deployment=deployment))
+        if progress is not None:
+            progress(k + 1, trials)
+    report = summarize(settings, results, time.perf_counter() - wall0, 1, config, plan)
+    if record is not None:
+        info = {"seed": seed, "realtime": True, "deployment": deployment and deployment.name}
+        seg = record.begin(f"catch_{settings.strategy}", "catch_series", info)
+        record.end(seg, report.summary())
+    return report
 
 
 def run_trial(settings: CatchSettings, seed: int, index: int) -> TrialResult:

@@ -60,6 +60,7 @@ from jtservo.system import (
 )
 from jtservo.system.deployed import DeployedSystem
 from jtservo.system.deployment import Deployment
+from jtservo.system.realtime import Referee
 
 #: A progress callback: (done, total) in the episode's units.
 Progress = Callable[[float, float], None]
@@ -76,6 +77,7 @@ class Setup:
         start_q: the arm's joint angles at the start, rad (None: the ready pose).
         log_plant: keep the plant's truth at every tick in the system's log.
         rolls: when the ball is released down the board (the scene must have it).
+        referee: in real time, evaluation run in the plant's OS process every tick.
     """
 
     config: SystemConfig
@@ -84,6 +86,7 @@ class Setup:
     start_q: tuple[float, ...] | None = None
     log_plant: bool = True
     rolls: BallRolls | None = None
+    referee: Referee | None = None
 
 
 class Episode(ABC):
@@ -271,6 +274,7 @@ def _run_realtime(
         "scene": setup.scene,
         "start_q": setup.start_q,
         "rolls": setup.rolls,
+        "referee": setup.referee,
     }
     if deployment is None:
         system = RealtimeSystem(setup.config, **common)

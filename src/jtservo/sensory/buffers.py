@@ -19,8 +19,8 @@ def schemas(width: int, height: int) -> tuple[RecordSchema, ...]:
         (
             Field("image_a", (height, width), "u1", "first image of the field, grey, row 0 top"),
             Field("image_b", (height, width), "u1", "second image, one frame later"),
-            Field("t_a", (), "f8", "exposure of image_a, s"),
-            Field("t_b", (), "f8", "exposure of image_b, s"),
+            Field("t_a", (), "f8", "exposure of image_a, s", True),
+            Field("t_b", (), "f8", "exposure of image_b, s", True),
             Field("index", (), "i8", "pair number since the start"),
         ),
         "frame grabber → Image Processing; t_sample is the mid time of the two exposures",

@@ -53,7 +53,7 @@ from jtservo.sim.plant import Scene
 from jtservo.system.config import SystemConfig
 from jtservo.system.deployment import OPERATOR, PLANT, Deployment
 from jtservo.system.node import RunSpec, control_key, event_key, node_token_key, operator_key
-from jtservo.system.realtime import PlantSpec, realtime_report
+from jtservo.system.realtime import PlantSpec, Referee, realtime_report
 
 
 class NodeLostError(ProcessFailedError):
@@ -77,7 +77,8 @@ class DeployedSystem:
         start_method: how each node's boards start.
         record_dir: where the nodes' record files are put after the stop, a file per
             board (``<node>.<board>.mcap``), and the operator's own.
-        scene, start_q, rolls: as for :class:`~jtservo.system.realtime.RealtimeSystem`.
+        scene, start_q, rolls, referee: as for
+            :class:`~jtservo.system.realtime.RealtimeSystem`.
         listen: endpoints the operator's session listens on (a remote node can connect).
         node_log_dir: where the output of the nodes started here goes (default: beside
             the records, or a temporary folder).
@@ -98,6 +99,7 @@ class DeployedSystem:
         scene: Scene | None = None,
         start_q: tuple[float, ...] | None = None,
         rolls: BallRolls | None = None,
+        referee: Referee | None = None,
         listen: tuple[str, ...] = (),
         node_log_dir: str | Path | None = None,
         start_timeout_s: float = 120.0,
@@ -105,7 +107,7 @@ class DeployedSystem:
         deployment.check(config)
         self.config = config
         self.deployment = deployment
-        plant = PlantSpec.of(config, arm, scene, start_q, rolls)
+        plant = PlantSpec.of(config, arm, scene, start_q, rolls, referee)
         self.spec = RunSpec(config, plant, record_dir is not None, start_method, start_timeout_s)
         self.record_dir = None if record_dir is None else Path(record_dir)
         self.listen = tuple(listen)

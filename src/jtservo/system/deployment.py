@@ -242,6 +242,8 @@ class Deployment:
                     reads[node].add(buffer)
         writes[where[PLANT]] |= PLANT_WRITES
         reads[where[PLANT]] |= PLANT_READS
+        if config.vision is not None:  # a catch trial's referee sees the motion start
+            reads[where[PLANT]].add("primitive_status")
         names = {s.name for s in config.schemas()}
         writes[OPERATOR] = set(OPERATOR_WRITES)
         reads[OPERATOR] = names - _NOT_WATCHED - OPERATOR_WRITES

@@ -15,7 +15,7 @@ from collections.abc import Callable, Mapping
 from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -80,6 +80,21 @@ def _recording(record_dir: str | None, store: Store, who: str) -> AbstractContex
     return store_recording(store, Path(record_dir) / f"{who}.mcap")
 
 
+class Referee(Protocol):
+    """Evaluation that watches the plant's truth every tick in the plant's OS process
+    (the catch judge of a real-time trial), picklable; never part of the control.
+    It may read common memory (to see when to let the ball go), never write it."""
+
+    def tick(self, t_s: float, plant: Plant, store: Store) -> None:
+        """Called every controller tick, before the physics step (as lockstep's
+        recorders are), with the tick's time on the run's clock."""
+        ...
+
+    def result(self) -> Any:
+        """What it found (sent to the parent with the plant's results)."""
+        ...
+
+
 @dataclass(frozen=True)
 class PlantSpec:
     """What the plant's OS process simulates (picklable).
@@ -93,6 +108,7 @@ class PlantSpec:
             runs the board camera and its frame grabber, which writes image pairs to
             common memory (the scene must have the board).
         rolls: when to release the ball from the top of the board, or None.
+        referee: evaluation run in the plant's process every tick, or None.
     """
 
     arm: ArmSpec
@@ -101,6 +117,7 @@ class PlantSpec:
     start_q: tuple[float, ...] | None = None
     vision: VisionSettings | None = None
     rolls: BallRolls | None = None
+    referee: Referee | None = None
 
     def board(self) -> BoardScene | None:
         """The board of the scene, if it has one."""
@@ -114,6 +131,7 @@ class PlantSpec:
         scene: Scene | None,
         start_q: tuple[float, ...] | None,
         rolls: BallRolls | None,
+        referee: Referee | None = None,
     ) -> PlantSpec:
         """The plant a system config runs (the nominal K-1607 if ``arm`` is None).
 
@@ -121,7 +139,7 @@ class PlantSpec:
             ConfigError: the config runs the vision but the scene has no board.
         """
         arm = arm if arm is not None else k1607.spec()
-        plant = cls(arm, config.rcs.step_s, scene, start_q, config.vision, rolls)
+        plant = cls(arm, config.rcs.step_s, scene, start_q, config.vision, rolls, referee)
         if config.vision is not None and plant.board() is None:
             raise ConfigError("scene", "the config runs the vision", "a scene with the board")
         return plant
@@ -190,6 +208,8 @@ def plant_main(
                     grabber.advance(t_tick)
                 controller.tick(now / NS)
                 log.record(t_tick / NS, plant)
+                if spec.referee is not None:
+                    spec.referee.tick(t_tick / NS, plant, store)
                 plant.step(controller.substeps)
                 k += 1
         ctl = {
@@ -206,6 +226,7 @@ def plant_main(
                 "controller": ctl,
                 "camera_pairs": 0 if grabber is None else grabber.pairs,
                 "ball_releases": 0 if releaser is None else releaser.released,
+                "referee": None if spec.referee is None else spec.referee.result(),
             }
         )
 
@@ -228,6 +249,8 @@ class RealtimeSystem:
         scene: what is around the arm; a config that runs the vision needs the board.
         start_q: the arm's joint angles at the start, rad (None: the ready pose).
         rolls: when the ball is released from the top of the board (with the board).
+        referee: evaluation in the plant's process every tick (a real-time catch trial's
+            judge), or None.
 
     Raises:
         ConfigError: the config runs the vision but the scene has no board.
@@ -242,10 +265,11 @@ class RealtimeSystem:
         scene: Scene | None = None,
         start_q: tuple[float, ...] | None = None,
         rolls: BallRolls | None = None,
+        referee: Referee | None = None,
     ):
         self.config = config
         self.record_dir = None if record_dir is None else str(record_dir)
-        plant = PlantSpec.of(config, arm, scene, start_q, rolls)
+        plant = PlantSpec.of(config, arm, scene, start_q, rolls, referee)
         extra = {"plant": (plant_main, (plant, config.servo, self.record_dir))}
         self.executor = RealtimeExecutor.on_shared_memory(
             config.rcs,
