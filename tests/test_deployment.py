@@ -4,6 +4,7 @@ over Zenoh with their faults (a node killed, a node stopped, clocks that differ)
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 import time
@@ -13,10 +14,13 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
+from jtservo.experiments.catch import CatchSettings, run_catch_realtime
+from jtservo.experiments.catch_judge import CAUSES
 from jtservo.experiments.timing import ready_hold
 from jtservo.primitive.motion import Motion
 from jtservo.primitive.runner import Operator
 from jtservo.rcs.exceptions import ConfigError
+from jtservo.record.system import RunRecord
 from jtservo.servo.buffers import FAULTS
 from jtservo.spatial import quat_from_matrix
 from jtservo.system import SystemConfig
@@ -242,3 +246,56 @@ def test_a_primitive_node_killed_during_a_move_leaves_the_arm_holding_its_last_g
     assert 0.02 < moved < 0.14  # stopped part-way, not at the goal
     assert np.linalg.norm(tool[-1] - excmd) < 0.01  # on the last goal it was sent
     assert np.linalg.norm(tool[-1] - tool[-200]) < 0.002  # still (the last 0.5 s)
+
+
+def test_a_cut_link_holds_the_arm_and_the_node_comes_back_for_the_record(tmp_path):
+    """The world-model node's session is closed for 1 s and opened again: the servo
+    holds at once (its processes' tokens went), stays held (a fault latches), and the
+    node, back on the network, still hands in its record at the stop."""
+    dep = Deployment.load(deployment_file(tmp_path))
+    system = DeployedSystem(
+        SystemConfig.load("realtime"), dep, record_dir=tmp_path / "parts", start_timeout_s=180.0
+    )
+    system.start()
+    try:
+        _hold(system)
+        system.run(2.0)
+        system.cut_link("world", 1.0)
+        with pytest.raises(NodeLostError, match="world"):
+            system.run(3.0)
+        deadline = time.monotonic() + 10.0
+        while not system.restored and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert [r["node"] for r in system.restored] == ["world"]
+        time.sleep(0.5)
+    finally:
+        system.stop()
+    assert system.final["execution_fault"] == "lost process"
+    assert "board4" in system.results  # the node came back and handed in its results
+    files = sorted(p.name for p in (tmp_path / "parts").glob("*.mcap"))
+    assert any(f.startswith("world.") for f in files)
+    lost, back = system.lost[0]["t_s"], system.restored[0]["t_s"]
+    assert 0.8 < back - lost < 5.0
+
+
+def _counts(path: Path) -> dict[str, int]:
+    with path.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    topic = {c.id: c.topic for c in summary.channels.values()}
+    return {topic[i]: n for i, n in summary.statistics.channel_message_counts.items()}
+
+
+def test_a_catch_with_its_vision_on_another_node(tmp_path):
+    """A real-time catch trial on three nodes: the camera's pairs are grabbed on the
+    servo node (the plant's) and cross Zenoh to Image Processing on the Primitive node,
+    whose ball positions drive the catch; the trial is judged in the plant's process."""
+    dep = Deployment.load(deployment_file(tmp_path))
+    rec = RunRecord(tmp_path / "run.mcap", "catch")
+    report = run_catch_realtime(CatchSettings(config="realtime"), 1, 0, dep, record=rec)
+    rec.close()
+    (r,) = report.results
+    assert r.outcome in {"caught", *CAUSES}
+    assert 0.5 < r.exit_t < 5.0 and math.isfinite(r.miss_m)
+    counts = _counts(tmp_path / "run.mcap")
+    assert counts["/rcs/camera_pair"] > 20  # written on the servo node
+    assert counts["/rcs/ball_state"] > 20  # on the Primitive node, from those pairs

@@ -544,7 +544,26 @@ def _print_hold(s: dict[str, Any]) -> None:
             )
     if s.get("execution_fault", "none") != "none":
         print(f"  execution fault     {s['execution_fault']}")
+    if s.get("network"):
+        _print_network(s["network"])
     _print_outputs(s)
+
+
+def _print_network(n: dict[str, Any]) -> None:
+    print(f"  transport           {n['transport']}, deployment '{n['deployment']}'")
+    for node in n["nodes"]:
+        print(
+            f"  node {node['name']:14s} pid {node['pid']}, boards {', '.join(node['boards'])}; "
+            f"clock {node['clock_offset_ms']:+.3f} ms (± {node['clock_offset_error_ms']:.3f})"
+        )
+    for link, v in n["links"].items():
+        if v["received"] and v["p50_ms"] is not None:
+            print(
+                f"  link {link:34s} p50 {v['p50_ms']:.2f} ms, p99 {v['p99_ms']:.2f} ms, "
+                f"max {v['max_ms']:.2f} ms"
+            )
+    for lost in n.get("lost_nodes", []):
+        print(f"  lost node           {lost['node']} at {lost['t_s']:.3f} s ({lost['why']})")
 
 
 def _print_run(s: dict[str, Any]) -> None:

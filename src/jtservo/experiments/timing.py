@@ -29,7 +29,16 @@ from jtservo.system.deployed import DeployedSystem
 from jtservo.system.deployment import Deployment
 
 #: A deployment's part of the real-time report.
-_NETWORK = ("transport", "deployment", "nodes", "links", "lost_nodes", "failures")
+_NETWORK = (
+    "transport",
+    "deployment",
+    "nodes",
+    "links",
+    "lost_nodes",
+    "restored_nodes",
+    "alive_at_stop",
+    "failures",
+)
 
 Array = NDArray[np.float64]
 

@@ -242,7 +242,7 @@ class ZenohStore(Store):
             raise BufferUsageError(f"'{name}' is written on another node")
         seq = self._local.write(name, values, stamp, t_sample)
         for tap in self.taps:
-            tap(name, self._local.read(name)._data)
+            tap(name, self._local.read(name).raw())
         return seq
 
     def put_record(self, name: str, rec: np.ndarray) -> int:
@@ -261,7 +261,7 @@ class ZenohStore(Store):
                 if seq <= seen:
                     continue
                 seen = seq
-                data = self._local.read(name)._data.tobytes()
+                data = self._local.read(name).raw().tobytes()
                 timer = self.timer
                 att = ATTACHMENT.pack(
                     timer.ns() if timer is not None else 0, time.monotonic_ns(), self._boot

@@ -70,6 +70,11 @@ class Record:
             raise BufferUsageError(f"{self.name}: no field '{field}'") from None
         return value
 
+    def raw(self) -> np.ndarray:
+        """The whole record, header included: the (1,) structured array of its schema
+        (this read's private copy; a transport sends its bytes)."""
+        return self._data
+
     def content(self) -> bytes:
         """The value's bytes without the header: equal bytes, equal value."""
         return self._data.tobytes()[HEADER_BYTES:]

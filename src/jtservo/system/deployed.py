@@ -127,6 +127,9 @@ class DeployedSystem:
         self.results: dict[str, Any] = {}
         self.final: dict[str, Any] = {}
         self.lost: list[dict[str, Any]] = []
+        self.alive_at_stop: dict[str, str] = {}
+        #: Nodes seen again after they were lost (a link restored), with the time.
+        self.restored: list[dict[str, Any]] = []
         self.failures: list[ProcessFailedError] = []
         self.running = False
         self._token: Any = None
@@ -237,6 +240,8 @@ class DeployedSystem:
         node = str(sample.key_expr).rsplit("/", 1)[-1]
         with self._lock:
             if sample.kind == zenoh.SampleKind.PUT:
+                if self.running and any(x["node"] == node for x in self.lost):
+                    self.restored.append({"node": node, "t_s": self.now})
                 self._nodes_seen.add(node)
             else:
                 self._nodes_seen.discard(node)
@@ -395,6 +400,11 @@ class DeployedSystem:
         for pid in pids:
             os.kill(pid, signal.SIGCONT)
 
+    def cut_link(self, name: str, duration_s: float) -> None:
+        """Has a node close its Zenoh session for ``duration_s`` and open it again (its
+        link cut and restored; its boards run on, on its shared memory)."""
+        self._ask(name, "cut", duration_s)
+
     def kill_board(self, name: str) -> None:
         """SIGKILLs one board's OS process on its node."""
         self._ask(self.node_of[name], "kill", name)
@@ -410,6 +420,7 @@ class DeployedSystem:
                 "rejected_commands": int(ja["rejected"]) if not ja.empty else 0,
                 "refused_commands": int(ja["refused"]) if not ja.empty else 0,
             }
+        self.alive_at_stop = self.alive()  # what the operator saw alive, at the end
         self.running = False
         if self._recording is not None:
             self._recording.__exit__(None, None, None)
@@ -526,6 +537,8 @@ class DeployedSystem:
             "nodes": nodes,
             "links": links,
             "lost_nodes": list(self.lost),
+            "restored_nodes": list(self.restored),
+            "alive_at_stop": dict(sorted(self.alive_at_stop.items())),
             "failures": [f"{e.who}: {e.message or e.error_type or 'died'}" for e in self.failures],
         }
 

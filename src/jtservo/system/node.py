@@ -18,6 +18,9 @@ session, declares a liveliness token for itself, and answers the operator's quer
     the node's clock now, ns;
 ``kill`` (a board)
     SIGKILLs one of its boards (failure injection);
+``cut`` (s)
+    closes the node's session for that long, then opens it again (a link cut and
+    restored: the boards run on, on the node's shared memory);
 ``stop``
     stops the boards and answers with their results (traces, statistics, the plant's
     log) and the node's record files, then the node exits.
@@ -54,7 +57,7 @@ from jtservo.rcs.store import SharedMemoryTransport, SharedStore
 from jtservo.rcs.supervisor import Failure, PipeSupervisor
 from jtservo.servo import buffers as bufs
 from jtservo.system.config import SystemConfig
-from jtservo.system.deployment import PLANT, Deployment
+from jtservo.system.deployment import PLANT, Deployment, Flows
 from jtservo.system.realtime import PlantSpec, SystemFactory, plant_main
 
 
@@ -123,39 +126,80 @@ class Node:
         self._alive_lock = threading.Lock()
         self._operator_gone = threading.Event()
         self._running = False
+        self.session: zenoh.Session | None = None
+        self.queries: Any = None
+        self.events: Any = None
+        self._net: list[Any] = []
+        self._flows: Flows | None = None
+        self._processes: tuple[str, ...] = ()
+        #: The links' figures of each session closed by a cut (the last is the stop's).
+        self.links_before_cut: list[dict[str, Any]] = []
 
     # -- the loop ------------------------------------------------------------------------
 
     def serve(self) -> int:
         """Serves one run; returns the exit status (0: stopped as asked)."""
-        session = self.deployment.endpoints(self.name).open()
+        self._open()
         try:
-            token = session.liveliness().declare_token(node_token_key(self.system, self.name))
-            events = session.declare_publisher(event_key(self.system, self.name))
-            queries = session.declare_queryable(control_key(self.system, self.name))
-            watch = session.liveliness().declare_subscriber(
-                operator_key(self.system), self._on_operator
-            )
-            try:
-                return self._loop(session, queries, events)
-            finally:
-                watch.undeclare()
-                queries.undeclare()
-                token.undeclare()
+            return self._loop()
         finally:
-            self._teardown()
-            session.close()
+            if self.executor is not None and self.executor.state.value in ("running", "ready"):
+                self.executor.teardown()
+            self._close()
+            self._free()
 
-    def _loop(self, session: zenoh.Session, queries: Any, events: Any) -> int:
+    def _open(self) -> None:
+        """The node's network side: its session, its token, its control and events, and
+        (once prepared) its bridge and its processes' tokens."""
+        session = self.session = self.deployment.endpoints(self.name).open()
+        self._net = [
+            session.liveliness().declare_token(node_token_key(self.system, self.name)),
+            session.liveliness().declare_subscriber(operator_key(self.system), self._on_operator),
+        ]
+        self.events = session.declare_publisher(event_key(self.system, self.name))
+        self.queries = session.declare_queryable(control_key(self.system, self.name))
+        if self.store is not None and self._flows is not None:
+            f = self._flows
+            self.bridge = ZenohStore(self.store, session, self.system, f.exports, f.imports)
+            if self.executor is not None and self.executor.clock is not None:
+                self.bridge.clock, self.bridge.timer = (
+                    self.executor.clock.domain,
+                    self.executor.clock,
+                )
+            if self._running:
+                self._tokens = declare_alive(session, self.system, self.name, self._processes)
+            self._liveliness = Liveliness(session, self.system, self._write_alive)
+
+    def _close(self) -> None:
+        """Closes the network side (the boards run on, on the node's shared memory)."""
+        if self._liveliness is not None:
+            self._liveliness.close()
+            self._liveliness = None
+        self._drop_tokens()
+        if self.bridge is not None:
+            self.links_before_cut.append(self.bridge.link_latency())
+            self.bridge.close()
+            self.bridge = None
+        for d in (*self._net, self.queries, self.events):
+            try:
+                d.undeclare()
+            except zenoh.ZError:
+                pass
+        self._net = []
+        if self.session is not None:
+            self.session.close()
+            self.session = None
+
+    def _loop(self) -> int:
         idle_until = time.monotonic() + self.idle_timeout_s
         next_check = 0.0
         while True:
-            q = queries.try_recv()
+            q = self.queries.try_recv()
             if q is None:
                 now = time.monotonic()
                 if self._running and now >= next_check:
                     next_check = now + 0.02
-                    self._check(events)
+                    self._check(self.events)
                 if self._running and self._operator_gone.is_set():
                     self._stop()  # nobody to answer: the boards stop, the brakes set
                     return 1
@@ -166,7 +210,7 @@ class Node:
             payload = q.payload
             try:
                 op, arg = pickle.loads(payload.to_bytes()) if payload is not None else ("", None)
-                value = self._handle(session, op, arg)
+                value = self._handle(op, arg)
                 answer: tuple[str, Any] = ("ok", value)
             except Exception as exc:
                 answer = ("error", Failure.of(exc))
@@ -175,10 +219,14 @@ class Node:
             q.drop()
             if op == "stop":
                 return 0
+            if op == "cut" and answer[0] == "ok":  # answered first; the link goes, then returns
+                self._close()
+                time.sleep(float(arg or 0.0))
+                self._open()
 
-    def _handle(self, session: zenoh.Session, op: str, arg: Any) -> Any:
+    def _handle(self, op: str, arg: Any) -> Any:
         if op == "prepare":
-            return self._prepare(session, arg)
+            return self._prepare(arg)
         if op == "start":
             return self._start(float(arg))
         if op == "clock":
@@ -192,15 +240,21 @@ class Node:
             return None
         if op == "stop":
             return self._stop()
+        if op == "cut":
+            if not 0.0 < float(arg) <= 60.0:
+                raise RcsError(f"node {self.name}: a cut of {arg} s (0 to 60 s)")
+            return None
         raise RcsError(f"node {self.name}: unknown request '{op}'")
 
     # -- the run -------------------------------------------------------------------------
 
-    def _prepare(self, session: zenoh.Session, spec: RunSpec) -> dict[str, Any]:
+    def _prepare(self, spec: RunSpec) -> dict[str, Any]:
+        session = self.session
+        assert session is not None
         config = spec.config
         self.deployment.check(config)
         self.boards = self.deployment.boards(self.name, config)
-        flows = self.deployment.flows(config)[self.name]
+        flows = self._flows = self.deployment.flows(config)[self.name]
         self.store = SharedStore.create(config.schemas())
         self.bridge = ZenohStore(self.store, session, self.system, flows.exports, flows.imports)
         self.record_dir = tempfile.mkdtemp(prefix=f"jtservo-{self.name}-") if spec.record else None
@@ -220,6 +274,7 @@ class Node:
         processes = [n for p in procs for n in p.processes]
         if PLANT in self.boards:
             processes.append(PLANT)
+        self._processes = tuple(processes)
         self._tokens = declare_alive(session, self.system, self.name, processes)
         self._liveliness = Liveliness(session, self.system, self._write_alive)
         sup = self.executor.supervisor
@@ -311,15 +366,8 @@ class Node:
         if sample.kind == zenoh.SampleKind.DELETE:
             self._operator_gone.set()
 
-    def _teardown(self) -> None:
-        if self._liveliness is not None:
-            self._liveliness.close()
-            self._liveliness = None
-        if self.executor is not None and self.executor.state.value in ("running", "ready"):
-            self.executor.teardown()
-        if self.bridge is not None:
-            self.bridge.close()
-            self.bridge = None
+    def _free(self) -> None:
+        """Frees the node's shared memory and its record folder (after the stop)."""
         if self.store is not None:
             self.store.close()
             self.store = None
