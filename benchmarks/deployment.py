@@ -83,9 +83,7 @@ def measure(duration_s: float, settle_s: float, deployment: str) -> dict[str, An
     wall = float(dep.plant_log()["t"][-1])
     cpu = {}
     for node in rep["nodes"]:
-        boards = sum(
-            r["cpu_s"] for r in dep.results.values() if r.get("node") == node["name"]
-        )
+        boards = sum(r["cpu_s"] for r in dep.results.values() if r.get("node") == node["name"])
         cpu[node["name"]] = round(((node["cpu_s"] or 0.0) + boards) / wall, 3)
     out["zenoh"] = {
         "deployment": deployment,
