@@ -14,8 +14,9 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from jtservo.experiments.catch import CatchSettings, run_catch_realtime
+from jtservo.experiments.catch import CatchSettings, RealtimeCatchTrial, run_catch_realtime
 from jtservo.experiments.catch_judge import CAUSES
+from jtservo.experiments.runner import run_episode
 from jtservo.experiments.timing import ready_hold
 from jtservo.primitive.motion import Motion
 from jtservo.primitive.runner import Operator
@@ -299,3 +300,56 @@ def test_a_catch_with_its_vision_on_another_node(tmp_path):
     counts = _counts(tmp_path / "run.mcap")
     assert counts["/rcs/camera_pair"] > 20  # written on the servo node
     assert counts["/rcs/ball_state"] > 20  # on the Primitive node, from those pairs
+
+
+class _KillDuringCatch(RealtimeCatchTrial):
+    """A real-time catch trial that SIGKILLs one node ``after_s`` after the release."""
+
+    def __init__(self, node: str, after_s: float) -> None:
+        super().__init__(CatchSettings(config="realtime"), 0, 0)
+        self.node, self.after_s, self.killed_at = node, after_s, None
+
+    def step(self, system):
+        if self.killed_at is None and system.now - self.t_release >= self.after_s:
+            system.kill_node(self.node)
+            self.killed_at = system.now
+        super().step(system)
+
+
+def test_a_vision_node_killed_during_a_catch_holds_the_arm(tmp_path):
+    """The vision on a node of its own, killed while the ball rolls: the run stops with
+    the node named, the servo holds the cup where the catch had sent it (its own
+    processes are alive), and the record keeps the other nodes' writes."""
+    path = deployment_file(tmp_path)
+    text = path.read_text().replace(
+        'boards = ["board5", "vision", "world_model"]', 'boards = ["board5"]'
+    )
+    text += '\n[[nodes]]\nname = "vision"\nboards = ["vision", "world_model"]\n'
+    text += f'listen = ["tcp/127.0.0.1:{free_port()}"]\n'
+    path.write_text(text)
+    dep = Deployment.load(path)
+    assert dep.boards("vision", CatchSettings(config="realtime").system_config()) == (
+        "vision",
+        "world_model",
+    )
+    rec = RunRecord(tmp_path / "run.mcap", "catch")
+    episode = _KillDuringCatch("vision", 0.3)
+    with pytest.raises(NodeLostError, match="vision"):
+        run_episode(episode, rec, realtime=True, deployment=dep)
+    rec.close()
+    system = episode.system
+    assert episode.killed_at is not None
+    assert system.final["execution_fault"] == "none"  # the servo's processes are alive
+    assert not system.plant_log()["braked"][-1]  # held by the servo, not on the brakes
+    counts = _counts(tmp_path / "run.mcap")
+    assert counts["/rcs/torque"] > 100 and counts["/rcs/primitive_status"] > 10
+    assert "/rcs/ball_state" not in counts  # the vision's own writes died with its node
+    with (tmp_path / "run.mcap").open("rb") as f:
+        ends = [
+            json.loads(m.data)
+            for _, _, m in make_reader(f).iter_messages(topics=["/run/segment"])
+            if json.loads(m.data)["event"] == "end"
+        ]
+    (end,) = ends
+    assert [x["node"] for x in end["result"]["lost_nodes"]] == ["vision"]
+    assert end["result"]["nodes"]["vision"] == ["vision", "world_model"]
