@@ -473,20 +473,28 @@ def _endpoints(values: list[str]) -> Iterator[str]:
 
 @app.command(
     epilog=_examples(
-        "jtservo node --deployment configs/deployments/two_hosts.toml --node world",
+        "jtservo node --deployment configs/deployments/two_hosts.toml --node world "
+        "--credentials world.toml",
     )
 )
 def node(
     deployment: Annotated[str, typer.Option(help="'loopback' or a deployment TOML file")],
     node: Annotated[str, typer.Option(help="the node of the deployment to run here")],
+    credentials: Annotated[
+        Path,
+        typer.Option(help="the node's credentials file (from the run's <out>/credentials/)"),
+    ],
     idle_timeout: Annotated[
         float, typer.Option(help="exit if no run comes within this many s")
     ] = 600.0,
 ) -> None:
     """Runs one node of a deployment on this host for one run: its boards on this
-    host's shared memory, Zenoh to the other nodes. Start it before `jtservo run
-    --realtime --deployment FILE` on the operator's host; it exits after the run.
+    host's shared memory, Zenoh to the other nodes, authenticated with its credentials
+    and under the deployment's access-control list. Start it while `jtservo run
+    --realtime --deployment FILE` waits for it on the operator's host (that run makes
+    the credentials, in its --out folder's credentials/); it exits after the run.
     """
+    from jtservo.rcs.network import Credentials
     from jtservo.system.deployment import Deployment
     from jtservo.system.node import serve
 
@@ -494,7 +502,10 @@ def node(
         raise OptionError(f"--idle-timeout: {idle_timeout} s, allowed more than 0 to 86400 s")
     dep = Deployment.load(deployment)
     dep.node(node)  # a bad name: exit 2 before anything opens
-    raise typer.Exit(serve(dep, node, idle_timeout))
+    creds = Credentials.load(credentials)
+    if creds.user != node:
+        raise OptionError(f"--credentials: {credentials} is user '{creds.user}', not '{node}'")
+    raise typer.Exit(serve(dep, node, creds, idle_timeout))
 
 
 def _print_task(s: dict[str, Any]) -> None:

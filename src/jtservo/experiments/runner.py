@@ -278,8 +278,11 @@ def _run_realtime(
     }
     if deployment is None:
         system = RealtimeSystem(setup.config, **common)
-    else:
-        system = DeployedSystem(setup.config, deployment, listen=listen, **common)
+    else:  # its credentials beside the record: <out>/credentials/
+        creds = None if record is None else record.path.parent / "credentials"
+        system = DeployedSystem(
+            setup.config, deployment, listen=listen, credentials_dir=creds, **common
+        )
     result: Any = None
     try:
         try:

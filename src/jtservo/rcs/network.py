@@ -30,21 +30,25 @@ stopped sender is still caught: nothing arrives, and the ages grow.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
+import os
 import struct
 import threading
 import time
+import tomllib
 from collections import deque
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import zenoh
 
 from jtservo.rcs.clock import NS, Clock, ClockDomain, boot_id
-from jtservo.rcs.exceptions import BufferUsageError, RcsError
+from jtservo.rcs.exceptions import BufferUsageError, ConfigError, RcsError
 from jtservo.rcs.schema import RecordSchema
 from jtservo.rcs.store import LocalStore, Record, Store
 
@@ -71,8 +75,94 @@ def alive_key(system: str, node: str = "*", process: str = "*") -> str:
     return f"{KEY_ROOT}/{system}/alive/{node}/{process}"
 
 
+def control_key(system: str, node: str) -> str:
+    """Where a node answers the operator's queries."""
+    return f"{KEY_ROOT}/{system}/node/{node}/control"
+
+
+def node_token_key(system: str, node: str) -> str:
+    """A node's own liveliness token."""
+    return f"{KEY_ROOT}/{system}/node/{node}"
+
+
+def event_key(system: str, node: str) -> str:
+    """Where a node publishes a board's failure."""
+    return f"{KEY_ROOT}/{system}/node/{node}/event"
+
+
+def operator_key(system: str) -> str:
+    """The operator's liveliness token."""
+    return f"{KEY_ROOT}/{system}/operator"
+
+
+def session_id(system: str, name: str) -> str:
+    """The Zenoh id of a deployment's session (a node's, the operator's): fixed by its
+    name, so that every other session's access-control list can name it."""
+    return hashlib.blake2b(f"{system}/{name}".encode(), digest_size=16).hexdigest()
+
+
 def _boot_hash() -> int:
     return ClockDomain(boot_id()).id
+
+
+@dataclass(frozen=True)
+class Credentials:
+    """A session's Zenoh user/password authentication: who it is, and whom it accepts.
+
+    A credentials file is TOML: ``user``, ``password`` and ``dictionary_file`` (the
+    ``user:password`` lines of every peer it accepts, relative to the file's folder).
+    Both files are written mode 0600.
+
+    Attributes:
+        user: the session's user name (a node's name, or ``operator``).
+        password: its password.
+        dictionary_file: the accepted peers' file, or None (the session only connects).
+    """
+
+    user: str
+    password: str
+    dictionary_file: str | None = None
+
+    @classmethod
+    def load(cls, path: str | Path) -> Credentials:
+        """Reads a credentials file.
+
+        Raises:
+            ConfigError: missing, unreadable, not TOML, or without a user and password.
+        """
+        p = Path(path)
+        try:
+            table = tomllib.loads(p.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+            raise ConfigError(
+                "credentials", f"cannot read {p}: {exc}", "a credentials file"
+            ) from None
+        user, password = table.get("user"), table.get("password")
+        if not (isinstance(user, str) and user and isinstance(password, str) and password):
+            raise ConfigError(f"{p}: user, password", "missing", "a user name and a password")
+        dictionary = table.get("dictionary_file")
+        if dictionary is not None:
+            dictionary = str((p.parent / str(dictionary)).resolve())
+        return cls(user, password, dictionary)
+
+    def save(self, path: str | Path) -> None:
+        """Writes the file, mode 0600 (the dictionary file is named relative to it)."""
+        p = Path(path)
+        lines = [f"user = {json.dumps(self.user)}", f"password = {json.dumps(self.password)}"]
+        if self.dictionary_file is not None:
+            d = Path(self.dictionary_file)
+            rel = d.name if d.parent.resolve() == p.parent.resolve() else str(d)
+            lines.append(f"dictionary_file = {json.dumps(rel)}")
+        fd = os.open(p, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write("\n".join(lines) + "\n")
+
+    def config(self) -> dict[str, Any]:
+        """Zenoh's ``transport/auth/usrpwd`` table."""
+        out: dict[str, Any] = {"user": self.user, "password": self.password}
+        if self.dictionary_file is not None:
+            out["dictionary_file"] = self.dictionary_file
+        return out
 
 
 @dataclass(frozen=True)
@@ -86,8 +176,16 @@ class Endpoints:
     listen: tuple[str, ...] = ()
     connect: tuple[str, ...] = ()
 
-    def config(self, shared_memory: bool = True, lease_ms: int = LEASE_MS) -> zenoh.Config:
-        """The session's Zenoh configuration."""
+    def config(
+        self,
+        shared_memory: bool = True,
+        lease_ms: int = LEASE_MS,
+        credentials: Credentials | None = None,
+        access_control: Mapping[str, Any] | None = None,
+        zid: str | None = None,
+    ) -> zenoh.Config:
+        """The session's Zenoh configuration (with its authentication, its access
+        control list and its Zenoh id, if given)."""
         c = zenoh.Config()
         c.insert_json5("mode", '"peer"')
         c.insert_json5("scouting/multicast/enabled", "false")
@@ -99,16 +197,32 @@ class Endpoints:
         c.insert_json5("connect/exit_on_failure", "false")
         c.insert_json5("transport/shared_memory/enabled", json.dumps(shared_memory))
         c.insert_json5("transport/link/tx/lease", str(int(lease_ms)))
+        if credentials is not None:
+            c.insert_json5("transport/auth/usrpwd", json.dumps(credentials.config()))
+        if access_control is not None:
+            c.insert_json5("access_control", json.dumps(access_control))
+        if zid is not None:
+            c.insert_json5("id", json.dumps(zid))
         return c
 
-    def open(self, shared_memory: bool = True) -> zenoh.Session:
+    def open(
+        self,
+        shared_memory: bool = True,
+        credentials: Credentials | None = None,
+        access_control: Mapping[str, Any] | None = None,
+        zid: str | None = None,
+    ) -> zenoh.Session:
         """A new session on these endpoints.
 
         Raises:
-            RcsError: Zenoh refused (an endpoint in use or malformed).
+            RcsError: Zenoh refused (an endpoint in use or malformed, a bad ACL).
         """
         try:
-            return zenoh.open(self.config(shared_memory))
+            return zenoh.open(
+                self.config(
+                    shared_memory, credentials=credentials, access_control=access_control, zid=zid
+                )
+            )
         except zenoh.ZError as exc:
             raise RcsError(f"cannot open a Zenoh session on {self}: {exc}") from None
 
@@ -452,6 +566,7 @@ __all__ = [
     "KEY_ROOT",
     "LEASE_MS",
     "SHM_MIN_BYTES",
+    "Credentials",
     "Endpoints",
     "LinkStats",
     "Liveliness",
@@ -459,5 +574,10 @@ __all__ = [
     "ZenohTransport",
     "alive_key",
     "buffer_key",
+    "control_key",
     "declare_alive",
+    "event_key",
+    "node_token_key",
+    "operator_key",
+    "session_id",
 ]

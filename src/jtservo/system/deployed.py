@@ -25,9 +25,11 @@ from __future__ import annotations
 
 import os
 import pickle
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from contextlib import AbstractContextManager
@@ -40,7 +42,16 @@ import zenoh
 from jtservo.rcs.clock import NS, Clock
 from jtservo.rcs.config import to_ns
 from jtservo.rcs.exceptions import ProcessFailedError, RcsError, StartTimeoutError
-from jtservo.rcs.network import Liveliness, ZenohStore
+from jtservo.rcs.network import (
+    Credentials,
+    Liveliness,
+    ZenohStore,
+    control_key,
+    event_key,
+    node_token_key,
+    operator_key,
+    session_id,
+)
 from jtservo.rcs.store import LocalStore, Record
 from jtservo.rcs.supervisor import Failure, failed
 from jtservo.rcs.trace import WRITE, Trace
@@ -50,9 +61,10 @@ from jtservo.servo import buffers as bufs
 from jtservo.servo.command import ServoCommand
 from jtservo.sim.board import BallRolls
 from jtservo.sim.plant import Scene
+from jtservo.system import security
 from jtservo.system.config import SystemConfig
 from jtservo.system.deployment import OPERATOR, PLANT, Deployment
-from jtservo.system.node import RunSpec, control_key, event_key, node_token_key, operator_key
+from jtservo.system.node import RunSpec
 from jtservo.system.realtime import PlantSpec, Referee, realtime_report
 
 
@@ -83,6 +95,8 @@ class DeployedSystem:
         node_log_dir: where the output of the nodes started here goes (default: beside
             the records, or a temporary folder).
         start_timeout_s: how long nodes may take to appear and to set up.
+        credentials_dir: where the run's credentials are (made there if missing: a file
+            per node, one for the operator); None: a private temporary folder.
 
     Raises:
         ConfigError: the deployment cannot run the config, or the config runs the
@@ -103,6 +117,7 @@ class DeployedSystem:
         listen: tuple[str, ...] = (),
         node_log_dir: str | Path | None = None,
         start_timeout_s: float = 120.0,
+        credentials_dir: str | Path | None = None,
     ) -> None:
         deployment.check(config)
         self.config = config
@@ -115,6 +130,9 @@ class DeployedSystem:
         self.node_of = deployment.node_of(config)
         self.start_timeout_s = start_timeout_s
         self.node_log_dir = Path(node_log_dir) if node_log_dir is not None else None
+        self.credentials_dir = Path(credentials_dir) if credentials_dir is not None else None
+        self.credentials: dict[str, Path] = {}
+        self._own_credentials: str | None = None
         self.session: zenoh.Session | None = None
         self.store: ZenohStore | None = None
         self.clock: Clock | None = None
@@ -164,7 +182,15 @@ class DeployedSystem:
             ProcessFailedError: a node failed while setting up.
         """
         system = self.deployment.system
-        self.session = self.deployment.operator_endpoints(self.listen).open()
+        if self.credentials_dir is None:
+            self._own_credentials = tempfile.mkdtemp(prefix="jtservo-credentials-")
+            self.credentials_dir = Path(self._own_credentials)
+        self.credentials = security.credentials_in(self.deployment, self.credentials_dir)
+        self.session = self.deployment.operator_endpoints(self.listen).open(
+            credentials=Credentials.load(self.credentials[OPERATOR]),
+            access_control=security.access_control(self.deployment, OPERATOR),
+            zid=session_id(system, OPERATOR),
+        )
         self._token = self.session.liveliness().declare_token(operator_key(system))
         self._watch = self.session.liveliness().declare_subscriber(
             node_token_key(system, "*"), self._on_node, history=True
@@ -220,6 +246,8 @@ class DeployedSystem:
                 where,
                 "--node",
                 n.name,
+                "--credentials",
+                str(self.credentials[n.name]),
                 "--idle-timeout",
                 str(self.start_timeout_s),
             ]
@@ -485,6 +513,9 @@ class DeployedSystem:
             except subprocess.TimeoutExpired:
                 proc.kill()
                 proc.wait(timeout=5)
+        if self._own_credentials is not None:
+            shutil.rmtree(self._own_credentials, ignore_errors=True)
+            self._own_credentials = None
 
     # -- what the run gives ---------------------------------------------------------------
 

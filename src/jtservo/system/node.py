@@ -30,8 +30,10 @@ While running it watches its boards: a board that fails takes the node's process
 its type, is published on ``jtservo/<system>/node/<name>/event``. If the operator's token
 goes, the node stops its boards (the arm's watchdog then sets the brakes) and exits.
 
-The payloads are pickles: the nodes of a deployment trust each other (the issue on
-authentication makes them prove it).
+The node's session authenticates (its credentials file) and applies the deployment's
+access-control list (:mod:`jtservo.system.security`): only the operator may query it,
+and each peer may write only what it owns. The payloads are pickles, which only
+authenticated peers (the operator, for the control key) can send.
 """
 
 from __future__ import annotations
@@ -50,8 +52,18 @@ import zenoh
 
 from jtservo.rcs.clock import NS
 from jtservo.rcs.config import to_ns
-from jtservo.rcs.exceptions import ProcessFailedError, RcsError
-from jtservo.rcs.network import KEY_ROOT, Liveliness, ZenohStore, declare_alive
+from jtservo.rcs.exceptions import ConfigError, ProcessFailedError, RcsError
+from jtservo.rcs.network import (
+    Credentials,
+    Liveliness,
+    ZenohStore,
+    control_key,
+    declare_alive,
+    event_key,
+    node_token_key,
+    operator_key,
+    session_id,
+)
 from jtservo.rcs.realtime import RealtimeExecutor
 from jtservo.rcs.store import SharedMemoryTransport, SharedStore
 from jtservo.rcs.supervisor import Failure, PipeSupervisor
@@ -59,26 +71,7 @@ from jtservo.servo import buffers as bufs
 from jtservo.system.config import SystemConfig
 from jtservo.system.deployment import PLANT, Deployment, Flows
 from jtservo.system.realtime import PlantSpec, SystemFactory, plant_main
-
-
-def control_key(system: str, node: str) -> str:
-    """Where a node answers the operator's queries."""
-    return f"{KEY_ROOT}/{system}/node/{node}/control"
-
-
-def node_token_key(system: str, node: str) -> str:
-    """A node's own liveliness token."""
-    return f"{KEY_ROOT}/{system}/node/{node}"
-
-
-def event_key(system: str, node: str) -> str:
-    """Where a node publishes a board's failure."""
-    return f"{KEY_ROOT}/{system}/node/{node}/event"
-
-
-def operator_key(system: str) -> str:
-    """The operator's liveliness token."""
-    return f"{KEY_ROOT}/{system}/operator"
+from jtservo.system.security import access_control, check_within
 
 
 @dataclass(frozen=True)
@@ -106,10 +99,25 @@ class Node:
     Args:
         deployment: the deployment.
         name: this node's name in it.
+        credentials: the node's credentials (its user must be its name); None only for
+            tests of an open network.
         idle_timeout_s: how long it waits for a run before it exits.
+
+    Raises:
+        ConfigError: the credentials are another node's.
     """
 
-    def __init__(self, deployment: Deployment, name: str, idle_timeout_s: float = 600.0) -> None:
+    def __init__(
+        self,
+        deployment: Deployment,
+        name: str,
+        credentials: Credentials | None,
+        idle_timeout_s: float = 600.0,
+    ) -> None:
+        if credentials is not None and credentials.user != name:
+            raise ConfigError("credentials", f"user '{credentials.user}'", f"node '{name}'s own")
+        self.credentials = credentials
+        self.acl = access_control(deployment, name) if credentials is not None else None
         self.deployment = deployment
         self.entry = deployment.node(name)
         self.name = name
@@ -151,7 +159,11 @@ class Node:
     def _open(self) -> None:
         """The node's network side: its session, its token, its control and events, and
         (once prepared) its bridge and its processes' tokens."""
-        session = self.session = self.deployment.endpoints(self.name).open()
+        session = self.session = self.deployment.endpoints(self.name).open(
+            credentials=self.credentials,
+            access_control=self.acl,
+            zid=session_id(self.system, self.name),
+        )
         self._net = [
             session.liveliness().declare_token(node_token_key(self.system, self.name)),
             session.liveliness().declare_subscriber(operator_key(self.system), self._on_operator),
@@ -253,6 +265,8 @@ class Node:
         assert session is not None
         config = spec.config
         self.deployment.check(config)
+        if self.acl is not None:
+            check_within(self.deployment, config)
         self.boards = self.deployment.boards(self.name, config)
         flows = self._flows = self.deployment.flows(config)[self.name]
         self.store = SharedStore.create(config.schemas())
@@ -376,10 +390,15 @@ class Node:
             self.record_dir = None
 
 
-def serve(deployment: Deployment, name: str, idle_timeout_s: float = 600.0) -> int:
+def serve(
+    deployment: Deployment,
+    name: str,
+    credentials: Credentials | None,
+    idle_timeout_s: float = 600.0,
+) -> int:
     """Runs node ``name`` of ``deployment`` for one run (``jtservo node``); its exit
     status."""
-    return Node(deployment, name, idle_timeout_s).serve()
+    return Node(deployment, name, credentials, idle_timeout_s).serve()
 
 
-__all__ = ["Node", "RunSpec", "control_key", "event_key", "node_token_key", "operator_key", "serve"]
+__all__ = ["Node", "RunSpec", "serve"]
