@@ -1,0 +1,161 @@
+"""A deployment no stranger can drive: authentication and access control on Zenoh, and
+the attacks of the issue, each while the arm holds (nothing may move)."""
+
+from __future__ import annotations
+
+import os
+import stat
+import time
+from pathlib import Path
+
+import numpy as np
+
+from jtservo.experiments.timing import ready_hold
+from jtservo.rcs.network import (
+    ATTACHMENT,
+    Credentials,
+    Endpoints,
+    buffer_key,
+    session_id,
+)
+from jtservo.rcs.store import LocalStore
+from jtservo.servo import buffers as bufs
+from jtservo.servo.command import ServoCommand
+from jtservo.servo.gains import FREE_SPACE
+from jtservo.spatial import quat_from_matrix
+from jtservo.system import SystemConfig
+from jtservo.system.deployed import DeployedSystem
+from jtservo.system.deployment import OPERATOR, Deployment
+from jtservo.system.security import access_control, make_credentials
+from test_deployment import deployment_file
+
+SYSTEM = "k1607"
+
+
+def test_credentials_are_private_and_one_per_node(tmp_path):
+    dep = Deployment.load("loopback")
+    files = make_credentials(dep, tmp_path / "credentials")
+    assert set(files) == {"servo", "world", "primitive", OPERATOR}
+    assert files[OPERATOR].name.startswith("operator")
+    assert stat.S_IMODE(os.stat(tmp_path / "credentials").st_mode) == 0o700
+    passwords = set()
+    for user, path in files.items():
+        assert stat.S_IMODE(os.stat(path).st_mode) == 0o600
+        c = Credentials.load(path)
+        assert c.user == user and len(c.password) >= 24
+        assert c.dictionary_file is not None
+        assert stat.S_IMODE(os.stat(c.dictionary_file).st_mode) == 0o600
+        passwords.add(c.password)
+    assert len(passwords) == 4
+
+
+def test_the_access_control_list_denies_by_default_and_names_each_peer():
+    dep = Deployment.load("loopback")
+    acl = access_control(dep, "servo")
+    assert acl["enabled"] and acl["default_permission"] == "deny"
+    subjects = {s["id"]: s for s in acl["subjects"]}
+    assert set(subjects) == {"world", "primitive", OPERATOR}  # not itself
+    # Peers that connect to the servo node were checked there: their user names count.
+    assert subjects["world"]["usernames"] == ["world"]
+    assert subjects[OPERATOR]["usernames"] == [OPERATOR]
+    puts = {r["id"]: r["key_exprs"] for r in acl["rules"] if r["messages"] == ["put"]}
+    assert buffer_key(SYSTEM, "gravity") in puts["world-puts"]
+    assert buffer_key(SYSTEM, "servo_command") not in puts["world-puts"]
+    assert set(puts["operator-puts"]) == {
+        buffer_key(SYSTEM, "servo_command"),
+        buffer_key(SYSTEM, "primitive_command"),
+    }
+
+
+def _record_bytes(name: str, values: dict) -> bytes:
+    """A well-formed record of ``name``, as a node would publish it."""
+    store = LocalStore(SystemConfig.load("realtime").schemas())
+    store.write(name, values, 0.0)
+    return store.read(name).raw().tobytes()
+
+
+def _flood(session, keys: list[str], payloads: list[bytes], seconds: float) -> int:
+    """Puts every payload on every key, again and again, for ``seconds``."""
+    att = ATTACHMENT.pack(0, time.monotonic_ns(), 0)
+    n, end = 0, time.monotonic() + seconds
+    while time.monotonic() < end:
+        for k in keys:
+            for p in payloads:
+                session.put(k, p, attachment=att)
+                n += 1
+        time.sleep(0.005)
+    return n
+
+
+def test_the_attacks_move_nothing(tmp_path):
+    """While the arm holds on a deployment: a node with wrong credentials cannot join; a
+    session without credentials floods every key; an authenticated node writes Servo
+    commands it does not own; the operator's credentials write servo-level records.
+    The tool moves less than 3 mm, and no attacker's write reaches a process."""
+    dep = Deployment.load(deployment_file(tmp_path))
+    creds_dir = tmp_path / "out" / "credentials"
+    system = DeployedSystem(
+        SystemConfig.load("realtime"), dep, credentials_dir=creds_dir, start_timeout_s=180.0
+    )
+    servo_ep = dep.node("servo").listen[0]
+    every = [n.listen[0] for n in dep.nodes]
+    names = [s.name for s in SystemConfig.load("realtime").schemas()]
+    p0, hold = ready_hold()
+    away = ServoCommand.cartesian(
+        p0 + np.array([0.0, 0.0, 0.1]), quat_from_matrix(hold.R_desired), FREE_SPACE
+    )
+    command = _record_bytes("servo_command", bufs.encode(away))
+    torque = _record_bytes("torque", {"tau": np.full(7, 50.0)})
+    system.start()
+    attack: dict[str, object] = {}
+    try:
+        system.command(hold)
+        system.run(1.5)
+        t0 = system.now
+        # 1. A node with the wrong password cannot join.
+        wrong = Credentials("world", "not-the-password")
+        s = Endpoints((), (servo_ep,)).open(credentials=wrong, zid=session_id(SYSTEM, "x1"))
+        time.sleep(1.0)
+        attack["wrong credentials: peers"] = len(s.info.peers_zid())
+        s.close()
+        # 2. No credentials at all: garbage and well-formed commands on every key.
+        s = Endpoints((), tuple(every)).open()
+        keys = [buffer_key(SYSTEM, n) for n in names] + [f"jtservo/{SYSTEM}/node/servo/control"]
+        attack["no credentials: puts"] = _flood(s, keys, [b"garbage", command], 2.0)
+        attack["no credentials: peers"] = len(s.info.peers_zid())
+        s.close()
+        # 3. An authenticated node writes what it does not own.
+        world = Credentials.load(creds_dir / "world.toml")
+        s = Endpoints((), tuple(every)).open(credentials=world, zid=session_id(SYSTEM, "x2"))
+        attack["world's credentials: puts"] = _flood(
+            s, [buffer_key(SYSTEM, "servo_command"), buffer_key(SYSTEM, "torque")],
+            [command, torque], 1.5,
+        )  # fmt: skip
+        s.close()
+        # 4. The operator's credentials write servo-level records directly.
+        op = Credentials.load(creds_dir / "operator.toml")
+        s = Endpoints((), tuple(every)).open(credentials=op, zid=session_id(SYSTEM, "x3"))
+        attack["operator's credentials: puts"] = _flood(
+            s, [buffer_key(SYSTEM, n) for n in ("torque", "excmd", "joint_feedback", "gravity")],
+            [torque, command], 1.5,
+        )  # fmt: skip
+        s.close()
+        t1 = system.now
+        system.run(0.3)
+    finally:
+        system.stop()
+    assert attack["wrong credentials: peers"] == 0
+    assert attack["no credentials: peers"] == 0
+    log = system.plant_log()
+    t, tool = log["t"], log["tool"]
+    span = (t >= t0) & (t <= t1 + 0.3)
+    moved = np.linalg.norm(tool[span] - tool[span][0], axis=1).max()
+    assert moved < 0.003, (moved, attack)
+    assert system.final["execution_fault"] == "none"
+    servo_links = system.node_results["servo"]["links"]
+    assert servo_links["servo_command"]["received"] == 1  # the operator's one hold
+    assert servo_links["servo_command"]["malformed"] == 0  # no attacker's sample came in
+    for node in ("world", "primitive"):
+        for link in system.node_results[node]["links"].values():
+            assert link["malformed"] == 0
+    Path(tmp_path / "attacks.txt").write_text(repr(attack))
