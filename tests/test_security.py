@@ -3,12 +3,16 @@ the attacks of the issue, each while the arm holds (nothing may move)."""
 
 from __future__ import annotations
 
+import json
 import os
 import stat
+import subprocess
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from jtservo.experiments.timing import ready_hold
 from jtservo.rcs.network import (
@@ -28,6 +32,7 @@ from jtservo.system.deployed import DeployedSystem
 from jtservo.system.deployment import OPERATOR, Deployment
 from jtservo.system.security import access_control, make_credentials
 from test_deployment import deployment_file
+from zenoh_helpers import free_port
 
 SYSTEM = "k1607"
 
@@ -159,3 +164,49 @@ def test_the_attacks_move_nothing(tmp_path):
         for link in system.node_results[node]["links"].values():
             assert link["malformed"] == 0
     Path(tmp_path / "attacks.txt").write_text(repr(attack))
+
+
+def test_a_remote_operator_moves_the_arm_with_the_credentials_and_not_without(tmp_path):
+    """`jtservo run --realtime --deployment D --listen EP` holds the arm; `jtservo move
+    --connect EP --credentials operator.toml --offset 0 0 0.05` moves it 5 cm and exits
+    0; with wrong credentials it exits non-zero and nothing moves."""
+    path = deployment_file(tmp_path)
+    out = tmp_path / "out"
+    listen = f"tcp/127.0.0.1:{free_port()}"
+    run = subprocess.Popen(
+        [sys.executable, "-m", "jtservo", "run", "--realtime", "--deployment", str(path),
+         "--listen", listen, "--duration", "30", "--out", str(out), "--json"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        creds = out / "credentials" / "operator.toml"
+        deadline = time.monotonic() + 120
+        while not creds.exists() and time.monotonic() < deadline:
+            time.sleep(0.5)
+        bad = tmp_path / "operator_wrong.toml"
+        Credentials("operator", "wrong", None).save(bad)
+
+        def move(credentials: Path) -> subprocess.CompletedProcess[str]:
+            return subprocess.run(
+                [sys.executable, "-m", "jtservo", "move", "--connect", listen,
+                 "--deployment", str(path), "--credentials", str(credentials),
+                 "--offset", "0", "0", "0.05", "--json"],
+                capture_output=True, text=True, timeout=120,
+            )  # fmt: skip
+
+        time.sleep(8.0)  # the deployment starts its nodes and holds
+        refused = move(bad)
+        good = move(creds)
+        stdout, stderr = run.communicate(timeout=120)
+    finally:
+        if run.poll() is None:
+            run.kill()
+    assert refused.returncode != 0 and "Traceback" not in refused.stderr
+    assert good.returncode == 0, good.stderr[-1500:]
+    (step,) = json.loads(good.stdout)["steps"]
+    assert step["error_at_end_mm"] < 5.0
+    assert run.returncode == 0, stderr[-1500:]
+    s = json.loads(stdout)
+    # The running system's truth: the tool ended 5 cm from the pose it held.
+    assert s["execution_fault"] == "none"
+    assert s["hold_error_final_mm"] == pytest.approx(50.0, abs=5.0)

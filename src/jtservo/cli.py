@@ -624,13 +624,27 @@ def move(
     ] = None,
     scene: Annotated[SceneName, typer.Option(help="what is around the arm")] = SceneName.NONE,
     config: Annotated[str, typer.Option(help="process preset or TOML file")] = "seed",
+    connect: Annotated[
+        list[str] | None,
+        typer.Option(help="command a running deployment: its operator's --listen endpoint"),
+    ] = None,
+    credentials: Annotated[
+        Path | None,
+        typer.Option(help="with --connect: the operator's credentials file"),
+    ] = None,
+    deployment: Annotated[
+        str, typer.Option(help="with --connect: the running deployment ('loopback' or a file)")
+    ] = "loopback",
     out: Annotated[Path, typer.Option(help="run folder: figures and run.mcap")] = Path("runs/move"),
     as_json: JsonOpt = False,
 ) -> None:
     """One Cartesian or joint move from the ready pose, through every process.
 
     Give exactly one of --to, --offset or --joints-deg. The move is checked (reach,
-    gains, the goal's numbers) before anything moves.
+    gains, the goal's numbers) before anything moves. With --connect and --credentials
+    it commands a deployment running elsewhere (started with `jtservo run --realtime
+    --deployment D --listen ENDPOINT`) from the arm's pose there, waits for the motion
+    to end, and leaves the record to the running system.
     """
     from jtservo.experiments.task import run_task
     from jtservo.primitive.task import Task
@@ -657,6 +671,17 @@ def move(
             step["contact"] = gains
     if trajectory is not None:
         step["trajectory"] = trajectory.value
+    if connect:
+        with _options_named(_MOVE_OPTIONS):
+            task = Task.from_table({"name": "move", "step": [step]}, "command line")
+        _emit(
+            _remote_move(task, tuple(_endpoints(connect)), credentials, deployment),
+            as_json,
+            _print_task,
+        )
+        return
+    if credentials is not None:
+        raise OptionError("--credentials: only with --connect")
     out = _out_dir(out)
     with _options_named(_MOVE_OPTIONS):
         task = Task.from_table({"name": "move", "step": [step]}, "command line")
@@ -671,6 +696,29 @@ def move(
             )
             summary = _finish(rec, s, out, pr)
     _emit(summary, as_json, _print_task)
+
+
+def _remote_move(
+    task: Any, connect: tuple[str, ...], credentials: Path | None, deployment: str
+) -> dict[str, Any]:
+    """A move sent to a running deployment (see `move --connect`)."""
+    from jtservo.experiments.runner import summary_of
+    from jtservo.experiments.task import run_remote_task
+    from jtservo.rcs.network import Credentials
+    from jtservo.system.deployment import Deployment
+    from jtservo.system.remote import RemoteOperator
+
+    if credentials is None:
+        raise OptionError("--credentials: needed with --connect (the operator's file)")
+    dep = Deployment.load(deployment)
+    system = RemoteOperator(dep, connect, Credentials.load(credentials))
+    system.start()
+    try:
+        summary = summary_of(run_remote_task(task, system))
+    finally:
+        system.close()
+    summary.update(record="kept by the running system", figures=[])
+    return summary
 
 
 #: The task-file keys a `move` builds, by the option they came from.

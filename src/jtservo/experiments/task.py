@@ -131,6 +131,26 @@ class TaskEpisode(Episode):
         )
 
 
+def run_remote_task(
+    task: Task,
+    system: System,
+    progress: Progress | None = None,
+    kind: str = "move",
+) -> TaskResult:
+    """Runs a task on a system already running elsewhere (a remote operator's
+    :class:`~jtservo.system.remote.RemoteOperator`, started): the same checks from the
+    pose the arm is at, the same steps and report as :func:`run_task`; the running
+    system records it."""
+    episode = TaskEpisode(task, system.config, "none", True, kind)
+    episode.initialize(system)
+    while not episode.should_end(system):
+        episode.step(system)
+        done = episode.progress()
+        if progress is not None:
+            progress(*done)
+    return episode.result(system)
+
+
 def run_task(
     path: str | Path | Task,
     config: str = "seed",

@@ -62,6 +62,8 @@ ATTACHMENT = struct.Struct("<qqQ")
 SHM_MIN_BYTES = 64 * 1024
 #: How long a link's liveliness survives a silent peer (a stopped process), ms.
 LEASE_MS = 1000
+#: How long a client (a remote operator) tries to reach the running system, ms.
+CLIENT_TIMEOUT_MS = 5000
 _LATENCY_KEEP = 20_000  # one-way latencies kept per record, for p50/p99/max
 
 
@@ -175,6 +177,9 @@ class Endpoints:
 
     listen: tuple[str, ...] = ()
     connect: tuple[str, ...] = ()
+    #: "peer" (a node), "router" (an operator that relays a remote operator's commands)
+    #: or "client" (a remote operator).
+    mode: str = "peer"
 
     def config(
         self,
@@ -187,14 +192,17 @@ class Endpoints:
         """The session's Zenoh configuration (with its authentication, its access
         control list and its Zenoh id, if given)."""
         c = zenoh.Config()
-        c.insert_json5("mode", '"peer"')
+        c.insert_json5("mode", json.dumps(self.mode))
         c.insert_json5("scouting/multicast/enabled", "false")
         c.insert_json5("scouting/gossip/enabled", "false")
         c.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
         c.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
-        # Keep retrying a peer that is not up yet (nodes start in any order).
-        c.insert_json5("connect/timeout_ms", "-1")
-        c.insert_json5("connect/exit_on_failure", "false")
+        if self.mode == "client":  # a remote operator: the system is up, or it is an error
+            c.insert_json5("connect/timeout_ms", str(CLIENT_TIMEOUT_MS))
+            c.insert_json5("connect/exit_on_failure", "true")
+        else:  # keep retrying a peer that is not up yet (nodes start in any order)
+            c.insert_json5("connect/timeout_ms", "-1")
+            c.insert_json5("connect/exit_on_failure", "false")
         c.insert_json5("transport/shared_memory/enabled", json.dumps(shared_memory))
         c.insert_json5("transport/link/tx/lease", str(int(lease_ms)))
         if credentials is not None:

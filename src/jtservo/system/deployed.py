@@ -33,6 +33,7 @@ import tempfile
 import threading
 import time
 from contextlib import AbstractContextManager
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -186,7 +187,10 @@ class DeployedSystem:
             self._own_credentials = tempfile.mkdtemp(prefix="jtservo-credentials-")
             self.credentials_dir = Path(self._own_credentials)
         self.credentials = security.credentials_in(self.deployment, self.credentials_dir)
-        self.session = self.deployment.operator_endpoints(self.listen).open(
+        endpoints = self.deployment.operator_endpoints(self.listen)
+        if self.listen:  # a remote operator's commands are relayed to the nodes
+            endpoints = replace(endpoints, mode="router")
+        self.session = endpoints.open(
             credentials=Credentials.load(self.credentials[OPERATOR]),
             access_control=security.access_control(self.deployment, OPERATOR),
             zid=session_id(system, OPERATOR),

@@ -50,6 +50,9 @@ from jtservo.system.deployment import OPERATOR, Deployment, Flows
 
 #: The dictionary of every user's password, beside the credentials files.
 USERS_FILE = "users.txt"
+#: The session name of a remote operator (``jtservo move --connect``): it logs in with
+#: the operator's credentials and reaches the nodes through the running operator.
+REMOTE = "remote-operator"
 _WATCH = ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"]
 
 
@@ -195,6 +198,15 @@ def access_control(deployment: Deployment, session: str) -> dict[str, Any]:
             subject["usernames"] = [peer]
         subjects.append(subject)
         policies.append({"rules": ["watch", "egress", *(r["id"] for r in own)], "subjects": [peer]})
+    if session == OPERATOR:  # a remote operator's commands come through the operator
+        ops = [buffer_key(system, b) for b in sorted(flows[OPERATOR].exports)]
+        rules.append(_rule("remote-operator-puts", ["put"], ops))
+        subjects.append(
+            {"id": REMOTE, "zids": [session_id(system, REMOTE)], "usernames": [OPERATOR]}
+        )
+        policies.append(
+            {"rules": ["watch", "egress", "remote-operator-puts"], "subjects": [REMOTE]}
+        )
     return {
         "enabled": True,
         "default_permission": "deny",
