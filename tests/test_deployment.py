@@ -110,7 +110,8 @@ def test_a_bad_deployment_is_refused_in_one_line_before_anything_starts(tmp_path
 
 def test_a_node_that_is_not_in_the_deployment_is_refused():
     r = subprocess.run(
-        [sys.executable, "-m", "jtservo", "node", "--deployment", "loopback", "--node", "nope"],
+        [sys.executable, "-m", "jtservo", "node", "--deployment", "loopback", "--node", "nope",
+         "--credentials", "nope.toml"],
         capture_output=True, text=True, timeout=60,
     )  # fmt: skip
     assert r.returncode == 2 and "node" in r.stderr and "servo, world, primitive" in r.stderr

@@ -210,3 +210,15 @@ def test_a_remote_operator_moves_the_arm_with_the_credentials_and_not_without(tm
     # The running system's truth: the tool ended 5 cm from the pose it held.
     assert s["execution_fault"] == "none"
     assert s["hold_error_final_mm"] == pytest.approx(50.0, abs=5.0)
+
+
+def test_a_node_needs_its_own_credentials(tmp_path):
+    files = make_credentials(Deployment.load("loopback"), tmp_path / "credentials")
+    base = [sys.executable, "-m", "jtservo", "node", "--deployment", "loopback"]
+    r = subprocess.run([*base, "--node", "world"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "--credentials" in r.stderr  # none: refused
+    r = subprocess.run(
+        [*base, "--node", "world", "--credentials", str(files["servo"])],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert r.returncode == 2 and "servo" in r.stderr and "Traceback" not in r.stderr
