@@ -12,7 +12,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 from jtservo.experiments.timing import ready_hold
 from jtservo.rcs.network import (
@@ -197,6 +196,16 @@ def test_a_remote_operator_moves_the_arm_with_the_credentials_and_not_without(tm
         time.sleep(8.0)  # the deployment starts its nodes and holds
         refused = move(bad)
         good = move(creds)
+        task = tmp_path / "back.toml"
+        task.write_text(
+            'name = "back down"\n[[step]]\ntype = "move"\noffset = [0.0, 0.0, -0.05]\n'
+            'duration_s = 1.5\n[[step]]\ntype = "dwell"\nduration_s = 0.3\n'
+        )
+        back = subprocess.run(
+            [sys.executable, "-m", "jtservo", "run", str(task), "--connect", listen,
+             "--deployment", str(path), "--credentials", str(creds), "--json"],
+            capture_output=True, text=True, timeout=120,
+        )  # fmt: skip
         stdout, stderr = run.communicate(timeout=120)
     finally:
         if run.poll() is None:
@@ -207,9 +216,13 @@ def test_a_remote_operator_moves_the_arm_with_the_credentials_and_not_without(tm
     assert step["error_at_end_mm"] < 5.0
     assert run.returncode == 0, stderr[-1500:]
     s = json.loads(stdout)
-    # The running system's truth: the tool ended 5 cm from the pose it held.
+    # A task file the same way: back down to the held pose.
+    assert back.returncode == 0, back.stderr[-1500:]
+    steps = json.loads(back.stdout)["steps"]
+    assert [x["type"] for x in steps] == ["move", "dwell"] and steps[0]["error_at_end_mm"] < 5.0
+    # The running system's truth: no fault, and the tool back where it held.
     assert s["execution_fault"] == "none"
-    assert s["hold_error_final_mm"] == pytest.approx(50.0, abs=5.0)
+    assert s["hold_error_final_mm"] < 5.0
 
 
 def test_a_node_needs_its_own_credentials(tmp_path):

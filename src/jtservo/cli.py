@@ -371,6 +371,8 @@ def _print_timing(s: dict[str, Any]) -> None:
         "jtservo run --scene board --duration 6",
         "jtservo run --realtime --scene board --duration 10",
         "jtservo run --realtime --deployment loopback --duration 10",
+        "jtservo run configs/tasks/free_space.toml --connect tcp/127.0.0.1:7470 "
+        "--credentials runs/run/credentials/operator.toml",
     )
 )
 def run(
@@ -394,6 +396,13 @@ def run(
         list[str] | None,
         typer.Option(help="with --deployment: an endpoint the operator also listens on"),
     ] = None,
+    connect: Annotated[
+        list[str] | None,
+        typer.Option(help="run the task file on a running deployment: its --listen endpoint"),
+    ] = None,
+    credentials: Annotated[
+        Path | None, typer.Option(help="with --connect: the operator's credentials file")
+    ] = None,
     out: Annotated[Path, typer.Option(help="run folder: figures and run.mcap")] = Path("runs/run"),
     as_json: JsonOpt = False,
 ) -> None:
@@ -413,6 +422,18 @@ def run(
     from jtservo.system.deployment import Deployment
 
     _check_duration(duration)
+    if connect:
+        if taskfile is None:
+            raise OptionError("--connect: needs a task file (a remote operator runs motions)")
+        from jtservo.primitive.task import Task
+
+        summary = _remote_task(
+            Task.load(taskfile), tuple(_endpoints(connect)), credentials, deployment or "loopback"
+        )
+        _emit(summary, as_json, _print_task)
+        return
+    if credentials is not None:
+        raise OptionError("--credentials: only with --connect")
     dep = None
     if deployment is not None:
         dep = Deployment.load(deployment)
@@ -675,7 +696,7 @@ def move(
         with _options_named(_MOVE_OPTIONS):
             task = Task.from_table({"name": "move", "step": [step]}, "command line")
         _emit(
-            _remote_move(task, tuple(_endpoints(connect)), credentials, deployment),
+            _remote_task(task, tuple(_endpoints(connect)), credentials, deployment),
             as_json,
             _print_task,
         )
@@ -698,10 +719,10 @@ def move(
     _emit(summary, as_json, _print_task)
 
 
-def _remote_move(
+def _remote_task(
     task: Any, connect: tuple[str, ...], credentials: Path | None, deployment: str
 ) -> dict[str, Any]:
-    """A move sent to a running deployment (see `move --connect`)."""
+    """A task (a move, a task file) run on a deployment running elsewhere (`--connect`)."""
     from jtservo.experiments.runner import summary_of
     from jtservo.experiments.task import run_remote_task
     from jtservo.rcs.network import Credentials
@@ -714,7 +735,7 @@ def _remote_move(
     system = RemoteOperator(dep, connect, Credentials.load(credentials))
     system.start()
     try:
-        summary = summary_of(run_remote_task(task, system))
+        summary = summary_of(run_remote_task(task, system, kind="task"))
     finally:
         system.close()
     summary.update(record="kept by the running system", figures=[])
