@@ -39,7 +39,7 @@ SYSTEM = "k1607"
 def test_credentials_are_private_and_one_per_node(tmp_path):
     dep = Deployment.load("loopback")
     files = make_credentials(dep, tmp_path / "credentials")
-    assert set(files) == {"servo", "world", "primitive", OPERATOR}
+    assert set(files) == {"servo", "world", "primitive", OPERATOR, "ros2"}
     assert files[OPERATOR].name.startswith("operator")
     assert stat.S_IMODE(os.stat(tmp_path / "credentials").st_mode) == 0o700
     passwords = set()
@@ -50,7 +50,7 @@ def test_credentials_are_private_and_one_per_node(tmp_path):
         assert c.dictionary_file is not None
         assert stat.S_IMODE(os.stat(c.dictionary_file).st_mode) == 0o600
         passwords.add(c.password)
-    assert len(passwords) == 4
+    assert len(passwords) == 5
 
 
 def test_the_access_control_list_denies_by_default_and_names_each_peer():
@@ -58,7 +58,7 @@ def test_the_access_control_list_denies_by_default_and_names_each_peer():
     acl = access_control(dep, "servo")
     assert acl["enabled"] and acl["default_permission"] == "deny"
     subjects = {s["id"]: s for s in acl["subjects"]}
-    assert set(subjects) == {"world", "primitive", OPERATOR}  # not itself
+    assert set(subjects) == {"world", "primitive", OPERATOR, "ros2"}  # not itself
     # Peers that connect to the servo node were checked there: their user names count.
     assert subjects["world"]["usernames"] == ["world"]
     assert subjects[OPERATOR]["usernames"] == [OPERATOR]

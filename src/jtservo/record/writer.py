@@ -202,7 +202,6 @@ class RunWriter:
         self._schemas: dict[tuple[str, str, bytes], int] = {}
         self._channels: dict[str, _Channel] = {}
         self._records: dict[str, tuple[_Channel, _RecordEncoder]] = {}
-        self._encoders: dict[tuple[str, str], EncoderFunction] = {}
         self._closed = False
 
     # --- context manager -----------------------------------------------------------
@@ -401,33 +400,13 @@ class RunWriter:
                 not encode as the type.
             RecordError: the topic already has another type, or the writer is closed.
         """
-        text = msgdef if msgdef is not None else ROS2_MSGDEFS.get(type_name)
-        if text is None:
-            raise InvalidInputError("type_name", f"'{type_name}'", f"one of {sorted(ROS2_MSGDEFS)}")
-        encoder = self._encoders.get((type_name, text))
-        if encoder is None:
-            try:
-                encoder = serialize_dynamic(type_name, text)[type_name]
-            except Exception as exc:  # the vendored rosidl parser raises many types
-                raise InvalidInputError("msgdef", f"{type_name}: {exc}", "a ros2msg text") from None
-            self._encoders[(type_name, text)] = encoder
+        text = _msgdef(type_name, msgdef)
         ch = self._channels.get(topic)
         if ch is None or ch.schema_name != type_name:
             ch = self._channel(
                 topic, type_name, SchemaEncoding.ROS2, text.encode(), MessageEncoding.CDR
             )
-        data = None
-        fast = _FAST_CDR.get(type_name) if msgdef is None else None
-        if fast is not None:
-            try:
-                data = fast(msg)
-            except (KeyError, TypeError, AttributeError, ValueError, struct.error):
-                data = None  # defaults, coercions and errors: the generic encoder's
-        if data is None:
-            try:
-                data = encoder(_plain(msg))
-            except (ValueError, TypeError, AttributeError, NotImplementedError, struct.error) as e:
-                raise InvalidInputError(f"{topic} message", str(e), f"a {type_name}") from None
+        data = encode_ros2(type_name, msg, msgdef, f"{topic} message")
         self._add(ch, log_time_ns, data)
 
     def write_image(
@@ -655,6 +634,51 @@ def ros2_time(stamp_ns: int) -> dict[str, int]:
     """A ``builtin_interfaces/Time`` from integer nanoseconds (nanosec in [0, 1e9))."""
     sec, nanosec = divmod(int(stamp_ns), _NS)
     return {"sec": sec, "nanosec": nanosec}
+
+
+_ENCODERS: dict[tuple[str, str], EncoderFunction] = {}
+
+
+def _msgdef(type_name: str, msgdef: str | None) -> str:
+    text = msgdef if msgdef is not None else ROS2_MSGDEFS.get(type_name)
+    if text is None:
+        raise InvalidInputError("type_name", f"'{type_name}'", f"one of {sorted(ROS2_MSGDEFS)}")
+    return text
+
+
+def encode_ros2(
+    type_name: str, msg: Mapping[str, Any], msgdef: str | None = None, what: str = "message"
+) -> bytes:
+    """A ROS 2 message's CDR bytes (little-endian, with its encapsulation header): the
+    encoding of the run records' ROS 2 channels, and of jtservo's ROS 2 topics on Zenoh.
+
+    Args:
+        type_name: ``package/msg/Type``.
+        msg: the message as nested dicts (as :meth:`RunWriter.write_ros2` takes it).
+        msgdef: its ``ros2msg`` definition (default: the packaged one).
+        what: names the message in an error.
+
+    Raises:
+        InvalidInputError: an unknown type, or a message that does not encode as it.
+    """
+    text = _msgdef(type_name, msgdef)
+    encoder = _ENCODERS.get((type_name, text))
+    if encoder is None:
+        try:
+            encoder = serialize_dynamic(type_name, text)[type_name]
+        except Exception as exc:  # the vendored rosidl parser raises many types
+            raise InvalidInputError("msgdef", f"{type_name}: {exc}", "a ros2msg text") from None
+        _ENCODERS[(type_name, text)] = encoder
+    fast = _FAST_CDR.get(type_name) if msgdef is None else None
+    if fast is not None:
+        try:
+            return fast(msg)
+        except (KeyError, TypeError, AttributeError, ValueError, struct.error):
+            pass  # defaults, coercions and errors: the generic encoder's
+    try:
+        return bytes(encoder(_plain(msg)))
+    except (ValueError, TypeError, AttributeError, NotImplementedError, struct.error) as e:
+        raise InvalidInputError(what, str(e), f"a {type_name}") from None
 
 
 def header(stamp_ns: int, frame_id: str) -> dict[str, Any]:

@@ -71,6 +71,7 @@ from jtservo.servo import buffers as bufs
 from jtservo.system.config import SystemConfig
 from jtservo.system.deployment import PLANT, Deployment, Flows
 from jtservo.system.realtime import PlantSpec, SystemFactory, plant_main
+from jtservo.system.ros2 import Ros2Publisher
 from jtservo.system.security import access_control, check_within
 
 
@@ -140,6 +141,7 @@ class Node:
         self._net: list[Any] = []
         self._flows: Flows | None = None
         self._processes: tuple[str, ...] = ()
+        self.ros2: Ros2Publisher | None = None
         #: The links' figures of each session closed by a cut (the last is the stop's).
         self.links_before_cut: list[dict[str, Any]] = []
 
@@ -181,9 +183,14 @@ class Node:
             if self._running:
                 self._tokens = declare_alive(session, self.system, self.name, self._processes)
             self._liveliness = Liveliness(session, self.system, self._write_alive)
+            if "joint_feedback" in f.exports:  # the servo node: the arm's state on ROS 2
+                self.ros2 = Ros2Publisher(self.store, session)
 
     def _close(self) -> None:
         """Closes the network side (the boards run on, on the node's shared memory)."""
+        if self.ros2 is not None:
+            self.ros2.close()
+            self.ros2 = None
         if self._liveliness is not None:
             self._liveliness.close()
             self._liveliness = None
@@ -291,6 +298,8 @@ class Node:
         self._processes = tuple(processes)
         self._tokens = declare_alive(session, self.system, self.name, processes)
         self._liveliness = Liveliness(session, self.system, self._write_alive)
+        if "joint_feedback" in flows.exports:  # the servo node: the arm's state on ROS 2
+            self.ros2 = Ros2Publisher(self.store, session)
         sup = self.executor.supervisor
         pids = {n: c.pid for n, c in getattr(sup, "children", {}).items()}
         return {

@@ -2,7 +2,8 @@
 each may write (Zenoh's access-control list), on by default.
 
 :func:`make_credentials` writes a run's credentials into a folder (mode 0700): one file
-per node (``<node>.toml``) and one for the operator (``operator.toml``), each mode 0600,
+per node (``<node>.toml``), one for the operator (``operator.toml``) and one for ROS 2
+consumers (``ros2.toml``: subscribe only), each mode 0600,
 and the dictionary of every user (``users.txt``, 0600), which each session checks its
 peers against. A session without a known user and its password is not let in.
 
@@ -47,12 +48,17 @@ from jtservo.rcs.network import (
 from jtservo.sensory.settings import VisionSettings
 from jtservo.system.config import SystemConfig
 from jtservo.system.deployment import OPERATOR, Deployment, Flows
+from jtservo.system.ros2 import TOPICS as ROS2_TOPICS
+from jtservo.system.ros2 import topic_key
 
 #: The dictionary of every user's password, beside the credentials files.
 USERS_FILE = "users.txt"
 #: The session name of a remote operator (``jtservo move --connect``): it logs in with
 #: the operator's credentials and reaches the nodes through the running operator.
 REMOTE = "remote-operator"
+#: The user of ROS 2 consumers (a node on rmw_zenoh, a plain Zenoh subscriber): it may
+#: subscribe, and write nothing.
+ROS2_USER = "ros2"
 _WATCH = ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"]
 
 
@@ -62,7 +68,7 @@ def make_credentials(deployment: Deployment, folder: str | Path) -> dict[str, Pa
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     os.chmod(folder, 0o700)
-    users = [n.name for n in deployment.nodes] + [OPERATOR]
+    users = [n.name for n in deployment.nodes] + [OPERATOR, ROS2_USER]
     passwords = {u: secrets.token_urlsafe(24) for u in users}
     dictionary = folder / USERS_FILE
     fd = os.open(dictionary, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
@@ -81,7 +87,7 @@ def credentials_in(deployment: Deployment, folder: str | Path) -> dict[str, Path
     folder kept from an earlier run keeps its credentials, so a remote node's copy stays
     good)."""
     folder = Path(folder)
-    users = [n.name for n in deployment.nodes] + [OPERATOR]
+    users = [n.name for n in deployment.nodes] + [OPERATOR, ROS2_USER]
     paths = {u: folder / f"{u}.toml" for u in users}
     if all(p.is_file() for p in paths.values()) and (folder / USERS_FILE).is_file():
         return paths
@@ -151,7 +157,8 @@ def access_control(deployment: Deployment, session: str) -> dict[str, Any]:
             "permission": "allow",
             "flows": ["ingress"],
             "messages": [*_WATCH, "declare_queryable"],
-            "key_exprs": [f"{KEY_ROOT}/{system}/**"],
+            # jtservo's keys, and its ROS 2 topics (a subscriber on them writes nothing)
+            "key_exprs": [f"{KEY_ROOT}/{system}/**", *(ros2_key(t) for t in ROS2_TOPICS)],
         },
         {
             "id": "egress",  # what this session sends is checked by its receivers
@@ -198,6 +205,9 @@ def access_control(deployment: Deployment, session: str) -> dict[str, Any]:
             subject["usernames"] = [peer]
         subjects.append(subject)
         policies.append({"rules": ["watch", "egress", *(r["id"] for r in own)], "subjects": [peer]})
+    if session != OPERATOR:  # ROS 2 consumers connect to the nodes: they may subscribe
+        subjects.append({"id": ROS2_USER, "usernames": [ROS2_USER]})
+        policies.append({"rules": ["watch", "egress"], "subjects": [ROS2_USER]})
     if session == OPERATOR:  # a remote operator's commands come through the operator
         ops = [buffer_key(system, b) for b in sorted(flows[OPERATOR].exports)]
         rules.append(_rule("remote-operator-puts", ["put"], ops))
@@ -214,6 +224,11 @@ def access_control(deployment: Deployment, session: str) -> dict[str, Any]:
         "subjects": subjects,
         "policies": policies,
     }
+
+
+def ros2_key(t: Any) -> str:
+    """The key of one of jtservo's ROS 2 topics."""
+    return topic_key(t.topic, t.type_name)
 
 
 def _rule(rule_id: str, messages: list[str], keys: list[str]) -> dict[str, Any]:
