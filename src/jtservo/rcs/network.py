@@ -470,20 +470,20 @@ class ZenohStore(Store):
         self._closing.set()
         for t in self._threads:
             t.join(timeout=2.0)
-        for s in self._subs:
-            try:
-                s.undeclare()
-            except zenoh.ZError:
-                pass
-        self._subs = []
-        for p in self._pubs.values():
-            try:
-                p.undeclare()
-            except zenoh.ZError:
-                pass
-        self._pubs = {}
+        undeclare_all([*self._subs, *self._pubs.values()])
+        self._subs, self._pubs = [], {}
         if self._owns:
             self._session.close()
+
+
+def undeclare_all(declared: Iterable[Any]) -> None:
+    """Undeclares Zenoh publishers, subscribers, tokens, queryables (one whose session
+    has closed already is let be)."""
+    for d in declared:
+        try:
+            d.undeclare()
+        except zenoh.ZError:
+            pass
 
 
 @dataclass(frozen=True)
@@ -588,4 +588,5 @@ __all__ = [
     "node_token_key",
     "operator_key",
     "session_id",
+    "undeclare_all",
 ]

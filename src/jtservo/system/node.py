@@ -63,6 +63,7 @@ from jtservo.rcs.network import (
     node_token_key,
     operator_key,
     session_id,
+    undeclare_all,
 )
 from jtservo.rcs.realtime import RealtimeExecutor
 from jtservo.rcs.store import SharedMemoryTransport, SharedStore
@@ -199,11 +200,7 @@ class Node:
             self.links_before_cut.append(self.bridge.link_latency())
             self.bridge.close()
             self.bridge = None
-        for d in (*self._net, self.queries, self.events):
-            try:
-                d.undeclare()
-            except zenoh.ZError:
-                pass
+        undeclare_all([*self._net, self.queries, self.events])
         self._net = []
         if self.session is not None:
             self.session.close()

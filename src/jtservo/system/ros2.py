@@ -33,6 +33,7 @@ import zenoh
 import zenoh.ext
 
 from jtservo.rcs.clock import NS
+from jtservo.rcs.network import undeclare_all
 from jtservo.rcs.store import Record, Store
 from jtservo.record.system import JOINTS, WORLD
 from jtservo.record.writer import encode_ros2, joint_state, pose_stamped
@@ -155,11 +156,7 @@ class Ros2Publisher:
         self._stop.set()
         for th in self._threads:
             th.join(timeout=2.0)
-        for p in self._pubs.values():
-            try:
-                p.undeclare()
-            except zenoh.ZError:
-                pass
+        undeclare_all(self._pubs.values())
         self._pubs = {}
 
 
