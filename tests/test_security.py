@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import stat
 import subprocess
 import sys
@@ -29,8 +30,9 @@ from jtservo.spatial import quat_from_matrix
 from jtservo.system import SystemConfig
 from jtservo.system.deployed import DeployedSystem
 from jtservo.system.deployment import OPERATOR, Deployment
+from jtservo.system.ros2 import topic_key
 from jtservo.system.security import access_control, make_credentials
-from test_deployment import deployment_file
+from test_deployment import ROOT, deployment_file
 from zenoh_helpers import free_port
 
 SYSTEM = "k1607"
@@ -165,6 +167,30 @@ def test_the_attacks_move_nothing(tmp_path):
     Path(tmp_path / "attacks.txt").write_text(repr(attack))
 
 
+def _nice() -> None:
+    os.nice(19)
+
+
+def _wait_running(deployment: Path, ros2_credentials: Path, samples: int) -> None:
+    """Waits until the servo node has published ``samples`` joint states (2 s at
+    200 Hz): the deployment is up and past its start."""
+    dep = Deployment.load(deployment)
+    while not ros2_credentials.exists():
+        time.sleep(0.2)
+    seen: list[int] = []
+    s = Endpoints((), (dep.node("servo").listen[0],)).open(
+        credentials=Credentials.load(ros2_credentials)
+    )
+    key = topic_key("/joint_states", "sensor_msgs/msg/JointState")
+    sub = s.declare_subscriber(key, lambda _: seen.append(1))
+    deadline = time.monotonic() + 180.0
+    while len(seen) < samples and time.monotonic() < deadline:
+        time.sleep(0.05)
+    sub.undeclare()
+    s.close()
+    assert len(seen) >= samples, "the deployment did not start"
+
+
 def test_a_remote_operator_moves_the_arm_with_the_credentials_and_not_without(tmp_path):
     """`jtservo run --realtime --deployment D --listen EP` holds the arm; `jtservo move
     --connect EP --credentials operator.toml --offset 0 0 0.05` moves it 5 cm and exits
@@ -172,28 +198,39 @@ def test_a_remote_operator_moves_the_arm_with_the_credentials_and_not_without(tm
     path = deployment_file(tmp_path)
     out = tmp_path / "out"
     listen = f"tcp/127.0.0.1:{free_port()}"
+    # Wider hold thresholds than the realtime preset's: on this 2-core machine the
+    # servo node's boards stalled for more than 120 ms in 2 of 5 runs while the clients
+    # below started beside them (a safe hold, and then no move): a real-time problem
+    # of its own (docs/results.md), not this test's subject.
+    config = tmp_path / "loaded.toml"
+    text = (ROOT / "src/jtservo/system/data/realtime.toml").read_text()
+    text = text.replace("watchdog_s = 0.1", "watchdog_s = 0.4")
+    for key in ("max_feedback_age_s", "max_kinematics_age_s", "max_excmd_age_s"):
+        text = re.sub(rf"{key} = [0-9.]+", f"{key} = 0.5", text)
+    config.write_text(text.replace('name = "realtime"', 'name = "realtime-loaded"'))
     run = subprocess.Popen(
         [sys.executable, "-m", "jtservo", "run", "--realtime", "--deployment", str(path),
+         "--config", str(config),
          "--listen", listen, "--duration", "30", "--out", str(out), "--json"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     try:
         creds = out / "credentials" / "operator.toml"
-        deadline = time.monotonic() + 120
-        while not creds.exists() and time.monotonic() < deadline:
-            time.sleep(0.5)
         bad = tmp_path / "operator_wrong.toml"
         Credentials("operator", "wrong", None).save(bad)
 
         def move(credentials: Path) -> subprocess.CompletedProcess[str]:
+            # A remote operator belongs on another host: here it shares 2 cores with a
+            # real-time deployment, whose 100 ms watchdog it must not starve (it did
+            # once, at normal priority, while it started: a safe hold, and no move).
             return subprocess.run(
                 [sys.executable, "-m", "jtservo", "move", "--connect", listen,
                  "--deployment", str(path), "--credentials", str(credentials),
                  "--offset", "0", "0", "0.05", "--json"],
-                capture_output=True, text=True, timeout=120,
+                capture_output=True, text=True, timeout=120, preexec_fn=_nice,
             )  # fmt: skip
 
-        time.sleep(8.0)  # the deployment starts its nodes and holds
+        _wait_running(path, out / "credentials" / "ros2.toml", 400)
         refused = move(bad)
         good = move(creds)
         task = tmp_path / "back.toml"
@@ -204,22 +241,24 @@ def test_a_remote_operator_moves_the_arm_with_the_credentials_and_not_without(tm
         back = subprocess.run(
             [sys.executable, "-m", "jtservo", "run", str(task), "--connect", listen,
              "--deployment", str(path), "--credentials", str(creds), "--json"],
-            capture_output=True, text=True, timeout=120,
+            capture_output=True, text=True, timeout=120, preexec_fn=_nice,
         )  # fmt: skip
         stdout, stderr = run.communicate(timeout=120)
     finally:
         if run.poll() is None:
             run.kill()
+    assert run.returncode == 0, stderr[-1500:]
+    s = json.loads(stdout)
+    held = (s["controller"], s["execution_fault"])
     assert refused.returncode != 0 and "Traceback" not in refused.stderr
     assert good.returncode == 0, good.stderr[-1500:]
     (step,) = json.loads(good.stdout)["steps"]
-    assert step["error_at_end_mm"] < 5.0
-    assert run.returncode == 0, stderr[-1500:]
-    s = json.loads(stdout)
+    assert step["error_at_end_mm"] < 5.0, held
     # A task file the same way: back down to the held pose.
     assert back.returncode == 0, back.stderr[-1500:]
     steps = json.loads(back.stdout)["steps"]
-    assert [x["type"] for x in steps] == ["move", "dwell"] and steps[0]["error_at_end_mm"] < 5.0
+    assert [x["type"] for x in steps] == ["move", "dwell"]
+    assert steps[0]["error_at_end_mm"] < 5.0, (held, s["hold_error_final_mm"], steps)
     # The running system's truth: no fault, and the tool back where it held.
     assert s["execution_fault"] == "none"
     assert s["hold_error_final_mm"] < 5.0

@@ -3,6 +3,7 @@ in lockstep or in real time."""
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
@@ -64,6 +65,7 @@ class TaskEpisode(Episode):
         kind: str = "task",
     ) -> None:
         self.task, self.scene, self.realtime = task, scene, realtime
+        self.first_motion_id = 1
         self.config = config = config_for(config, scene)
         self.name = f"realtime_{config.name}" if realtime else kind
         self.kind = "task" if realtime else kind
@@ -83,7 +85,7 @@ class TaskEpisode(Episode):
         return info
 
     def initialize(self, system: System) -> None:
-        self.operator = op = Operator(system)
+        self.operator = op = Operator(system, first_motion_id=self.first_motion_id)
         system.run(0.05)
         waited = 0.05
         while self.realtime and system.read("joint_feedback").empty and waited < 5.0:
@@ -142,6 +144,8 @@ def run_remote_task(
     pose the arm is at, the same steps and report as :func:`run_task`; the running
     system records it."""
     episode = TaskEpisode(task, system.config, "none", True, kind)
+    # Above any id the running system may have used (it does not resend its last one).
+    episode.first_motion_id = time.time_ns() // 1_000_000
     episode.initialize(system)
     while not episode.should_end(system):
         episode.step(system)

@@ -71,6 +71,8 @@ class Operator:
         poll_s: how often to look at the status while waiting, s.
         settings: the Primitive Level's settings the system runs with (its files, whether
             it can catch); default: the system's ``config.primitive``.
+        first_motion_id: the lowest id its motions take (they also come after any id
+            the system has shown it).
     """
 
     def __init__(
@@ -81,8 +83,12 @@ class Operator:
         gains: GainsTable | None = None,
         poll_s: float = 0.005,
         settings: PrimitiveSettings | None = None,
+        first_motion_id: int = 1,
     ) -> None:
         self.system = system
+        # No motion of this operator has an id below this (a remote operator starts
+        # high: a system's last motion id is not sent again to one that joins late).
+        self._next_id = first_motion_id
         self.model = model or k1607.nominal(with_gripper=True)
         lim = k1607.spec().limits
         self.reach = reach or ReachCheck(self.model, lim.lower, lim.upper, joint_speed=lim.velocity)
@@ -154,7 +160,8 @@ class Operator:
             rec = self.system.read(name)
             if not rec.empty:
                 last = max(last, int(rec["motion_id"]))
-        mid = last + 1
+        mid = max(last + 1, self._next_id)
+        self._next_id = mid + 1
         trajectory = 0
         if isinstance(step, CatchMotion):
             values = {
