@@ -184,6 +184,9 @@ class FakeIo:
     def read(self, name: str) -> Record:
         return self.store.read(name)
 
+    def seq(self, name: str) -> int:
+        return self.store.seq(name)
+
     def write(self, name: str, t_sample: float = math.nan, **values: Any) -> None:
         self.writes.append((name, t_sample, values))
 

@@ -59,6 +59,9 @@ class _Io:
     def read(self, name: str) -> Record:
         return self._ex.store.read(name)
 
+    def seq(self, name: str) -> int:
+        return self._ex.store.seq(name)
+
     def write(self, name: str, t_sample: float = math.nan, **values: Any) -> None:
         if name not in self._allowed:
             raise BufferUsageError(

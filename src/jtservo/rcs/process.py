@@ -74,6 +74,11 @@ class Io(Protocol):
         """The latest value of a buffer."""
         ...
 
+    def seq(self, name: str) -> int:
+        """A buffer's write count, without copying its value (to read it only when it
+        has changed)."""
+        ...
+
     def write(self, name: str, t_sample: float = math.nan, **values: Any) -> None:
         """Publishes a new value of a buffer (visible when the process finishes)."""
         ...

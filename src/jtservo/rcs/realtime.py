@@ -92,6 +92,9 @@ class _RtIo:
             schema = self._store.schema(name)
             return Record(name, np.zeros(1, dtype=schema.dtype))
 
+    def seq(self, name: str) -> int:
+        return self._store.seq(name)
+
     def write(self, name: str, t_sample: float = float("nan"), **values: Any) -> None:
         if name not in self._allowed:
             raise BufferUsageError(f"{self._name} may not write '{name}'")

@@ -313,6 +313,8 @@ class Execution(CyclicProcess):
         self._last_tau: Array | None = None
         self._offset: Array | None = None
         self._t_switch = 0.0
+        self._alive_seq = 0  # the `alive` record's write count when last read (0: never)
+        self._alive: frozenset[str] | None = None
 
     def setup(self) -> None:
         self.servo = JacobianTransposeServo(self.settings.model(), self.settings.servo_params())
@@ -336,6 +338,7 @@ class Execution(CyclicProcess):
         self.run(io)
         self.fault, self._ex_key, self._cmd = 0, b"", None
         self._switch = self._last_tau = self._offset = None
+        self._alive_seq, self._alive = 0, None
         self.servo.reset()
 
     def _hold(self, io: Io, code: int, t_sample: float) -> None:
@@ -363,7 +366,10 @@ class Execution(CyclicProcess):
         if jf.sample_age(now, io.clock) > s.max_feedback_age_s:
             return self._hold(io, bufs.FAULTS.index("stale joint feedback"), jf.t_sample)
         need = bufs.needed(cmd)
-        alive = bufs.alive_of(io)
+        alive_seq = io.seq(bufs.ALIVE.name)  # read again only when a node rewrote it
+        if alive_seq != self._alive_seq:
+            self._alive_seq, self._alive = alive_seq, bufs.alive_of(io)
+        alive = self._alive
         if alive is not None and not need <= alive:  # a needed process is gone: hold now
             return self._hold(io, bufs.FAULTS.index(bufs.Fault.LOST_PROCESS), jf.t_sample)
         recs: dict[str, Any] = {}
@@ -437,6 +443,9 @@ class _WarmIo:
 
     def read(self, name: str) -> Record:
         return self._store.read(name)
+
+    def seq(self, name: str) -> int:
+        return self._store.seq(name)
 
     def write(self, name: str, t_sample: float = float("nan"), **values: Any) -> None:
         self._store.write(name, values, 0.0, t_sample)

@@ -17,7 +17,6 @@ TCP on loopback, with multicast scouting off.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated
@@ -276,17 +275,6 @@ class Deployment:
     def operator_endpoints(self, listen: tuple[str, ...] = ()) -> Endpoints:
         """The operator's session: it connects to every node that listens."""
         return Endpoints(listen, tuple(e for n in self.nodes for e in n.listen))
-
-    def describe(self) -> Mapping[str, object]:
-        """A JSON-ready summary."""
-        return {
-            "name": self.name,
-            "system": self.system,
-            "nodes": [
-                {"name": n.name, "boards": list(n.boards), "host": n.host, "listen": list(n.listen)}
-                for n in self.nodes
-            ],
-        }
 
 
 __all__ = ["OPERATOR", "PLANT", "Deployment", "DeploymentFile", "Flows", "NodeEntry"]

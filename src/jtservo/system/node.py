@@ -143,8 +143,6 @@ class Node:
         self._flows: Flows | None = None
         self._processes: tuple[str, ...] = ()
         self.ros2: Ros2Publisher | None = None
-        #: The links' figures of each session closed by a cut (the last is the stop's).
-        self.links_before_cut: list[dict[str, Any]] = []
 
     # -- the loop ------------------------------------------------------------------------
 
@@ -197,7 +195,6 @@ class Node:
             self._liveliness = None
         self._drop_tokens()
         if self.bridge is not None:
-            self.links_before_cut.append(self.bridge.link_latency())
             self.bridge.close()
             self.bridge = None
         undeclare_all([*self._net, self.queries, self.events])
