@@ -451,6 +451,28 @@ def preset_or_file(
         raise error(key, f"cannot read {path}: {exc}", "a UTF-8 TOML file") from None
 
 
+def table_of_preset_or_file(
+    name_or_path: str | Path,
+    presets: tuple[str, ...],
+    package: str,
+    folder: str,
+    key: str,
+    error: type[InvalidInputError] = InvalidInputError,
+) -> tuple[dict[str, Any], str]:
+    """(the parsed table, its name for messages) of a preset or a TOML file
+    (:func:`preset_or_file`).
+
+    Raises:
+        ``error`` with field ``key``: neither a preset nor a file, unreadable, or not
+            TOML.
+    """
+    text, source = preset_or_file(name_or_path, presets, package, folder, key, error)
+    try:
+        return parse_toml(text, source, error), source
+    except InvalidInputError as exc:
+        raise error(key, f"{source} is {exc.problem}", "valid TOML") from None
+
+
 def parse_toml(
     text: str, source: str, error: type[InvalidInputError] = InvalidInputError
 ) -> dict[str, Any]:

@@ -36,9 +36,8 @@ from jtservo.settings import (
     Real,
     SettingsBase,
     Text,
-    parse_toml,
-    preset_or_file,
     settings,
+    table_of_preset_or_file,
 )
 from jtservo.system import registry
 from jtservo.system.registry import LevelSettings
@@ -163,13 +162,9 @@ class SystemConfig:
         Raises:
             ConfigError: unknown preset, missing or malformed file, or a bad entry.
         """
-        text, source = preset_or_file(
+        table, source = table_of_preset_or_file(
             name_or_path, PRESETS, "jtservo.system", "data", "config", ConfigError
         )
-        try:
-            table = parse_toml(text, source, ConfigError)
-        except ConfigError as exc:
-            raise ConfigError("config", f"{source} is {exc.problem}", "valid TOML") from None
         return cls.from_table(table, source)
 
     @classmethod

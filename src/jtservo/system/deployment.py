@@ -33,9 +33,8 @@ from jtservo.settings import (
     Real,
     SettingsBase,
     Text,
-    parse_toml,
-    preset_or_file,
     settings,
+    table_of_preset_or_file,
 )
 from jtservo.system import registry
 from jtservo.system.config import SystemConfig
@@ -142,11 +141,11 @@ class Deployment:
         Raises:
             ConfigError: unknown name, unreadable or malformed file, or a bad entry.
         """
-        text, source = preset_or_file(
+        table, source = table_of_preset_or_file(
             name_or_path, PRESETS, "jtservo.system", "data/deployments", "deployment", ConfigError
         )
         try:
-            f = DeploymentFile.from_table(parse_toml(text, source, ConfigError))
+            f = DeploymentFile.from_table(table)
         except ConfigError as exc:
             raise ConfigError(f"{source}: {exc.field}", exc.problem, exc.allowed) from None
         names = [n.name for n in f.nodes]
