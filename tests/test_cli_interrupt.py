@@ -28,7 +28,7 @@ def test_an_interrupted_contact_run_holds_the_arm_and_keeps_its_record(sig, tmp_
     )
     try:
         deadline = time.monotonic() + 60.0
-        while not (out / "run.mcap.partial").exists():  # opened just before the run
+        while not list(out.glob(".run.mcap.*.partial")):  # opened just before the run
             assert proc.poll() is None, proc.communicate()
             assert time.monotonic() < deadline
             time.sleep(0.1)
@@ -40,7 +40,7 @@ def test_an_interrupted_contact_run_holds_the_arm_and_keeps_its_record(sig, tmp_
     assert proc.returncode == 130, err.decode()
     assert b"Traceback" not in err
     assert b"the arm held" in err
-    assert not (out / "run.mcap.partial").exists()  # finished under its name
+    assert not list(out.glob(".run.mcap.*.partial"))  # finished under its name
     reader = RunReader(out / "run.mcap")
     events = [(m["event"], m["name"]) for _, m in reader.messages("/run/segment")]
     assert events == [("begin", "contact"), ("end", "contact")]

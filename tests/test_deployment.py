@@ -343,7 +343,9 @@ def test_a_vision_node_killed_during_a_catch_holds_the_arm(tmp_path):
     assert system.final["execution_fault"] == "none"  # the servo's processes are alive
     assert not system.plant_log()["braked"][-1]  # held by the servo, not on the brakes
     counts = _counts(tmp_path / "run.mcap")
-    assert counts["/rcs/torque"] > 100 and counts["/rcs/primitive_status"] > 10
+    # (the run lasts the kill's 0.3 s and the hold's 0.5 s grace past the release: about
+    # 160 torques at 200 Hz when idle, 98 once under a full test suite's load)
+    assert counts["/rcs/torque"] > 50 and counts["/rcs/primitive_status"] > 10
     assert "/rcs/ball_state" not in counts  # the vision's own writes died with its node
     with (tmp_path / "run.mcap").open("rb") as f:
         ends = [

@@ -23,6 +23,8 @@ from jtservo.rcs.network import (
     session_id,
 )
 from jtservo.rcs.store import LocalStore
+from jtservo.record.reader import RunReader
+from jtservo.record.writer import encode_ros2, pose_stamped
 from jtservo.servo import buffers as bufs
 from jtservo.servo.command import ServoCommand
 from jtservo.servo.gains import FREE_SPACE
@@ -30,7 +32,7 @@ from jtservo.spatial import quat_from_matrix
 from jtservo.system import SystemConfig
 from jtservo.system.deployed import DeployedSystem
 from jtservo.system.deployment import OPERATOR, Deployment
-from jtservo.system.ros2 import topic_key
+from jtservo.system.ros2 import GOAL_TOPIC, TOPICS, topic_key
 from jtservo.system.security import access_control, make_credentials
 from test_deployment import ROOT, deployment_file
 from zenoh_helpers import free_port
@@ -127,7 +129,13 @@ def test_the_attacks_move_nothing(tmp_path):
         # 2. No credentials at all: garbage and well-formed commands on every key.
         s = Endpoints((), tuple(every)).open()
         keys = [buffer_key(SYSTEM, n) for n in names] + [f"jtservo/{SYSTEM}/node/servo/control"]
-        attack["no credentials: puts"] = _flood(s, keys, [b"garbage", command], 2.0)
+        keys += [topic_key(t.topic, t.type_name) for t in TOPICS]  # and the ROS keys
+        keys.append(topic_key(GOAL_TOPIC, "geometry_msgs/msg/PoseStamped"))
+        goal = encode_ros2(
+            "geometry_msgs/msg/PoseStamped",
+            pose_stamped(0, "world", away.p_desired, quat_from_matrix(hold.R_desired)),
+        )
+        attack["no credentials: puts"] = _flood(s, keys, [b"garbage", command, goal], 2.0)
         attack["no credentials: peers"] = len(s.info.peers_zid())
         s.close()
         # 3. An authenticated node writes what it does not own.
@@ -262,6 +270,12 @@ def test_a_remote_operator_moves_the_arm_with_the_credentials_and_not_without(tm
     # The running system's truth: no fault, and the tool back where it held.
     assert s["execution_fault"] == "none"
     assert s["hold_error_final_mm"] < 5.0
+    # Its record holds the remote's two motions, as the operator's own commands.
+    assert s["network"]["remote_commands"] == {"relayed": 2, "malformed": 0}
+    with RunReader(out / "run.mcap") as r:
+        cmds = r.record_arrays("/rcs/primitive_command")
+    assert len(cmds["seq"]) == 2
+    assert np.allclose(np.diff(cmds["p_goal"], axis=0), [[0.0, 0.0, -0.05]], atol=1e-3)
 
 
 def test_a_node_needs_its_own_credentials(tmp_path):

@@ -140,31 +140,41 @@ _REFUSED_WITHIN_S = 0.2
 def _recorded(command: str, out: Path) -> Iterator[Any]:
     """The command's run record: written whatever happens (Ctrl-C, a failure), except
     when bad input refused the run before it moved; an earlier record stays then."""
+    from jtservo.record.folder import FolderBusyError, FolderLock
     from jtservo.record.system import RunRecord
 
-    rec = RunRecord(out / "run.mcap", command, _ARGV)
+    # One run at a time in a folder: a second is refused before it touches anything.
+    lock = FolderLock(out)
     try:
-        yield rec
-    except KeyboardInterrupt:
-        if not rec.closed:
-            rec.result({"interrupted": True})
-            try:
+        lock.acquire()
+    except FolderBusyError as exc:
+        raise OptionError(f"--out: {exc} (wait for it, or give another --out)") from None
+    try:
+        rec = RunRecord(out / "run.mcap", command, _ARGV)
+        try:
+            yield rec
+        except KeyboardInterrupt:
+            if not rec.closed:
+                rec.result({"interrupted": True})
+                try:
+                    rec.close()
+                except KeyboardInterrupt:  # a second Ctrl-C: the file is whole anyway
+                    pass
+            _say_interrupted(f"the arm held, record written to {rec.path}")
+            raise
+        except InvalidInputError:
+            if rec.simulated_s <= _REFUSED_WITHIN_S:
+                rec.discard()
+            else:
                 rec.close()
-            except KeyboardInterrupt:  # a second Ctrl-C: the file is whole anyway
-                pass
-        _say_interrupted(f"the arm held, record written to {rec.path}")
-        raise
-    except InvalidInputError:
-        if rec.simulated_s <= _REFUSED_WITHIN_S:
-            rec.discard()
+            raise
+        except BaseException:
+            rec.close()
+            raise
         else:
             rec.close()
-        raise
-    except BaseException:
-        rec.close()
-        raise
-    else:
-        rec.close()
+    finally:
+        lock.release()
 
 
 _interrupt_said = False

@@ -338,6 +338,10 @@ def record_realtime(
             "lost_nodes": system.lost,
             "clock_shift_ns": shifts,
         }
+        if system.goal_summary is not None:  # what became of each /jtservo/goal
+            end["ros2_goals"] = system.goal_summary
+        if system.remote_summary is not None:  # the remote operators' commands
+            end["remote_commands"] = system.remote_summary
     lost = merge_parts(record, seg, parts, shifts)
     record.end(seg, {**result, **end, "processors": dict(trace.processor), "lost_processes": lost})
 

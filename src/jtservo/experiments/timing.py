@@ -38,6 +38,8 @@ _NETWORK = (
     "restored_nodes",
     "alive_at_stop",
     "failures",
+    "ros2_goals",
+    "remote_commands",
 )
 
 Array = NDArray[np.float64]

@@ -97,6 +97,11 @@ def operator_key(system: str) -> str:
     return f"{KEY_ROOT}/{system}/operator"
 
 
+def remote_key(system: str) -> str:
+    """Where a remote operator puts its commands for the running operator to relay."""
+    return f"{KEY_ROOT}/{system}/operator/remote"
+
+
 def session_id(system: str, name: str) -> str:
     """The Zenoh id of a deployment's session (a node's, the operator's): fixed by its
     name, so that every other session's access-control list can name it."""
@@ -587,6 +592,7 @@ __all__ = [
     "event_key",
     "node_token_key",
     "operator_key",
+    "remote_key",
     "session_id",
     "undeclare_all",
 ]

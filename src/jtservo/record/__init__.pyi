@@ -2,7 +2,7 @@
 (lazy_loader reads this file), so importing the package loads only what is used."""
 
 from .exceptions import RecordError
-from .reader import RunReader, TopicInfo
+from .reader import RunReader, TopicInfo, decode_ros2
 from .schemas import (
     COMPRESSED_IMAGE,
     JOINT_STATE,
@@ -33,6 +33,7 @@ __all__ = [
     "RunReader",
     "RunWriter",
     "TopicInfo",
+    "decode_ros2",
     "header",
     "joint_state",
     "json_schema",

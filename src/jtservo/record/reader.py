@@ -28,12 +28,14 @@ from mcap.summary import Summary
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap_ros2.decoder import DecoderFactory
 
+from jtservo.exceptions import InvalidInputError
 from jtservo.record.exceptions import RecordError
 from jtservo.record.schemas import (
     COMPRESSED_IMAGE,
     JOINT_STATE,
     POINT_STAMPED,
     POSE_STAMPED,
+    ROS2_MSGDEFS,
     WRENCH_STAMPED,
 )
 
@@ -101,6 +103,39 @@ def _to_plain(x: Any) -> Any:
     if isinstance(x, list):
         return [_to_plain(v) for v in x]
     return x
+
+
+_DECODERS: dict[str, Callable[[bytes], Any]] = {}
+
+
+def decode_ros2(type_name: str, data: bytes, what: str = "message") -> dict[str, Any]:
+    """A ROS 2 message from its CDR bytes (with the encapsulation header), as nested
+    dicts and lists: the decoder of the run records' ROS 2 channels, for the packaged
+    types (:data:`~jtservo.record.schemas.ROS2_MSGDEFS`), and of what reaches jtservo's
+    ROS 2 topics on Zenoh.
+
+    Raises:
+        InvalidInputError: an unknown type, or bytes that are not such a message
+            (``what`` names it).
+    """
+    decode = _DECODERS.get(type_name)
+    if decode is None:
+        text = ROS2_MSGDEFS.get(type_name)
+        if text is None:
+            raise InvalidInputError("type_name", f"'{type_name}'", f"one of {sorted(ROS2_MSGDEFS)}")
+        schema = Schema(id=0, name=type_name, encoding=SchemaEncoding.ROS2, data=text.encode())
+        found = DecoderFactory().decoder_for(MessageEncoding.CDR, schema)
+        assert found is not None  # mcap_ros2 decodes every ros2msg schema in CDR
+        decode = _DECODERS[type_name] = found
+    try:
+        msg: dict[str, Any] = _to_plain(decode(bytes(data)))
+    except Exception as exc:  # untrusted bytes: the CDR reader raises many types
+        raise InvalidInputError(
+            what, f"not CDR of a {type_name} ({exc})", f"a {type_name}"
+        ) from None
+    if not isinstance(msg, dict):
+        raise InvalidInputError(what, "not a message", f"a {type_name}")
+    return msg
 
 
 def _decode_png(data: bytes) -> np.ndarray:
@@ -490,4 +525,4 @@ class RunReader:
         return out
 
 
-__all__ = ["RunReader", "TopicInfo"]
+__all__ = ["RunReader", "TopicInfo", "decode_ros2"]

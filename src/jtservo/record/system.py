@@ -29,7 +29,9 @@ offset plus the simulated time, ns; header stamps are simulated time.
 from __future__ import annotations
 
 import json
+import os
 import platform
+import secrets
 import shutil
 import tempfile
 import time
@@ -147,8 +149,12 @@ class RunRecord:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         # Written aside and renamed when finished: a run refused or killed half-way never
-        # replaces the record of the last one.
-        self.partial = self.path.with_name(self.path.name + ".partial")
+        # replaces the record of the last one. The partial file is this run's own
+        # (a unique name, created exclusively): no other run truncates or removes it.
+        self.partial = self.path.with_name(
+            f".{self.path.name}.{os.getpid()}.{secrets.token_hex(4)}.partial"
+        )
+        os.close(os.open(self.partial, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644))
         self.writer = RunWriter(self.partial)
         self._next_ns = 0
         self.segments: list[Segment] = []
@@ -406,7 +412,7 @@ class SystemRecorder:
         self.system = system
         self.buffers = BufferRecorder(writer, segment, system.store.schemas)
         self._on_write = self.buffers.on_write
-        self._ft = _has_sensor(system.plant, "ft_force")
+        self._ft = system.plant.has_sensor("ft_force")
         system.store.taps.append(self._on_write)
         if truth:
             system.recorders.append(self._on_tick)
@@ -546,14 +552,6 @@ def recording(
 def _without_images(schema: RecordSchema) -> RecordSchema:
     fields = tuple(f for f in schema.fields if not f.name.startswith("image_"))
     return RecordSchema(schema.name, fields, schema.doc + " (images on /camera/image_a, _b)")
-
-
-def _has_sensor(plant: Any, name: str) -> bool:
-    try:
-        plant.model.sensor(name)
-    except KeyError:
-        return False
-    return True
 
 
 def _quat(R: np.ndarray) -> np.ndarray:

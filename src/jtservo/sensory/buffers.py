@@ -1,7 +1,8 @@
-"""The vision's common memory (seed Figure 8): image pairs, the centroid, the ball.
+"""The sensors' common memory: the vision's (seed Figure 8: image pairs, the centroid,
+the ball) and the force/torque sensor's.
 
 Same schema machinery as the Servo Level (:mod:`jtservo.servo.buffers`). The image size
-is the camera's, so the layouts are generated for it (:func:`schemas`).
+is the camera's, so the vision's layouts are generated for it (:func:`schemas`).
 """
 
 from __future__ import annotations
@@ -10,6 +11,20 @@ from jtservo.rcs.schema import Field, RecordSchema
 
 NAMES = ("camera_pair", "ball_image", "ball_state")
 PROCESSES = ("image_processing", "ball_world_model")
+
+#: The force/torque sensor's readings (the contact experiment's, under the table's
+#: plate), written by its interface where the work cell has one: in real time the
+#: plant's process, every controller tick. No process of the servo reads it (the seed's
+#: compliance comes from the law, not from a force loop); it is there for the record
+#: and for ROS 2 (``/ft_sensor``).
+FT_SENSOR = RecordSchema(
+    "ft_sensor",
+    (
+        Field("force", (3,), "f8", "force on the plate's top, sensor frame, N"),
+        Field("torque", (3,), "f8", "moment about the sensor site, sensor frame, N·m"),
+    ),
+    "the force/torque sensor's interface; t_sample is the reading's time",
+)
 
 
 def schemas(width: int, height: int) -> tuple[RecordSchema, ...]:

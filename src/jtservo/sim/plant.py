@@ -110,6 +110,14 @@ class Plant:
         """
         return self.data.sensordata[self._sensor_slice(name)].copy()
 
+    def has_sensor(self, name: str) -> bool:
+        """True if the model has a MuJoCo sensor named ``name``."""
+        try:
+            self.model.sensor(name)
+        except KeyError:
+            return False
+        return True
+
     def sensor_mean(self, name: str) -> Array:
         """The sensor ``name`` averaged over the physics steps of the last :meth:`step`.
 

@@ -235,3 +235,8 @@ class TableScene:
             (FT_TORQUE, mujoco.mjtSensor.mjSENS_TORQUE),
         ):
             spec.add_sensor(name=name, type=kind, objtype=mujoco.mjtObj.mjOBJ_SITE, objname=FT_SITE)
+
+
+def has_force_sensor(scene: object) -> bool:
+    """True if a scene has the force/torque sensor (the table's)."""
+    return isinstance(scene, TableScene)

@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
+from jtservo.primitive.runner import Operator
 from jtservo.rcs.clock import NS, Clock
 from jtservo.rcs.config import to_ns
 from jtservo.rcs.exceptions import ProcessFailedError, RcsError, StartTimeoutError
@@ -67,6 +68,8 @@ from jtservo.system.config import SystemConfig
 from jtservo.system.deployment import OPERATOR, PLANT, Deployment
 from jtservo.system.node import RunSpec
 from jtservo.system.realtime import PlantSpec, Referee, realtime_report
+from jtservo.system.remote import RELAYED, RemoteRelay
+from jtservo.system.ros2 import GoalSubscriber
 
 
 class NodeLostError(ProcessFailedError):
@@ -157,7 +160,14 @@ class DeployedSystem:
         self._watch: Any = None
         self._events: list[Any] = []
         self._trace = Trace()
+        self._write_lock = threading.Lock()  # the episode and the goals write commands
         self._recording: AbstractContextManager[None] | None = None
+        #: Where the operator listens, while the system runs: ``/jtservo/goal``, and the
+        #: remote operators' commands; what became of them, after the stop.
+        self.goals: GoalSubscriber | None = None
+        self.relay: RemoteRelay | None = None
+        self.goal_summary: dict[str, Any] | None = None
+        self.remote_summary: dict[str, int] | None = None
 
     # -- start ---------------------------------------------------------------------------
 
@@ -229,6 +239,11 @@ class DeployedSystem:
                 self._recording = store_recording(self.store, path)
                 self._recording.__enter__()
             self._measure_offsets()
+            if self.listen:  # where a remote operator or a ROS 2 node may connect
+                self.relay = RemoteRelay(
+                    self.session, system, self.store.schema(RELAYED), self.write
+                )
+                self.goals = GoalSubscriber(self.session, Operator(self))
         except BaseException:
             self._shutdown()
             raise
@@ -388,9 +403,10 @@ class DeployedSystem:
         """Writes an operator record (a command), traced."""
         if self.store is None:
             raise RcsError("the system is not running")
-        now = self.now
-        seq = self.store.write(name, values, now)
-        self._trace.add(to_ns(now), WRITE, name, seq)
+        with self._write_lock:
+            now = self.now
+            seq = self.store.write(name, values, now)
+            self._trace.add(to_ns(now), WRITE, name, seq)
 
     def command(self, cmd: ServoCommand) -> None:
         """Sends a Servo command to the Job Assigner."""
@@ -453,6 +469,7 @@ class DeployedSystem:
                 "refused_commands": int(ja["refused"]) if not ja.empty else 0,
             }
         self.alive_at_stop = self.alive()  # what the operator saw alive, at the end
+        self._close_listeners()
         self.running = False
         if self._recording is not None:
             self._recording.__exit__(None, None, None)
@@ -498,8 +515,20 @@ class DeployedSystem:
                     (self.record_dir / f"{node}.{fname}").write_bytes(data)
         self.results = results
 
+    def _close_listeners(self) -> None:
+        """Stops taking goals and remote commands, and keeps what became of them."""
+        if self.goals is not None:
+            self.goals.close()
+            self.goal_summary = self.goals.log.summary()
+            self.goals = None
+        if self.relay is not None:
+            self.relay.close()
+            self.remote_summary = self.relay.summary()
+            self.relay = None
+
     def _shutdown(self) -> None:
         """Closes the operator's session and reaps the nodes started here."""
+        self._close_listeners()
         if self.store is not None:
             self.store.close()
             self.store = None
@@ -575,6 +604,8 @@ class DeployedSystem:
             "restored_nodes": list(self.restored),
             "alive_at_stop": dict(sorted(self.alive_at_stop.items())),
             "failures": [f"{e.who}: {e.message or e.error_type or 'died'}" for e in self.failures],
+            **({"ros2_goals": self.goal_summary} if self.goal_summary is not None else {}),
+            **({"remote_commands": self.remote_summary} if self.remote_summary is not None else {}),
         }
 
 

@@ -69,10 +69,11 @@ from jtservo.rcs.realtime import RealtimeExecutor
 from jtservo.rcs.store import SharedMemoryTransport, SharedStore
 from jtservo.rcs.supervisor import Failure, PipeSupervisor
 from jtservo.servo import buffers as bufs
+from jtservo.sim.scenes import has_force_sensor
 from jtservo.system.config import SystemConfig
 from jtservo.system.deployment import PLANT, Deployment, Flows
 from jtservo.system.realtime import PlantSpec, SystemFactory, plant_main
-from jtservo.system.ros2 import Ros2Publisher
+from jtservo.system.ros2 import Ros2Publisher, ros_node_name, topics_of
 from jtservo.system.security import access_control, check_within
 
 
@@ -143,6 +144,7 @@ class Node:
         self._flows: Flows | None = None
         self._processes: tuple[str, ...] = ()
         self.ros2: Ros2Publisher | None = None
+        self._force_sensor = False  # the plant's scene has the force/torque sensor
 
     # -- the loop ------------------------------------------------------------------------
 
@@ -182,8 +184,15 @@ class Node:
             if self._running:
                 self._tokens = declare_alive(session, self.system, self.name, self._processes)
             self._liveliness = Liveliness(session, self.system, self._write_alive)
-            if "joint_feedback" in f.exports:  # the servo node: the arm's state on ROS 2
-                self.ros2 = Ros2Publisher(self.store, session)
+            self._publish_ros2(session, f)
+
+    def _publish_ros2(self, session: zenoh.Session, flows: Flows) -> None:
+        """The ROS 2 topics of what is written here: the arm's state on the servo node
+        (the one that writes the joint feedback), the force/torque sensor's on the
+        plant's."""
+        topics = topics_of(flows.exports, self.boards, self._force_sensor)
+        if topics and self.store is not None:
+            self.ros2 = Ros2Publisher(self.store, session, topics, ros_node_name(self.name))
 
     def _close(self) -> None:
         """Closes the network side (the boards run on, on the node's shared memory)."""
@@ -270,6 +279,7 @@ class Node:
             check_within(self.deployment, config)
         self.boards = self.deployment.boards(self.name, config)
         flows = self._flows = self.deployment.flows(config)[self.name]
+        self._force_sensor = has_force_sensor(spec.plant.scene)
         self.store = SharedStore.create(config.schemas())
         self.bridge = ZenohStore(self.store, session, self.system, flows.exports, flows.imports)
         self.record_dir = tempfile.mkdtemp(prefix=f"jtservo-{self.name}-") if spec.record else None
@@ -292,8 +302,7 @@ class Node:
         self._processes = tuple(processes)
         self._tokens = declare_alive(session, self.system, self.name, processes)
         self._liveliness = Liveliness(session, self.system, self._write_alive)
-        if "joint_feedback" in flows.exports:  # the servo node: the arm's state on ROS 2
-            self.ros2 = Ros2Publisher(self.store, session)
+        self._publish_ros2(session, flows)
         sup = self.executor.supervisor
         pids = {n: c.pid for n, c in getattr(sup, "children", {}).items()}
         return {

@@ -43,6 +43,7 @@ from jtservo.sim.framegrabber import FrameGrabber
 from jtservo.sim.link import SerialLink
 from jtservo.sim.plant import Plant, Scene
 from jtservo.sim.plant_log import PlantLog
+from jtservo.sim.scenes import FT_FORCE, FT_TORQUE
 from jtservo.system import registry
 from jtservo.system.config import SystemConfig
 from jtservo.system.registry import LevelSettings
@@ -186,6 +187,9 @@ def plant_main(
                 trace.add(t_ns, WRITE, name, seq, t_sample)
 
             grabber = FrameGrabber(store, spec.vision, grab, grabbed)
+        # The force/torque sensor's interface, where the scene has the sensor: a reading
+        # (the mean over the tick's physics steps) every tick.
+        ft = plant.has_sensor(FT_FORCE)
         board = spec.board()
         releaser = (
             BallReleaser(board, spec.rolls)
@@ -212,6 +216,16 @@ def plant_main(
                     spec.referee.tick(t_tick / NS, plant, store)
                 plant.step(controller.substeps)
                 k += 1
+                if ft:
+                    store.write(
+                        "ft_sensor",
+                        {
+                            "force": plant.sensor_mean(FT_FORCE),
+                            "torque": plant.sensor_mean(FT_TORQUE),
+                        },
+                        clock.now(),
+                        (t_tick + tick) / NS,
+                    )
         ctl = {
             "state": controller.state.name,
             "hold_reason": controller.hold_reason,

@@ -34,8 +34,12 @@ LEVELS: Mapping[str, Mapping[str, type[CyclicProcess]]] = {
 #: Every process name → its level.
 LEVEL_OF: Mapping[str, str] = {n: lvl for lvl, procs in LEVELS.items() for n in procs}
 #: Every common-memory record of a system without the vision: the Servo Level's (with
-#: the link's packets) and the Primitive Level's.
-SCHEMAS: tuple[RecordSchema, ...] = (*servo_buffers.SCHEMAS, *primitive_buffers.SCHEMAS)
+#: the link's packets), the Primitive Level's and the force/torque sensor's.
+SCHEMAS: tuple[RecordSchema, ...] = (
+    *servo_buffers.SCHEMAS,
+    *primitive_buffers.SCHEMAS,
+    vision_buffers.FT_SENSOR,
+)
 #: Every buffer a trigger may name (the vision's included).
 BUFFERS = frozenset(s.name for s in SCHEMAS) | frozenset(vision_buffers.NAMES)
 

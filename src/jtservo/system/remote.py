@@ -4,23 +4,40 @@ host, with the operator's credentials.
 ``jtservo run --realtime --deployment D --listen ENDPOINT`` makes the running operator's
 session a Zenoh router on ENDPOINT; a :class:`RemoteOperator` connects to it as a
 client with the operator's credentials (``<out>/credentials/operator.toml``) and the
-remote operator's Zenoh id, and its Primitive commands reach the nodes through it. The
-running operator's access-control list lets it write only the operator's commands;
-without the credentials, or with wrong ones, it is not let in at all. Its motions go
-through the same checks as a local one: the Operator's (reach, gains, the numbers)
-here, then Primitive Planning's on its node; the running system's record holds the
-motion (the nodes' writes) like a local one.
+remote operator's Zenoh id. It reads the records the nodes publish, and puts its
+Primitive commands on the remote key (:func:`~jtservo.rcs.network.remote_key`), where
+the running operator's :class:`RemoteRelay` takes each and writes it as its own
+command: so the remote writes nothing on any node directly (the running operator's
+access-control list lets it put only on that key; without the credentials, or with
+wrong ones, it is not let in at all), and the running system's record holds the
+remote's commands, traced, like a local one's. Its motions go through the same checks
+as a local one: the Operator's (reach, gains, the numbers) here, then Primitive
+Planning's on its node.
 """
 
 from __future__ import annotations
 
+import struct
+import threading
 import time
+from collections.abc import Callable
 from typing import Any
+
+import numpy as np
+import zenoh
 
 from jtservo.rcs.clock import Clock
 from jtservo.rcs.config import to_ns
 from jtservo.rcs.exceptions import RcsError
-from jtservo.rcs.network import Credentials, Endpoints, ZenohStore, session_id
+from jtservo.rcs.network import (
+    ATTACHMENT,
+    Credentials,
+    Endpoints,
+    ZenohStore,
+    remote_key,
+    session_id,
+)
+from jtservo.rcs.schema import RecordSchema
 from jtservo.rcs.store import LocalStore, Record
 from jtservo.rcs.trace import WRITE, Trace
 from jtservo.servo.command import ServoCommand
@@ -58,6 +75,7 @@ class RemoteOperator:
         self.credentials = credentials
         self.clock = Clock(time.monotonic_ns())
         self.store: ZenohStore | None = None
+        self._pub: zenoh.Publisher | None = None
         self._trace = Trace()
 
     def start(self, timeout_s: float = 10.0) -> None:
@@ -79,9 +97,8 @@ class RemoteOperator:
             ) from None
         flows = self.deployment.flows(self.config)[OPERATOR]
         local = LocalStore(self.config.schemas(), self.clock.domain)
-        self.store = ZenohStore(
-            local, session, system, {"primitive_command"}, flows.imports, self.clock, True
-        )
+        self.store = ZenohStore(local, session, system, (), flows.imports, self.clock, True)
+        self._pub = session.declare_publisher(remote_key(system))
         try:
             if self.store.wait_new("joint_feedback", 0, timeout_s) == 0:
                 raise NotConnectedError(
@@ -89,7 +106,14 @@ class RemoteOperator:
                     "(is the deployment running there with --listen, and are these its "
                     "operator's credentials?)"
                 )
-            self.store.wait_matched(timeout_s)
+            deadline = time.monotonic() + timeout_s
+            while not _matched(self._pub):  # the running operator's relay hears this one
+                if time.monotonic() > deadline:
+                    raise NotConnectedError(
+                        f"the operator at {', '.join(self.connect)} takes no remote commands "
+                        f"(no relay within {timeout_s} s)"
+                    )
+                time.sleep(0.01)
         except RcsError as exc:
             self.close()
             if isinstance(exc, NotConnectedError):
@@ -107,10 +131,17 @@ class RemoteOperator:
         return self.store.read(name)
 
     def write(self, name: str, values: dict[str, Any]) -> None:
-        if self.store is None:
+        """Sends a Primitive command to the running operator (which writes it)."""
+        if self.store is None or self._pub is None:
             raise NotConnectedError("not connected")
+        if name != RELAYED:
+            raise RcsError(f"a remote operator sends {RELAYED} only, not {name}")
         now = self.now
-        seq = self.store.write(name, values, now)
+        seq = self.store.write(name, values, now)  # kept here: the next id counts from it
+        self._pub.put(
+            self.store.read(name).raw().tobytes(),
+            attachment=ATTACHMENT.pack(self.clock.ns(), time.monotonic_ns(), 0),
+        )
         self._trace.add(to_ns(now), WRITE, name, seq)
 
     def command(self, cmd: ServoCommand) -> None:
@@ -129,9 +160,73 @@ class RemoteOperator:
 
     def close(self) -> None:
         """Leaves the running system."""
+        if self._pub is not None:
+            self._pub.undeclare()
+            self._pub = None
         if self.store is not None:
             self.store.close()
             self.store = None
 
 
-__all__ = ["NotConnectedError", "RemoteOperator"]
+#: The one record a remote operator sends.
+RELAYED = "primitive_command"
+
+
+def _matched(pub: zenoh.Publisher) -> bool:
+    # A MatchingStatus at run time (its stub says bool): take either.
+    return bool(getattr(pub.matching_status, "matching", pub.matching_status))
+
+
+class RemoteRelay:
+    """The running operator's end: takes each command a remote operator puts on the
+    remote key and hands its values to ``write`` (the running system's own command
+    path: recorded and traced there, then checked by Primitive Planning on its node).
+    A sample that is not a whole ``primitive_command`` record is dropped and counted.
+
+    Args:
+        session: the running operator's session.
+        system: the deployment's system name.
+        schema: the ``primitive_command`` record's schema.
+        write: writes a command (``write(name, values)``).
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        system: str,
+        schema: RecordSchema,
+        write: Callable[[str, dict[str, Any]], None],
+    ) -> None:
+        self.schema = schema
+        self.write = write
+        self.relayed = 0
+        self.malformed = 0
+        self._lock = threading.Lock()
+        self._sub = session.declare_subscriber(remote_key(system), self._on_sample)
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        payload = sample.payload.to_bytes()
+        att = sample.attachment
+        try:
+            if len(payload) != self.schema.nbytes or att is None:
+                raise ValueError("not a whole record")
+            ATTACHMENT.unpack(att.to_bytes())
+            rec = np.frombuffer(payload, dtype=self.schema.dtype)
+            values = {f.name: rec[f.name][0] for f in self.schema.fields}
+            with self._lock:
+                self.write(RELAYED, values)
+                self.relayed += 1
+        except (ValueError, struct.error, RcsError):
+            with self._lock:
+                self.malformed += 1
+
+    def summary(self) -> dict[str, int]:
+        """Commands relayed, samples dropped."""
+        return {"relayed": self.relayed, "malformed": self.malformed}
+
+    def close(self) -> None:
+        """Stops relaying."""
+        self._sub.undeclare()
+
+
+__all__ = ["RELAYED", "NotConnectedError", "RemoteOperator", "RemoteRelay"]

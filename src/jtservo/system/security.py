@@ -8,14 +8,19 @@ and the dictionary of every user (``users.txt``, 0600), which each session check
 peers against. A session without a known user and its password is not let in.
 
 :func:`access_control` is the list every session of the deployment applies to what
-reaches it (default: deny): a node may put only the records it exports (those it
-owns), declare only its own processes' liveliness tokens and its own node's token,
-publish only its own failure events, and answer only the operator's queries on its own
-control key; the operator may put only the operator's commands, query the nodes'
-control keys and declare the operator's token. Every authenticated session may
-subscribe, watch liveliness and declare queryables (which write nothing). Zenoh's
-documentation warns that gossip and multicast scouting can bypass a node's ACL: both
-are off in every session (:class:`~jtservo.rcs.network.Endpoints`).
+reaches it (default: deny): a node may put only the records it exports (those it owns)
+and the ROS 2 topics it publishes (:mod:`jtservo.system.ros2`), declare only its own
+processes' liveliness tokens and its own node's token, publish only its own failure
+events, and answer only the operator's queries on its own control key; the operator
+may put only the operator's commands, query the nodes' control keys and declare the
+operator's token; a session with the operator's credentials that connects to the
+operator may put commands for it to relay (a remote operator, with its fixed Zenoh id:
+:mod:`jtservo.system.remote`) or a ROS 2 goal (any Zenoh id: a ROS 2 node on
+``rmw_zenoh``; only ``/jtservo/goal``). Every authenticated session (the ROS 2
+consumers' user ``ros2`` included) may subscribe, watch liveliness and declare
+queryables (which write nothing). Zenoh's documentation warns that gossip and
+multicast scouting can bypass a node's ACL: both are off in every session
+(:class:`~jtservo.rcs.network.Endpoints`).
 
 The list is made from the deployment and its config alone (a session's list is fixed
 when it opens, before the run's config reaches it), over the config with and without
@@ -43,13 +48,21 @@ from jtservo.rcs.network import (
     event_key,
     node_token_key,
     operator_key,
+    remote_key,
     session_id,
 )
 from jtservo.sensory.settings import VisionSettings
 from jtservo.system.config import SystemConfig
 from jtservo.system.deployment import OPERATOR, Deployment, Flows
+from jtservo.system.ros2 import (
+    GOAL_TOPIC,
+    GRAPH_SPACE,
+    POSE_STAMPED,
+    graph_key,
+    topic_key,
+    topics_of,
+)
 from jtservo.system.ros2 import TOPICS as ROS2_TOPICS
-from jtservo.system.ros2 import topic_key
 
 #: The dictionary of every user's password, beside the credentials files.
 USERS_FILE = "users.txt"
@@ -59,6 +72,9 @@ REMOTE = "remote-operator"
 #: The user of ROS 2 consumers (a node on rmw_zenoh, a plain Zenoh subscriber): it may
 #: subscribe, and write nothing.
 ROS2_USER = "ros2"
+#: The ACL subject of a session logged in as the operator with any Zenoh id (a ROS 2
+#: node): it may put a goal on ``/jtservo/goal``, nothing else.
+ROS2_OPERATOR = "ros2-operator"
 _WATCH = ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"]
 
 
@@ -158,7 +174,11 @@ def access_control(deployment: Deployment, session: str) -> dict[str, Any]:
             "flows": ["ingress"],
             "messages": [*_WATCH, "declare_queryable"],
             # jtservo's keys, and its ROS 2 topics (a subscriber on them writes nothing)
-            "key_exprs": [f"{KEY_ROOT}/{system}/**", *(ros2_key(t) for t in ROS2_TOPICS)],
+            "key_exprs": [
+                f"{KEY_ROOT}/{system}/**",
+                *(ros2_key(t) for t in ROS2_TOPICS),
+                graph_key(),  # ROS 2's graph (rmw_zenoh's liveliness tokens)
+            ],
         },
         {
             "id": "egress",  # what this session sends is checked by its receivers
@@ -173,7 +193,8 @@ def access_control(deployment: Deployment, session: str) -> dict[str, Any]:
                 "declare_queryable",
                 *_WATCH,
             ],
-            "key_exprs": ["**"],
+            # (``**`` does not match a verbatim chunk: ROS 2's graph is named apart)
+            "key_exprs": ["**", f"{GRAPH_SPACE}/**"],
         },
     ]
     subjects: list[dict[str, Any]] = []
@@ -190,12 +211,18 @@ def access_control(deployment: Deployment, session: str) -> dict[str, Any]:
             ]
         else:
             owns = [buffer_key(system, b) for b in sorted(flows[peer].exports)]
+            # and its ROS 2 topics (relayed by a listening operator to ROS 2 consumers)
+            ros = [ros2_key(t) for t in ROS2_TOPICS if t.topic in _ros2_topics(deployment, peer)]
             own = [
-                _rule(f"{peer}-puts", ["put"], [*owns, event_key(system, peer)]),
+                _rule(f"{peer}-puts", ["put"], [*owns, *ros, event_key(system, peer)]),
                 _rule(
                     f"{peer}-tokens",
                     ["liveliness_token"],
-                    [alive_key(system, peer, "*"), node_token_key(system, peer)],
+                    [
+                        alive_key(system, peer, "*"),
+                        node_token_key(system, peer),
+                        graph_key(zid=session_id(system, peer)),  # its own ROS node
+                    ],
                 ),
                 _rule(f"{peer}-replies", ["reply"], [control_key(system, peer)]),
             ]
@@ -205,17 +232,23 @@ def access_control(deployment: Deployment, session: str) -> dict[str, Any]:
             subject["usernames"] = [peer]
         subjects.append(subject)
         policies.append({"rules": ["watch", "egress", *(r["id"] for r in own)], "subjects": [peer]})
-    if session != OPERATOR:  # ROS 2 consumers connect to the nodes: they may subscribe
-        subjects.append({"id": ROS2_USER, "usernames": [ROS2_USER]})
-        policies.append({"rules": ["watch", "egress"], "subjects": [ROS2_USER]})
-    if session == OPERATOR:  # a remote operator's commands come through the operator
-        ops = [buffer_key(system, b) for b in sorted(flows[OPERATOR].exports)]
-        rules.append(_rule("remote-operator-puts", ["put"], ops))
+    # ROS 2 consumers connect to a node or to a listening operator: they may subscribe
+    subjects.append({"id": ROS2_USER, "usernames": [ROS2_USER]})
+    policies.append({"rules": ["watch", "egress"], "subjects": [ROS2_USER]})
+    if session == OPERATOR:  # a remote operator's commands, for the operator to relay
+        rules.append(_rule("remote-operator-puts", ["put"], [remote_key(system)]))
         subjects.append(
             {"id": REMOTE, "zids": [session_id(system, REMOTE)], "usernames": [OPERATOR]}
         )
         policies.append(
             {"rules": ["watch", "egress", "remote-operator-puts"], "subjects": [REMOTE]}
+        )
+        # A ROS 2 goal: from any session logged in as the operator (a node on rmw_zenoh
+        # has a Zenoh id of its own), and only on the goal's key.
+        rules.append(_rule("ros2-goal-puts", ["put"], [topic_key(GOAL_TOPIC, POSE_STAMPED)]))
+        subjects.append({"id": ROS2_OPERATOR, "usernames": [OPERATOR]})
+        policies.append(
+            {"rules": ["watch", "egress", "ros2-goal-puts"], "subjects": [ROS2_OPERATOR]}
         )
     return {
         "enabled": True,
@@ -224,6 +257,11 @@ def access_control(deployment: Deployment, session: str) -> dict[str, Any]:
         "subjects": subjects,
         "policies": policies,
     }
+
+
+def _ros2_topics(deployment: Deployment, node: str) -> tuple[str, ...]:
+    """The ROS 2 topics ``node`` publishes, under any config of the deployment."""
+    return topics_of(acl_flows(deployment)[node].exports, deployment.node(node).boards)
 
 
 def ros2_key(t: Any) -> str:
