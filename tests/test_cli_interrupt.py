@@ -57,3 +57,34 @@ def test_an_interrupted_contact_run_holds_the_arm_and_keeps_its_record(sig, tmp_
     from jtservo.sim.controller import ControllerState
 
     assert ControllerState(int(fb["state"][-1])) == ControllerState.RUNNING
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_an_interrupted_realtime_run_ends_on_the_brakes(sig, tmp_path):
+    """`run --realtime` interrupted: exit 130, the record written, and the controller
+    held the arm on its brakes before the plant stopped (the processors stop first)."""
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "jtservo", "run", "--realtime", "--duration", "30", "--json",
+         "--out", str(out)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 90.0
+        while not list(out.glob("parts*/*")) and not list(out.glob(".run.mcap.*.partial")):
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < deadline
+            time.sleep(0.1)
+        time.sleep(5.0)  # the children up, and the hold running
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=90)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, err.decode()[-2000:]
+    assert b"Traceback" not in err
+    with RunReader(out / "run.mcap") as reader:
+        (end,) = [m["result"] for _, m in reader.messages("/run/segment") if m["event"] == "end"]
+    assert end["controller"]["state"] == "HELD", end["controller"]
+    assert "watchdog" in end["controller"]["hold_reason"]

@@ -6,18 +6,23 @@ These tests run real processes on this machine, so they assert behaviour with ma
 
 from __future__ import annotations
 
+import os
+import signal
 import time
 
 import numpy as np
 import pytest
 
-from jtservo.experiments.timing import ready_hold
+from jtservo.experiments.runner import run_episode
+from jtservo.experiments.timing import HoldEpisode, ready_hold
 from jtservo.rcs.config import parse
 from jtservo.rcs.exceptions import ProcessFailedError, StartTimeoutError
 from jtservo.rcs.process import CyclicProcess, Io
 from jtservo.rcs.realtime import RealtimeExecutor
 from jtservo.rcs.schema import Field, RecordSchema
 from jtservo.rcs.store import Store
+from jtservo.record.reader import RunReader
+from jtservo.record.system import RunRecord
 from jtservo.sim.plant import real_arm
 from jtservo.system import RealtimeSystem, SystemConfig
 
@@ -169,6 +174,7 @@ def test_a_child_killed_without_a_word_is_reported_and_the_memory_released():
     ex.supervisor.children["cpu0"].process.kill()  # as the OOM killer or a segfault would
     with pytest.raises(ProcessFailedError, match="died without a word"):
         ex.sleep(1.0)
+    assert ex.stop() == {}  # the others stopped in order (none here), nothing to gather
     assert not os.path.exists(f"/dev/shm/{segment}")
 
 
@@ -216,3 +222,56 @@ def test_a_vision_config_needs_the_board_in_the_scene():
     config = SystemConfig.load("realtime").with_vision(VisionSettings.load())
     with pytest.raises(ConfigError, match="board"):
         RealtimeSystem(config, real_arm())
+
+
+class _KillDuringHold(HoldEpisode):
+    """A real-time hold whose ``board`` is SIGKILLed from outside after ``after_s``
+    (as the OOM killer or a power cut would: not the executor's own kill)."""
+
+    def __init__(self, board: str, after_s: float) -> None:
+        super().__init__(SystemConfig.load("realtime"), 5.0, realtime=True)
+        self.board, self.after_s, self.killed_at = board, after_s, None
+        self.system = None
+
+    def step(self, system):
+        self.system = system
+        if self.killed_at is None and system.now >= self.after_s:
+            pid = system.executor.supervisor.children[self.board].process.pid
+            os.kill(pid, signal.SIGKILL)
+            self.killed_at = system.now
+        super().step(system)
+
+
+@pytest.mark.parametrize("board", ["board2", "board4"])
+def test_a_board_killed_from_outside_ends_the_run_braked_and_recorded(tmp_path, board):
+    """kill -9 of the Execution board (no more torques) or of the modelling board (the
+    servo holds on stale outputs): the run stops with the board named, the plant last,
+    on its brakes; the record keeps every survivor's writes, the plant's log, the lost
+    board and how the controller held, in the segment's end."""
+    rec = RunRecord(tmp_path / "run.mcap", "run")
+    episode = _KillDuringHold(board, 1.5)
+    with pytest.raises(ProcessFailedError, match=board):
+        run_episode(episode, rec, realtime=True, start_method="fork")
+    rec.close()
+    system = episode.system
+    log = system.plant_log()
+    assert log["braked"][-1]  # the controller's watchdog set the brakes before the stop
+    ctl = system.results["plant"]["controller"]
+    assert ctl["state"] == "HELD" and "watchdog" in ctl["hold_reason"]
+    assert ctl["hold_time_s"] > episode.killed_at
+    with RunReader(tmp_path / "run.mcap") as r:
+        (end,) = [m["result"] for _, m in r.messages("/run/segment") if m["event"] == "end"]
+        topics = r.topics()
+        torques = r.record_arrays("/rcs/torque") if "/rcs/torque" in topics else None
+    assert board in end["lost_processes"] and board in end["failure"]
+    assert end["controller"]["state"] == "HELD"
+    assert "/truth/tool" in topics  # the plant's log, to the brakes
+    # the survivors' writes up to the stop (RRC Communications' packets, say); a killed
+    # board's own writes die with it (each process encodes its record at its end)
+    assert "/rcs/rrc_feedback" in topics and "/rcs/servo_command" in topics
+    if board == "board4":  # Execution lived: its torques until it stopped
+        assert torques is not None and len(torques["seq"]) > 200
+        assert np.all(np.isfinite(torques["tau"]))
+        assert "/rcs/jacobian" not in topics  # board4's own
+    else:
+        assert torques is None

@@ -292,7 +292,10 @@ def _run_realtime(
             episode.interrupted = True
             episode.on_interrupt()
         finally:
-            system.stop()
+            if isinstance(system, RealtimeSystem):  # interrupted: the plant stops braked
+                system.stop(brake=episode.interrupted)
+            else:
+                system.stop()
         if not (episode.interrupted and len(system.plant_log()["t"]) < 2):
             result = episode.result(system)  # before the arm's first tick: nothing to say
     finally:
@@ -321,14 +324,21 @@ def record_realtime(
     that never started leaves none; a process killed before it closed its file is named
     in the segment's end (``lost_processes``)."""
     results = getattr(system, "results", {}) or {}
-    if "plant" not in results:
+    if not results:  # it never ran
         shutil.rmtree(parts, ignore_errors=True)
         return
     trace = system.trace
     seg = record.begin(name, kind, {**info, "realtime": True})
     write_trace(record.writer, seg, trace)
-    write_plant_log(record.writer, seg, system.plant_log())
+    if "plant" in results:  # (a dead plant took its log with it)
+        write_plant_log(record.writer, seg, system.plant_log())
     end: dict[str, Any] = {}
+    controller = results.get("plant", {}).get("controller")
+    if controller is not None:  # how the run ended at the arm: held, braked, and why
+        end["controller"] = controller
+    failure = getattr(system, "failure", None)
+    if failure is not None:
+        end["failure"] = f"{failure.who}: {failure.message or failure.error_type or 'died'}"
     shifts: dict[str, int] = {}
     if isinstance(system, DeployedSystem):
         shifts = system.shifts_ns()

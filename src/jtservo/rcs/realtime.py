@@ -22,7 +22,13 @@ import numpy as np
 
 from jtservo.rcs.clock import NS, Clock, ClockDomain
 from jtservo.rcs.config import ProcessorSpec, RcsConfig, to_ns
-from jtservo.rcs.exceptions import BufferUsageError, RcsError, ReadTimeoutError, StartTimeoutError
+from jtservo.rcs.exceptions import (
+    BufferUsageError,
+    ProcessFailedError,
+    RcsError,
+    ReadTimeoutError,
+    StartTimeoutError,
+)
 from jtservo.rcs.process import Await, CyclicProcess, State
 from jtservo.rcs.schedule import ProcessorSchedule
 from jtservo.rcs.schema import RecordSchema
@@ -284,6 +290,9 @@ class RealtimeExecutor:
         self.clock: Clock | None = None
         self._schemas = tuple(schemas)
         self._owner: SharedStore | None = None
+        #: Every child's results, once stopped (those that sent theirs).
+        self.results: dict[str, Any] = {}
+        self._stopped = False
 
     @classmethod
     def on_shared_memory(
@@ -357,12 +366,13 @@ class RealtimeExecutor:
         return self.clock.now()
 
     def check(self) -> None:
-        """Raises :class:`ProcessFailedError` (after stopping the rest) if a child failed."""
+        """Raises :class:`ProcessFailedError` if a child failed. The others run on, and
+        common memory stays, until :meth:`stop` (which stops them in order and gathers
+        what they kept) or :meth:`teardown`."""
         try:
             self.supervisor.check()
         except BaseException:
             self.state = State.FAILED
-            self._teardown()
             raise
 
     def sleep(self, duration_s: float, check_every_s: float = 0.1) -> None:
@@ -376,21 +386,39 @@ class RealtimeExecutor:
         """Kills a child with SIGKILL (failure injection: a processor loses power)."""
         self.supervisor.kill(name)
 
-    def stop(self, timeout_s: float = 20.0) -> dict[str, Any]:
-        """Stops every child and collects their results (traces and statistics).
+    def stop(self, timeout_s: float = 20.0, hold_s: float = 0.0) -> dict[str, Any]:
+        """Stops every child still running and collects their results (traces and
+        statistics), then frees common memory.
+
+        With ``hold_s`` the processors stop first and the other children (the
+        hardware's: the plant) ``hold_s`` later, so that the hardware sees its commands
+        stop and holds the arm itself (the controller's watchdog sets the brakes).
 
         Raises:
-            ProcessFailedError: a child reported an error instead of its results.
+            ProcessFailedError: a child reported an error instead of its results, or did
+                not stop; what the others sent is still in :attr:`results`.
         """
+        if self._stopped:
+            return self.results
+        failure: ProcessFailedError | None = None
         try:
-            results = self.supervisor.stop(timeout_s)
-        except BaseException:
-            self.state = State.FAILED
-            raise
+            if hold_s > 0 and self.extra:
+                procs = [p.name for p in self.config.processors]
+                failure = self.supervisor.stop_some(procs, timeout_s)
+                time.sleep(hold_s)
+            everyone = [*(p.name for p in self.config.processors), *self.extra]
+            rest = self.supervisor.stop_some(everyone, timeout_s)
+            failure = failure or rest
         finally:
+            self.results = self.supervisor.results()
+            self._stopped = True
             self._teardown()
-        self.state = State.STOPPED
-        return results
+        if failure is not None:
+            self.state = State.FAILED
+            raise failure
+        if self.state is not State.FAILED:
+            self.state = State.STOPPED
+        return self.results
 
     def teardown(self) -> None:
         """Stops and reaps every child at once, whatever its state, and frees common

@@ -24,7 +24,7 @@ import os
 import signal
 import time
 import traceback
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from enum import StrEnum
@@ -240,11 +240,22 @@ class Supervisor(Protocol):
         ...
 
     def check(self) -> None:
-        """Raises :class:`ProcessFailedError` if a child failed (the others stopped)."""
+        """Raises :class:`ProcessFailedError` if a child failed (the others run on: the
+        caller stops them, in the order it wants, with :meth:`stop_some`)."""
+        ...
+
+    def stop_some(self, names: Iterable[str], timeout_s: float) -> ProcessFailedError | None:
+        """Asks those children to stop and collects their results (:meth:`results`);
+        returns the first failure among them (an error instead of results, or no stop
+        in time), or None."""
+        ...
+
+    def results(self) -> dict[str, Any]:
+        """The results collected so far, by child."""
         ...
 
     def stop(self, timeout_s: float) -> dict[str, Any]:
-        """Stops every child and collects their results.
+        """Stops every child, collects their results and tears down.
 
         Raises:
             ProcessFailedError: a child reported an error instead, or did not stop.
@@ -281,11 +292,14 @@ class PipeSupervisor:
     def __init__(self, start_method: str = "spawn") -> None:
         self.ctx: Any = mp.get_context(start_method)
         self.children: dict[str, _Child] = {}
-        self._stop = StopFlag(self.ctx)
+        # A stop flag per child: the parent stops them in an order (the controllers
+        # before the hardware, whose watchdog then sets the brakes).
+        self._stops: dict[str, StopFlag] = {}
 
     def spawn(self, name: str, main: Callable[..., None], args: tuple[Any, ...]) -> None:
         parent, child = self.ctx.Pipe()
-        control = PipeControl(child, self._stop)
+        self._stops[name] = StopFlag(self.ctx)
+        control = PipeControl(child, self._stops[name])
         proc = self.ctx.Process(
             target=main, args=(control, *args), name=f"jtservo-{name}", daemon=True
         )
@@ -337,36 +351,41 @@ class PipeSupervisor:
                     c.result, c.state = msg.result, State.STOPPED
                     continue
                 c.state = State.FAILED
-                self.teardown()
-                for other in self.children.values():  # their pipes are closed now
-                    if other.state is State.RUNNING:
-                        other.state = State.STOPPED
                 raise failed(c.name, msg if isinstance(msg, Failure | str) else repr(msg))
 
-    def stop(self, timeout_s: float) -> dict[str, Any]:
-        self._stop.set()
+    def stop_some(self, names: Iterable[str], timeout_s: float) -> ProcessFailedError | None:
+        chosen = [self.children[n] for n in names if n in self.children]
+        for c in chosen:
+            self._stops[c.name].set()
         deadline = time.monotonic() + timeout_s
         failure: ProcessFailedError | None = None
-        try:
-            for c in self.children.values():
-                if c.state is not State.RUNNING:
-                    continue
-                if c.conn.poll(max(deadline - time.monotonic(), 0.0)):
-                    msg = self._receive(c)
-                    if isinstance(msg, Done):
-                        c.result, c.state = msg.result, State.STOPPED
-                    else:
-                        c.state = State.FAILED
-                        error = msg if isinstance(msg, Failure | str) else repr(msg)
-                        failure = failure or failed(c.name, error)
+        for c in chosen:
+            if c.state is not State.RUNNING:
+                continue
+            if c.conn.poll(max(deadline - time.monotonic(), 0.0)):
+                msg = self._receive(c)
+                if isinstance(msg, Done):
+                    c.result, c.state = msg.result, State.STOPPED
                 else:
                     c.state = State.FAILED
-                    failure = failure or failed(c.name, "did not stop in time")
+                    error = msg if isinstance(msg, Failure | str) else repr(msg)
+                    failure = failure or failed(c.name, error)
+            else:
+                c.state = State.FAILED
+                failure = failure or failed(c.name, "did not stop in time")
+        return failure
+
+    def results(self) -> dict[str, Any]:
+        return {n: c.result for n, c in self.children.items() if c.result is not None}
+
+    def stop(self, timeout_s: float) -> dict[str, Any]:
+        try:
+            failure = self.stop_some(list(self.children), timeout_s)
         finally:
             self.teardown()
         if failure:
             raise failure
-        return {n: c.result for n, c in self.children.items() if c.result is not None}
+        return self.results()
 
     def kill(self, name: str) -> None:
         c = self.children[name]
@@ -376,7 +395,8 @@ class PipeSupervisor:
 
     def teardown(self) -> None:
         """Stops and reaps every child, whatever state it is in."""
-        self._stop.set()
+        for flag in self._stops.values():
+            flag.set()
         for c in self.children.values():
             c.conn.close()  # a child still waiting for the start sees EOF and exits
         for c in self.children.values():

@@ -342,13 +342,26 @@ class Node:
         assert self.executor is not None
         try:
             self.executor.check()
-        except ProcessFailedError as exc:  # the node's boards are down now
-            self._running = False
+        except ProcessFailedError as exc:  # the node's boards stop now
             self.failure = ProcessFailedError(
                 f"{self.name}/{exc.who}", exc.remote_traceback, exc.error_type, exc.message
             )
             self._drop_tokens()
             events.put(pickle.dumps(self.failure))
+            self._stop_boards()  # what the others kept is gathered at the stop
+
+    def _stop_boards(self) -> ProcessFailedError | None:
+        """Stops this node's boards (their results stay in the executor's); returns a
+        board's failure at the stop, named on this node."""
+        assert self.executor is not None
+        self._running = False
+        try:
+            self.executor.stop()
+        except ProcessFailedError as exc:
+            return ProcessFailedError(
+                f"{self.name}/{exc.who}", exc.remote_traceback, exc.error_type, exc.message
+            )
+        return None
 
     def _drop_tokens(self) -> None:
         for t in self._tokens.values():
@@ -364,12 +377,9 @@ class Node:
         # receiving for ~0.1 s while its boards are torn down: not the run's latency).
         links = bridge.link_latency() if bridge is not None else {}
         if self.executor is not None and self._running:
-            try:
-                results = self.executor.stop()
-            except ProcessFailedError as exc:
-                error = error or ProcessFailedError(
-                    f"{self.name}/{exc.who}", exc.remote_traceback, exc.error_type, exc.message
-                )
+            error = error or self._stop_boards()
+        if self.executor is not None:
+            results = self.executor.results
         self._running = False
         self._drop_tokens()
         files: dict[str, bytes] = {}

@@ -20,7 +20,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from jtservo.rcs.config import NS, to_ns
-from jtservo.rcs.exceptions import ConfigError, RcsError
+from jtservo.rcs.exceptions import ConfigError, ProcessFailedError, RcsError
 from jtservo.rcs.process import CyclicProcess, Period
 from jtservo.rcs.realtime import RealtimeExecutor, await_start, child_session
 from jtservo.rcs.store import Store
@@ -295,6 +295,9 @@ class RealtimeSystem:
         self._recording: AbstractContextManager[None] | None = None
         self.results: dict[str, Any] = {}
         self.final: dict[str, Any] = {}
+        #: The child whose failure ended the run, if one did.
+        self.failure: ProcessFailedError | None = None
+        self._stopped = False
         self._trace = Trace()  # the parent's own writes (servo commands)
 
     def __enter__(self) -> RealtimeSystem:
@@ -302,8 +305,8 @@ class RealtimeSystem:
         return self
 
     def __exit__(self, *exc: object) -> None:
-        if self.executor.state.value == "running":
-            self.stop()
+        if not self._stopped and self.executor.state.value in ("running", "failed"):
+            self.stop(brake=exc[0] is not None)
 
     def start(self) -> None:
         """Starts the children and waits until all are ready (raises on timeout/failure)."""
@@ -336,21 +339,48 @@ class RealtimeSystem:
         return self.executor.store.read(name)
 
     def run(self, duration: float) -> None:
-        """Lets the system run, raising if a child fails."""
-        self.executor.sleep(duration)
+        """Lets the system run. A child that fails stops the run safely: the others
+        stop, the controller sets the brakes (:meth:`stop` with ``brake``), and then
+        its :class:`ProcessFailedError` is raised (the results are kept)."""
+        try:
+            self.executor.sleep(duration)
+        except ProcessFailedError as exc:
+            self.failure = exc
+            try:
+                self.stop(brake=True)
+            except ProcessFailedError:
+                pass  # a second failure while stopping: the first one is the news
+            raise
 
     def safe_hold(self, settle_s: float = 1.0) -> None:
-        """Stops every process; the controller's watchdog then sets the brakes within its
-        time, and the arm stays where it is (``settle_s`` is not used: nothing runs on)."""
-        if self.executor.state.value == "running":
-            self.stop()
+        """Stops every process, the plant last: the controller's watchdog sets the
+        brakes before it stops, and the arm stays where it is (``settle_s`` is not
+        used: nothing runs on)."""
+        if not self._stopped:
+            self.stop(brake=True)
 
     def kill_processor(self, name: str) -> None:
         """SIGKILLs a processor's OS process."""
         self.executor.kill(name)
 
-    def stop(self) -> dict[str, Any]:
-        """Stops everything and gathers traces, plant log and statistics."""
+    @property
+    def brake_wait_s(self) -> float:
+        """How long after the processors stop the plant runs on, so that the controller
+        sees the torques stop and sets the brakes: its watchdog and two ticks, s."""
+        iface = self.config.servo.interface()
+        return iface.watchdog_s + 2 * iface.tick_s
+
+    def stop(self, brake: bool = False) -> dict[str, Any]:
+        """Stops everything and gathers traces, plant log and statistics (once: a
+        second call returns them). With ``brake`` the plant stops
+        :attr:`brake_wait_s` after the processors, with the arm on its brakes.
+
+        Raises:
+            ProcessFailedError: a child failed at the stop (what the others sent is
+                kept in :attr:`results`).
+        """
+        if self._stopped:
+            return self.results
         store = self.executor.store
         if store is not None:  # the last word of the servo, before the memory goes
             tq, ja = store.read("torque"), store.read("ja_status")
@@ -361,7 +391,11 @@ class RealtimeSystem:
         if self._recording is not None:
             self._recording.__exit__(None, None, None)
             self._recording = None
-        self.results = self.executor.stop()
+        self._stopped = True
+        try:
+            self.results = self.executor.stop(hold_s=self.brake_wait_s if brake else 0.0)
+        finally:
+            self.results = self.executor.results
         return self.results
 
     @property
