@@ -88,3 +88,61 @@ def test_an_interrupted_realtime_run_ends_on_the_brakes(sig, tmp_path):
         (end,) = [m["result"] for _, m in reader.messages("/run/segment") if m["event"] == "end"]
     assert end["controller"]["state"] == "HELD", end["controller"]
     assert "watchdog" in end["controller"]["hold_reason"]
+
+
+def _segments(reader: RunReader) -> list[dict]:
+    """Each segment's name, begin offset, end log time and end result."""
+    out: dict[str, dict] = {}
+    for t, m in reader.messages("/run/segment"):
+        seg = out.setdefault(m["name"], {"name": m["name"]})
+        if m["event"] == "begin":
+            seg["begin_ns"] = t
+        else:
+            seg["end_ns"], seg["result"] = t, m.get("result", {})
+    return list(out.values())
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("group", [False, True])
+def test_an_interrupted_catch_holds_every_workers_arm_until_still(group, tmp_path):
+    """Ctrl-C to `jtservo catch --workers 2` alone, or to its whole process group: exit
+    130; every trial stopped holds its arm until the cup is still (below 1 mm/s), the
+    finished ones are recorded as finished, and no new trial starts."""
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "jtservo", "catch", "--trials", "12", "--workers", "2",
+         "--json", "--out", str(out)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 90.0
+        while not list(out.glob(".pool-*/episode00001.mcap")):  # the trials are running
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < deadline
+            time.sleep(0.05)
+        time.sleep(0.3)  # into a trial, in each worker
+        if group:
+            os.killpg(proc.pid, signal.SIGINT)
+        else:
+            proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=180)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 130, err.decode()[-2000:]
+    with RunReader(out / "run.mcap") as reader:
+        segs = [s for s in _segments(reader) if s["name"].startswith("catch")]
+        stopped = [s for s in segs if s["result"].get("outcome") == "interrupted"]
+        assert stopped, segs
+        assert len(segs) < 12  # no new trial after the stop
+        for s in stopped:
+            tool = [
+                (t, m["point"])
+                for t, m in reader.messages("/truth/tool", s["begin_ns"], s["end_ns"] + 1)
+            ]
+            (t0, a), (t1, b) = tool[-11], tool[-1]
+            v = np.linalg.norm([b[k] - a[k] for k in "xyz"]) / ((t1 - t0) / 1e9)
+            assert v < 0.001, (s["name"], v)  # still at the end of its hold
+    finished = [s for s in segs if s["result"].get("outcome") not in (None, "interrupted")]
+    assert all("caught" in s["result"] or "outcome" in s["result"] for s in finished)

@@ -78,7 +78,7 @@ def test_only_records_read_on_another_node_cross():
             assert any(b in g.imports for n, g in flows.items() if n != node)
         for b in f.imports:  # someone elsewhere writes it
             assert any(b in g.exports for n, g in flows.items() if n != node)
-    assert flows[OPERATOR].exports == {"servo_command", "primitive_command"}
+    assert flows[OPERATOR].exports == {"servo_command", "primitive_command", "reset"}
 
 
 @pytest.mark.parametrize(

@@ -50,3 +50,21 @@ def test_a_worker_between_trials_ignores_it():
     finally:
         restore()
         interrupt.install()()  # back to raising for the next users
+
+
+def test_a_parents_stop_request_is_taken_once_at_a_safe_point():
+    restore = interrupt.install(idle_ignores=True)
+    try:
+        with pytest.raises(KeyboardInterrupt), interrupt.simulating():
+            os.kill(os.getpid(), interrupt.STOP_SIGNAL)  # marks, does not raise
+            assert interrupt.stop_requested()
+            interrupt.check()
+        # The arm holds now: a second request (the group's Ctrl-C came as well) waits.
+        with interrupt.simulating():
+            os.kill(os.getpid(), interrupt.STOP_SIGNAL)
+            interrupt.check()  # not taken again
+        os.kill(os.getpid(), interrupt.STOP_SIGNAL)  # between episodes: ignored
+    finally:
+        restore()
+        interrupt.install()()
+        interrupt._stop_requested = False  # this test's process goes on

@@ -211,7 +211,9 @@ def test_joints_accepts_goals_within_the_limits_and_checks_the_region() -> None:
     q[1] = np.deg2rad(-90.0)  # the tool under the base plate
     with pytest.raises(UnreachableGoalError) as info:
         REACH.joints(q)
-    assert info.value.field == "position" and "below the floor" in info.value.problem
+    # the joints' fault (they were given), said with where they put the tool
+    assert info.value.field == "q_goal" and "puts the tool" in info.value.problem
+    assert "below the floor" in info.value.problem
 
 
 # -- path -----------------------------------------------------------------------------------

@@ -244,7 +244,11 @@ def test_a_goal_on_jtservo_goal_moves_the_arm_only_from_the_operator_and_only_wh
                 pub.put(good, attachment=attachment(i + 1, 0, gid))
                 pub.put(b"garbage")
                 # and a well-formed Primitive command, as a remote operator sends it
-                s.put(remote_key(dep.system), command, attachment=ATTACHMENT.pack(0, 0, 0))
+                s.put(
+                    remote_key(dep.system, "primitive_command"),
+                    command,
+                    attachment=ATTACHMENT.pack(0, 0, 0),
+                )
                 time.sleep(0.02)
             s.close()
         system.run(0.5)
@@ -260,12 +264,16 @@ def test_a_goal_on_jtservo_goal_moves_the_arm_only_from_the_operator_and_only_wh
         ]
         # (the remote key is the remote operator's, with its Zenoh id: garbage there is
         # dropped by the relay; with another Zenoh id, by the access-control list)
-        op.put(remote_key(dep.system), command, attachment=ATTACHMENT.pack(0, 0, 0))
+        op.put(
+            remote_key(dep.system, "primitive_command"),
+            command,
+            attachment=ATTACHMENT.pack(0, 0, 0),
+        )
         remote = Endpoints((), (listen,), mode="client").open(
             credentials=Credentials.load(creds / "operator.toml"),
             zid=session_id(dep.system, REMOTE),
         )
-        remote.put(remote_key(dep.system), b"garbage")
+        remote.put(remote_key(dep.system, "primitive_command"), b"garbage")
         remote.close()
         bad = [
             b"garbage",

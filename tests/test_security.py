@@ -72,6 +72,7 @@ def test_the_access_control_list_denies_by_default_and_names_each_peer():
     assert set(puts["operator-puts"]) == {
         buffer_key(SYSTEM, "servo_command"),
         buffer_key(SYSTEM, "primitive_command"),
+        buffer_key(SYSTEM, "reset"),  # a fault latch's reset
     }
 
 

@@ -143,6 +143,9 @@ def _recorded(command: str, out: Path) -> Iterator[Any]:
     from jtservo.record.folder import FolderBusyError, FolderLock
     from jtservo.record.system import RunRecord
 
+    target = out / "run.mcap"
+    if target.exists() and not target.is_file():  # the record could not take its name
+        raise OptionError(f"--out: {target} exists and is not a file (give another --out)")
     # One run at a time in a folder: a second is refused before it touches anything.
     lock = FolderLock(out)
     try:
@@ -150,7 +153,7 @@ def _recorded(command: str, out: Path) -> Iterator[Any]:
     except FolderBusyError as exc:
         raise OptionError(f"--out: {exc} (wait for it, or give another --out)") from None
     try:
-        rec = RunRecord(out / "run.mcap", command, _ARGV)
+        rec = RunRecord(target, command, _ARGV)
         try:
             yield rec
         except KeyboardInterrupt:
@@ -339,6 +342,7 @@ def timing(
         s = lockstep_timing(cfg, duration, progress=pr.stage("simulated s", 100), record=rec)
         summary = _finish(rec, s, out, pr, figures=not no_figures)
     _emit(summary, as_json, _print_timing)
+    _check_held(summary)
 
 
 def _check_duration(duration: float) -> None:
@@ -490,6 +494,27 @@ def run(
             )
         summary = _finish(rec, s, out, pr)
     _emit(summary, as_json, _print_run)
+    if taskfile is None:
+        _check_held(summary)
+
+
+def _check_held(summary: dict[str, Any]) -> None:
+    """A hold that never held is a failure, said so (exit 1), not a success.
+
+    Raises:
+        RunFailedError: no torque reached the arm after the settling time, or the arm
+            ended on its brakes (the record is written).
+    """
+    from jtservo.exceptions import RunFailedError
+
+    ctl = summary.get("controller") or {}
+    why = ctl.get("hold_reason") or summary.get("execution_fault") or "Execution held it"
+    if summary.get("around_the_loop_ms") is None:
+        raise RunFailedError(
+            f"no torque reached the arm after the settling time: it sat on its brakes ({why})"
+        )
+    if summary.get("braked_at_end"):
+        raise RunFailedError(f"the arm ended the hold on its brakes ({why})")
 
 
 def _endpoints(values: list[str]) -> Iterator[str]:
@@ -702,8 +727,10 @@ def move(
             step["contact"] = gains
     if trajectory is not None:
         step["trajectory"] = trajectory.value
+    # A goal's position problems are the option's that set it (a joint goal's too).
+    named = {**_MOVE_OPTIONS, "step[0].position": given[0], "step[0].q_goal": "--joints-deg"}
     if connect:
-        with _options_named(_MOVE_OPTIONS):
+        with _options_named(named):
             task = Task.from_table({"name": "move", "step": [step]}, "command line")
         _emit(
             _remote_task(task, tuple(_endpoints(connect)), credentials, deployment),
@@ -714,7 +741,7 @@ def move(
     if credentials is not None:
         raise OptionError("--credentials: only with --connect")
     out = _out_dir(out)
-    with _options_named(_MOVE_OPTIONS):
+    with _options_named(named):
         task = Task.from_table({"name": "move", "step": [step]}, "command line")
         with _Progress(not as_json) as pr, _recorded("move", out) as rec:
             s = run_task(
@@ -750,6 +777,48 @@ def _remote_task(
         system.close()
     summary.update(record="kept by the running system", figures=[])
     return summary
+
+
+@app.command(
+    epilog=_examples(
+        "jtservo reset --connect tcp/127.0.0.1:7470 "
+        "--credentials runs/run/credentials/operator.toml",
+    )
+)
+def reset(
+    connect: Annotated[
+        list[str], typer.Option(help="the running deployment's operator --listen endpoint")
+    ],
+    credentials: Annotated[Path, typer.Option(help="the operator's credentials file")],
+    deployment: Annotated[
+        str, typer.Option(help="the running deployment ('loopback' or a file)")
+    ] = "loopback",
+    timeout: Annotated[float, typer.Option(help="how long to wait for Execution, s")] = 2.0,
+    as_json: JsonOpt = False,
+) -> None:
+    """Clears a fault latch of a running deployment (started with `jtservo run
+    --realtime --deployment D --listen ENDPOINT`): once the fault's cause is gone
+    (fresh feedback, live processes, a valid command), Execution resumes from the
+    float-mode torque and the controller releases the brakes; exits 0. With the cause
+    still there the reset is refused: exit 1, the fault named. Nothing latched: exit 0,
+    nothing changes.
+    """
+    from jtservo.primitive.runner import Operator
+    from jtservo.rcs.network import Credentials
+    from jtservo.system.deployment import Deployment
+    from jtservo.system.remote import RemoteOperator
+
+    if not 0.1 <= timeout <= 60.0:
+        raise OptionError(f"--timeout: {timeout} s, allowed 0.1 to 60 s")
+    dep = Deployment.load(deployment)
+    system = RemoteOperator(dep, tuple(_endpoints(connect)), Credentials.load(credentials))
+    system.start()
+    try:
+        t = Operator(system).reset(timeout)
+    finally:
+        system.close()
+    summary = {"reset": "taken", "t_s": t}
+    _emit(summary, as_json, lambda x: print(f"jtservo: reset taken at {x['t_s']:.3f} s"))
 
 
 #: The task-file keys a `move` builds, by the option they came from.
@@ -1141,12 +1210,19 @@ def plot(
     out = _out_dir(out)
     from jtservo.record.exceptions import RecordError
 
+    damaged: list[int] = []
     with _Progress(not as_json) as pr:
-        try:
-            figures = plot_record(record, out, pr.stage("segments"), catch_paths=catch_paths)
+        try:  # past damage: what the whole chunks hold is drawn
+            figures = plot_record(
+                record, out, pr.stage("segments"), catch_paths=catch_paths, damaged=damaged
+            )
         except RecordError as exc:  # the file given is not a readable run record
             raise OptionError(f"RECORD: {exc}") from None
-    summary = {"record": str(record), "figures": [str(f) for f in figures]}
+    summary = {
+        "record": str(record),
+        "figures": [str(f) for f in figures],
+        "damaged_chunks_at_bytes": damaged,
+    }
 
     def show(s: dict[str, Any]) -> None:
         print(f"\njtservo plot: {len(s['figures'])} figures from {s['record']}")
@@ -1154,6 +1230,14 @@ def plot(
             print(f"  {f}")
 
     _emit(summary, as_json, show)
+    if damaged:
+        from jtservo.record.exceptions import RecordError as _RecordError
+
+        where = ", ".join(str(d) for d in damaged)
+        raise _RecordError(
+            f"{record}: damaged: the chunks at bytes {where} were skipped, and the "
+            f"figures drawn without them"
+        )
 
 
 # -- bench --------------------------------------------------------------------------------

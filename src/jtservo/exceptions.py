@@ -28,3 +28,8 @@ class ShapeError(InvalidInputError):
 
 class NonFiniteError(InvalidInputError):
     """An input contains NaN or Inf."""
+
+
+class RunFailedError(JtservoError):
+    """A run ended without doing what it was for: the arm never left its brakes, or sat
+    on them most of the time; the message says why (the record is kept)."""

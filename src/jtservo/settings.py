@@ -387,6 +387,10 @@ def settings(cls: type[T]) -> type[T]:
     return made
 
 
+#: The largest settings file read (configs, task files, gains, plans: a few KiB each).
+MAX_FILE_BYTES = 1 << 20
+
+
 def read_toml(
     path: str | Path | None,
     packaged: tuple[str, str] | None,
@@ -410,7 +414,15 @@ def read_toml(
     else:
         name = str(path)
         try:
-            text = Path(path).read_text(encoding="utf-8")
+            with Path(path).open("rb") as f:  # a device or a huge file: read no more
+                data = f.read(MAX_FILE_BYTES + 1)
+            if len(data) > MAX_FILE_BYTES:
+                raise error(
+                    f"{name}: (file)",
+                    f"more than {MAX_FILE_BYTES // 1024} KiB",
+                    "a settings file (they are a few KiB)",
+                )
+            text = data.decode("utf-8")
         except FileNotFoundError:
             raise error(f"{name}: (file)", "does not exist", "a TOML file") from None
         except (OSError, UnicodeDecodeError) as exc:

@@ -22,11 +22,12 @@ The runner alone owns the rest, the same for every experiment:
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
 import shutil
 import tempfile
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterator, Sequence
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -359,10 +360,18 @@ def record_realtime(
 # -- many episodes ------------------------------------------------------------------------
 
 
+#: How long an interrupted pool waits for its workers' arms to hold, s.
+STOP_WAIT_S = 120.0
+_in_worker = False
+
+
 def _worker_init() -> None:
-    """A pool worker's Ctrl-C (the terminal sends it to the whole group) lands between
-    two instants of its episode, which then holds the arm; between episodes it is
-    ignored, and the parent stops the pool."""
+    """A pool worker's Ctrl-C (the terminal sends it to the whole group), or its
+    parent's stop request (:data:`~jtservo.rcs.interrupt.STOP_SIGNAL`, when the signal
+    reached the parent alone), lands between two instants of its episode, which then
+    holds the arm; between episodes it is ignored, and no new episode starts."""
+    global _in_worker
+    _in_worker = True
     interrupt.install(idle_ignores=True)
 
 
@@ -370,6 +379,8 @@ def _run_in_worker(job: tuple[Episode, str | None]) -> Any:
     # The project's exceptions do not survive pickling (they take several arguments):
     # a worker sends the message back instead, and the parent raises it.
     episode, path = job
+    if _in_worker and interrupt.stop_requested():
+        return _Skipped()  # the pool is stopping: this one never starts
     try:
         return run_episode(episode, record_file=path)
     except JtservoError as exc:
@@ -379,6 +390,20 @@ def _run_in_worker(job: tuple[Episode, str | None]) -> Any:
 @dataclass(frozen=True)
 class _Failed:
     message: str
+
+
+@dataclass(frozen=True)
+class _Skipped:
+    """An episode a stopping pool never started."""
+
+
+def _stop_workers(pool: ProcessPoolExecutor) -> None:
+    """Asks every worker of ``pool`` to stop (their episodes hold their arms)."""
+    for pid in list(getattr(pool, "_processes", {}) or {}):
+        try:
+            os.kill(pid, interrupt.STOP_SIGNAL)
+        except ProcessLookupError:
+            pass
 
 
 def run_pool(
@@ -409,6 +434,7 @@ def run_pool(
     ]
     results: list[Any] = []
     failed: dict[int, str] = {}
+    late: dict[int, Any] = {}  # episodes that finished while the pool was stopping
 
     def take(r: Any) -> None:
         if isinstance(r, _Failed):  # results come in order: this is the next one
@@ -432,8 +458,19 @@ def run_pool(
                 with ProcessPoolExecutor(
                     workers, mp_context=mp.get_context("spawn"), initializer=_worker_init
                 ) as pool:
-                    for r in pool.map(_run_in_worker, jobs):
-                        take(r)
+                    futures = [pool.submit(_run_in_worker, j) for j in jobs]
+                    try:
+                        for f in futures:
+                            take(f.result())
+                    except KeyboardInterrupt:
+                        # The signal may have reached this process alone: the workers
+                        # are told, hold their arms, and the finished episodes count.
+                        _stop_workers(pool)
+                        for f in futures:
+                            f.cancel()
+                        wait([f for f in futures if not f.cancelled()], timeout=STOP_WAIT_S)
+                        late.update(_finished(futures, len(results)))
+                        raise
             except BrokenProcessPool as exc:
                 raise ProcessFailedError("a pool worker", str(exc)) from None
     finally:
@@ -441,13 +478,25 @@ def run_pool(
             # Episodes stopped by Ctrl-C, or failed, left their files, closed, with the hold.
             try:
                 for k, (episode, path) in enumerate(jobs):
-                    f = Path(path or "")
+                    part = Path(path or "")
                     cut = any(s.name == episode.name and not s.ended for s in record.segments)
-                    if f.is_file() or cut:
-                        _merge(record, episode, f, None, failed.get(k))
+                    if part.is_file() or cut:
+                        _merge(record, episode, part, late.get(k), failed.get(k))
             finally:
                 shutil.rmtree(tmp, ignore_errors=True)
     return results
+
+
+def _finished(futures: list[Future[Any]], taken: int) -> dict[int, Any]:
+    """The results of the episodes after the first ``taken`` that finished (not
+    interrupted, failed or skipped), by index."""
+    out: dict[int, Any] = {}
+    for k, f in enumerate(futures[taken:], start=taken):
+        if f.done() and not f.cancelled() and f.exception() is None:
+            r = f.result()
+            if not isinstance(r, _Failed | _Skipped):
+                out[k] = r
+    return out
 
 
 def _merge(

@@ -131,6 +131,8 @@ def _timing(reader: RunReader, seg: SegmentView, out: Path) -> list[Path]:
         window,
         title=f"Servo timing ({name}): {cfg.get('description', '')}",
     )
+    if not len(tr.around_the_loop_ns(round(settle * NS))):
+        return [fig]  # no torque reached the arm: nothing to draw a histogram of
     hist = around_the_loop_histogram(tr, out / f"around_the_loop_{name}.png", since_s=settle)
     return [fig, hist]
 
@@ -287,6 +289,7 @@ def plot_record(
     progress: Progress | None = None,
     catch_paths: int = 10,
     extra_trials: tuple[int, ...] = (),
+    damaged: list[int] | None = None,
 ) -> list[Path]:
     """Draws every figure of the run recorded in ``path`` into ``out_dir``.
 
@@ -296,6 +299,8 @@ def plot_record(
         progress: called with (segments done, segments).
         catch_paths: catch-path figures of each strategy's first trials.
         extra_trials: trial indices whose paths are drawn as well.
+        damaged: given, the record is read past damage (what the damaged chunks held
+            is left out of the figures) and their file offsets are put in it.
 
     Returns:
         The PNG files written, in the order of the segments.
@@ -305,8 +310,11 @@ def plot_record(
             run record.
     """
 
-    with RunReader(path) as reader:
-        return _plot(reader, path, out_dir, progress, catch_paths, extra_trials)
+    with RunReader(path, salvage=damaged is not None) as reader:
+        figures = _plot(reader, path, out_dir, progress, catch_paths, extra_trials)
+        if damaged is not None:
+            damaged.extend(reader.damaged)
+        return figures
 
 
 def _plot(

@@ -102,6 +102,8 @@ class JointMotion:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "q_goal", finite_array("q_goal", self.q_goal, (7,)))
+        if not isinstance(self.gains, str) or not self.gains:
+            raise InvalidMotionError("gains", repr(self.gains)[:40], "a gains-file entry name")
         object.__setattr__(self, "duration_s", duration(self.duration_s))
         object.__setattr__(self, "trajectory", _trajectory(self.trajectory))
 

@@ -89,6 +89,9 @@ def _size(e: Array) -> float:
     return float(np.linalg.norm(e[:3]) + np.linalg.norm(e[3:]))
 
 
+_ROUND_OFF_M = 1e-9
+
+
 class ReachCheck:
     """Checks goals and straight-line paths against a workspace for one arm model.
 
@@ -125,17 +128,18 @@ class ReachCheck:
     def region(self, p: Array) -> None:
         """Raises UnreachableGoalError if the point is outside the workspace."""
         ws = self.ws
-        if p[2] < ws.floor_z:
+        # (a goal typed at a bound is within it: 1 nm for the float round-off of a pose)
+        if p[2] < ws.floor_z - _ROUND_OFF_M:
             raise UnreachableGoalError(
-                "position", f"z = {p[2]:.3f} m is below the floor", f"z ≥ {ws.floor_z} m"
+                "position", f"z = {p[2]:.6g} m is below the floor", f"z ≥ {ws.floor_z} m"
             )
         r = float(np.hypot(p[0], p[1]))
-        if r < ws.min_radius:
+        if r < ws.min_radius - _ROUND_OFF_M:
             raise UnreachableGoalError(
                 "position", f"{r:.3f} m from the base axis", f"≥ {ws.min_radius} m"
             )
         d = float(np.linalg.norm(p - self.shoulder))
-        if d > self.max_reach - ws.reach_margin:
+        if d > self.max_reach - ws.reach_margin + _ROUND_OFF_M:
             raise UnreachableGoalError(
                 "position",
                 f"{d:.3f} m from the shoulder",
@@ -219,5 +223,10 @@ class ReachCheck:
                 "(the joint limits less a margin)",
             )
         p, _ = self.model.pose(q)
-        self.region(p)
+        try:
+            self.region(p)
+        except UnreachableGoalError as exc:  # the joints' fault, not a position typed
+            raise UnreachableGoalError(
+                "q_goal", f"puts the tool {exc.problem}", exc.allowed
+            ) from None
         return q

@@ -27,6 +27,7 @@ from jtservo.primitive.trajectory import CartesianTrajectory
 from jtservo.robot import k1607
 from jtservo.robot.model import ArmModel
 from jtservo.sensory.board_pose import BoardPose
+from jtservo.servo.buffers import FAULTS
 
 Array = NDArray[np.float64]
 
@@ -139,8 +140,10 @@ class Operator:
             dist = float(np.linalg.norm(step.p_world_goal - p))
             self.reach.speed(dist, traj.angle_rad, None, profile.peak_rate)
             return step.p_world_goal, step.R_world_goal, q
-        self.reach.speed(0.0, 0.0, step.q_goal - q, profile.peak_rate)
-        q = self.reach.joints(step.q_goal)
+        # The limits first: a goal past a joint's limit is that, not a speed problem.
+        q_goal = self.reach.joints(step.q_goal)
+        self.reach.speed(0.0, 0.0, q_goal - q, profile.peak_rate)
+        q = q_goal
         p, R = self.model.pose(q)
         return p, R, q
 
@@ -218,6 +221,37 @@ class Operator:
                     raise PrimitiveError(f"motion {mid} was rejected: {why}")
             if self.system.now > limit:
                 raise PrimitiveError(f"motion {mid} did not finish by t = {limit:.2f} s")
+
+    def reset(self, timeout_s: float = 1.0) -> float:
+        """Clears a fault latch: asks Execution to go on (the ``reset`` record, numbered
+        after the last request it saw) and waits until it says. Execution tries the
+        request only if it holds; once its checks pass (fresh feedback, live processes,
+        a valid command) it resumes from the float-mode torque (gravity alone), fading
+        into the law's as a mode switch does, and the controller, seeing the request in
+        the next packet, lets go of its own hold and releases the brakes.
+
+        Returns:
+            when Execution took the reset, s (the system's clock).
+
+        Raises:
+            PrimitiveError: it did not: the fault's cause is still there (named), or no
+                answer within ``timeout_s``.
+        """
+        tq = self.system.read("torque")
+        if tq.empty:
+            raise PrimitiveError("no torque record yet: nothing to reset")
+        request = int(tq["reset"]) + 1
+        self.system.write("reset", {"request": request})
+        limit = self.system.now + timeout_s
+        while self.system.now < limit:
+            self.system.run(self.poll_s)
+            tq = self.system.read("torque")
+            if int(tq["reset"]) >= request:
+                if int(tq["hold"]) == 0:
+                    return float(self.system.now)
+                fault = FAULTS[int(tq["fault"])]
+                raise PrimitiveError(f"reset refused: Execution still holds ({fault})")
+        raise PrimitiveError(f"reset: no answer from Execution within {timeout_s} s")
 
     def run(self, steps: list[Step]) -> list[StepResult]:
         """Checks every step, then runs them in order."""

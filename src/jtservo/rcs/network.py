@@ -97,9 +97,10 @@ def operator_key(system: str) -> str:
     return f"{KEY_ROOT}/{system}/operator"
 
 
-def remote_key(system: str) -> str:
-    """Where a remote operator puts its commands for the running operator to relay."""
-    return f"{KEY_ROOT}/{system}/operator/remote"
+def remote_key(system: str, record: str = "*") -> str:
+    """Where a remote operator puts a command record for the running operator to relay
+    (``*``: any of them)."""
+    return f"{KEY_ROOT}/{system}/operator/remote/{record}"
 
 
 def session_id(system: str, name: str) -> str:

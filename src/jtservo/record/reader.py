@@ -22,8 +22,9 @@ from typing import IO, Any
 
 import numpy as np
 from mcap.exceptions import McapError
-from mcap.reader import McapReader, make_reader
-from mcap.records import Channel, Message, Schema
+from mcap.reader import McapReader, breakup_chunk, make_reader
+from mcap.records import Channel, Chunk, Message, Schema
+from mcap.stream_reader import StreamReader
 from mcap.summary import Summary
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap_ros2.decoder import DecoderFactory
@@ -164,14 +165,20 @@ class RunReader:
 
     Args:
         path: the file.
+        salvage: read past damage: a chunk that does not decompress or fails its CRC is
+            skipped, and its file offset kept in :attr:`damaged` (the messages of every
+            other chunk are read). Without it, damage raises :class:`RecordError`.
 
     Raises:
         RecordError: the file is missing, not an MCAP file, or truncated or corrupt
             (as a file whose writer did not finish is).
     """
 
-    def __init__(self, path: str | os.PathLike[str]) -> None:
+    def __init__(self, path: str | os.PathLike[str], salvage: bool = False) -> None:
         self.path = os.fspath(path)
+        self.salvage = salvage
+        #: The file offsets of the chunks skipped as damaged (with ``salvage``).
+        self.damaged: list[int] = []
         try:
             self._stream: IO[bytes] = open(self.path, "rb")  # closed in close()
         except FileNotFoundError:
@@ -224,6 +231,9 @@ class RunReader:
         log_time_order: bool = False,
     ) -> Iterator[tuple[Schema | None, Channel, Message]]:
         """The undecoded messages, in file order unless ``log_time_order``."""
+        if self.salvage and self._summary is not None and self._summary.chunk_indexes:
+            yield from self._salvaged(topics, start_ns, end_ns, log_time_order)
+            return
         try:
             yield from self._reader.iter_messages(
                 topics,
@@ -232,7 +242,67 @@ class RunReader:
                 ending_before=end_ns,
             )
         except _DAMAGE as exc:
-            raise RecordError(f"{self.path}: corrupt ({exc})") from None
+            raise RecordError(f"{self.path}: corrupt ({exc}){self._where_damaged()}") from None
+
+    def _where_damaged(self) -> str:
+        """Where the first damaged chunk is, as a message's end (or nothing)."""
+        if self._summary is None:
+            return ""
+        for offset in self._chunk_offsets():
+            try:
+                self._chunk_records(offset)
+            except _DAMAGE:
+                return f" in the chunk at byte {offset}"
+        return ""
+
+    def _chunk_offsets(self) -> list[int]:
+        assert self._summary is not None
+        return sorted(ci.chunk_start_offset for ci in self._summary.chunk_indexes)
+
+    def _chunk_records(self, offset: int) -> list[Any]:
+        """The records of the chunk at ``offset``, decompressed and CRC-checked."""
+        assert self._summary is not None
+        index = {ci.chunk_start_offset: ci for ci in self._summary.chunk_indexes}[offset]
+        self._stream.seek(offset)
+        data = self._stream.read(index.chunk_length)
+        reader = StreamReader(io.BytesIO(data), skip_magic=True, emit_chunks=True)
+        chunk = next(iter(reader.records))
+        if not isinstance(chunk, Chunk):
+            raise McapError(f"no chunk at byte {offset}")
+        return breakup_chunk(chunk, validate_crc=True)
+
+    def _salvaged(
+        self,
+        topics: list[str] | None,
+        start_ns: int | None,
+        end_ns: int | None,
+        log_time_order: bool,
+    ) -> Iterator[tuple[Schema | None, Channel, Message]]:
+        """The messages of every chunk that reads, the damaged ones skipped and noted."""
+        assert self._summary is not None
+        channels, schemas = self._summary.channels, self._summary.schemas
+        out: list[tuple[Schema | None, Channel, Message]] = []
+        for offset in self._chunk_offsets():
+            try:
+                records = self._chunk_records(offset)
+            except _DAMAGE:
+                if offset not in self.damaged:
+                    self.damaged.append(offset)
+                continue
+            for r in records:
+                if not isinstance(r, Message):
+                    continue
+                ch = channels.get(r.channel_id)
+                if ch is None or (topics is not None and ch.topic not in topics):
+                    continue
+                if start_ns is not None and r.log_time < start_ns:
+                    continue
+                if end_ns is not None and r.log_time >= end_ns:
+                    continue
+                out.append((schemas.get(ch.schema_id), ch, r))
+        if log_time_order:
+            out.sort(key=lambda x: x[2].log_time)
+        yield from out
 
     def topics(self) -> dict[str, TopicInfo]:
         """Every topic, with its schema, encodings and message count (from the summary

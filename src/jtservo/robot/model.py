@@ -23,6 +23,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from jtservo._kernels import rank6_projector
 from jtservo._validate import finite_array
+from jtservo.exceptions import ShapeError
 from jtservo.robot.spec import NJ, ArmSpec, RigidBodyInertia
 from jtservo.spatial import quat_from_matrix
 
@@ -233,6 +234,10 @@ def nullspace_projector_of(J: Array) -> Array:
     gives the same P in a fraction of the time; elsewhere Eigen's self-adjoint solver,
     through eigenpy (half the cost of ``np.linalg.eigh``), does the general case.
     """
+    if J.ndim != 2 or J.shape[0] != 6 or not 1 <= J.shape[1] <= 64:
+        raise ShapeError("J", f"shape {J.shape}", "(6, n), a Jacobian")
+    if not np.all(np.isfinite(J)):
+        raise ShapeError("J", "contains NaN or Inf", "finite numbers")
     if J.shape == (6, 7):
         P, ok = rank6_projector(J, SINGULAR_VALUE_RTOL**2)
         if ok:

@@ -161,6 +161,8 @@ class ArmSpec:
             mass_fraction: each link mass is scaled by 1 + U(−f, f).
             com_offset: each CG moves by up to this much per axis, m.
         """
+        if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+            raise ArmDataError("seed", repr(seed)[:40], "an integer ≥ 0")
         if not (0.0 <= mass_fraction < 1.0) or not (0.0 <= com_offset < 0.1):
             raise ArmDataError(
                 "perturbation",

@@ -6,13 +6,11 @@ memory segment and (later) network messages all use them.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from enum import StrEnum
 from typing import Any
 
 import numpy as np
 
-from jtservo._validate import finite_array, rotation_matrix
 from jtservo.exceptions import InvalidInputError
 from jtservo.rcs.schema import Field, RecordSchema
 from jtservo.rcs.store import Record, Store
@@ -146,11 +144,18 @@ TORQUE = RecordSchema(
         Field("mode", (), "i8", "mode code"),
         Field("hold", (), "u1", "1: hold requested (fault)"),
         Field("fault", (), "i8", "0 none, else a FAULTS index"),
+        Field("reset", (), "i8", "the operator's reset request seen last (0: none)"),
     ),
     "Execution output",
 )
+RESET = RecordSchema(
+    "reset",
+    (Field("request", (), "i8", "the operator's reset request number, counting up"),),
+    "operator → Execution: clear a fault latch once its cause is gone",
+)
 
 SCHEMAS: tuple[RecordSchema, ...] = (
+    RESET,
     RRC_FEEDBACK,
     JOINT_FEEDBACK,
     CARTESIAN_FEEDBACK,
@@ -246,22 +251,20 @@ def decode(rec: Record, gains_cache: GainsCache | None = None) -> ServoCommand:
         raise InvalidCommandError("n", str(n), "6 or 7")
     Kp, Kv = rec["Kp"][:n, :n], rec["Kv"][:n, :n]
     gains = Gains(Kp, Kv) if gains_cache is None else gains_cache(Kp, Kv)
-    f: Callable[[str], Any] = lambda k: finite_array(k, rec[k], rec[k].shape)  # noqa: E731
-    elbow = finite_array("elbow", rec["elbow"], (2,))
-    for name in ("R_desired", "R_world_object"):
-        rotation_matrix(name, rec[name], error=InvalidCommandError)
+    elbow = rec["elbow"]
+    # The command checks the numbers itself (finite, rotations): as any new one.
     return ServoCommand(
         mode=mode,
         gains=gains,
-        p_desired=f("p_desired"),
-        R_desired=f("R_desired"),
-        v_desired=f("v_desired"),
+        p_desired=rec["p_desired"],
+        R_desired=rec["R_desired"],
+        v_desired=rec["v_desired"],
         elbow_desired=float(elbow[0]),
         elbow_rate_desired=float(elbow[1]),
-        q_desired=f("q_desired"),
-        qd_desired=f("qd_desired"),
-        R_world_object=f("R_world_object"),
-        p_world_object=f("p_world_object"),
+        q_desired=rec["q_desired"],
+        qd_desired=rec["qd_desired"],
+        R_world_object=rec["R_world_object"],
+        p_world_object=rec["p_world_object"],
     )
 
 

@@ -6,13 +6,14 @@ gains may change every cycle at the cost of building a new command.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from enum import StrEnum
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from jtservo._validate import finite_array
+from jtservo._validate import finite_array, rotation_matrix
 from jtservo.servo.exceptions import InvalidCommandError
 from jtservo.servo.gains import Gains
 from jtservo.spatial import quat_to_matrix, unit_quaternion
@@ -32,6 +33,16 @@ class Mode(StrEnum):
 
 
 _CARTESIAN = (Mode.WORLD, Mode.TOOL, Mode.OBJECT, Mode.ELBOW)
+
+
+#: The command's vector fields and their shapes (checked finite when it is built).
+_VECTORS = {
+    "p_desired": (3,),
+    "v_desired": (6,),
+    "q_desired": (7,),
+    "qd_desired": (7,),
+    "p_world_object": (3,),
+}
 
 
 @dataclass(frozen=True)
@@ -66,8 +77,25 @@ class ServoCommand:
     p_world_object: Array = field(default_factory=lambda: np.zeros(3))
 
     def __post_init__(self) -> None:
-        mode = Mode(self.mode)
+        # The raw constructor is checked like a command from common memory: a NaN goal
+        # or a sheared "rotation" would drive the arm somewhere wild.
+        try:
+            mode = Mode(self.mode)
+        except ValueError:
+            raise InvalidCommandError(
+                "mode", repr(self.mode)[:40], "one of " + ", ".join(m.value for m in Mode)
+            ) from None
         object.__setattr__(self, "mode", mode)
+        for name, shape in _VECTORS.items():
+            value = finite_array(name, getattr(self, name), shape)
+            object.__setattr__(self, name, value)
+        for name in ("R_desired", "R_world_object"):
+            value = rotation_matrix(name, getattr(self, name), error=InvalidCommandError)
+            object.__setattr__(self, name, value)
+        for name in ("elbow_desired", "elbow_rate_desired"):
+            value = getattr(self, name)
+            if not isinstance(value, int | float | np.floating) or not math.isfinite(value):
+                raise InvalidCommandError(name, repr(value)[:40], "a finite number")
         if mode is Mode.FLOAT:
             return
         if not isinstance(self.gains, Gains):

@@ -25,6 +25,7 @@ COMMAND = RecordSchema(
         Field("cmd_seq", (), "i8", "seq of the torque record sent (0: none yet)"),
         Field("tau", (7,), "f8", "joint torques, N·m"),
         Field("hold", (), "u1", "1: Execution asks the controller to hold the arm"),
+        Field("reset", (), "i8", "reset request: the controller clears a fault hold as it grows"),
     ),
     "RRC → controller packet",
 )
@@ -45,10 +46,17 @@ class LinkEnd(Protocol):
     """The RRC Communications end of the link (the device ``serial_link``)."""
 
     def send_command(
-        self, now: float, cmd_seq: int, tau: NDArray[np.float64], hold: bool, t_sample: float
+        self,
+        now: float,
+        cmd_seq: int,
+        tau: NDArray[np.float64],
+        hold: bool,
+        t_sample: float,
+        reset: int = 0,
     ) -> int:
         """Sends a command packet at ``now`` (s); returns its packet number, to match the
-        reply. ``t_sample`` is the sample time of the feedback the torque derives from."""
+        reply. ``t_sample`` is the sample time of the feedback the torque derives from;
+        ``reset`` the newest reset request Execution honoured."""
         ...
 
     def reply(self, packet: int, now: float) -> Record | None:

@@ -68,7 +68,9 @@ class RrcCommunications(CyclicProcess):
     def run(self, io: Io) -> Generator[Await, Any, None]:
         link: LinkEnd = io.device("serial_link")
         tq = io.read("torque")
-        packet = link.send_command(io.now, tq.seq, tq["tau"], bool(tq["hold"]), tq.t_sample)
+        packet = link.send_command(
+            io.now, tq.seq, tq["tau"], bool(tq["hold"]), tq.t_sample, int(tq["reset"])
+        )
         reply = yield Await(lambda now: link.reply(packet, now), self.settings.reply_timeout_s)
         if reply is None:
             self.timeouts += 1
@@ -300,7 +302,7 @@ class Execution(CyclicProcess):
     """
 
     name = "execution"
-    reads = ("joint_feedback", "excmd", "alive", *OUTPUT.values())
+    reads = ("joint_feedback", "excmd", "alive", "reset", *OUTPUT.values())
     writes = ("torque",)
 
     def __init__(self, settings: ServoSettings) -> None:
@@ -315,6 +317,13 @@ class Execution(CyclicProcess):
         self._t_switch = 0.0
         self._alive_seq = 0  # the `alive` record's write count when last read (0: never)
         self._alive: frozenset[str] | None = None
+        # The operator's reset (the `reset` record): the last request seen (written with
+        # every torque: the controller lets go of its own hold when it grows, and the
+        # operator numbers its next one after it) and the one being tried (a latched
+        # fault cleared, for the checks of one cycle to say whether its cause is gone).
+        self._reset_seq = 0
+        self._reset_seen = 0
+        self._reset_trying = 0
 
     def setup(self) -> None:
         self.servo = JacobianTransposeServo(self.settings.model(), self.settings.servo_params())
@@ -339,19 +348,45 @@ class Execution(CyclicProcess):
         self.fault, self._ex_key, self._cmd = 0, b"", None
         self._switch = self._last_tau = self._offset = None
         self._alive_seq, self._alive = 0, None
+        self._reset_seq = self._reset_seen = self._reset_trying = 0
         self.servo.reset()
 
     def _hold(self, io: Io, code: int, t_sample: float) -> None:
         self.fault = self.fault or code
-        io.write("torque", t_sample=t_sample, tau=np.zeros(7), hold=1, fault=self.fault, mode=-1)
+        self._reset_trying = 0  # a reset that finds a cause still there is refused
+        io.write(
+            "torque",
+            t_sample=t_sample,
+            tau=np.zeros(7),
+            hold=1,
+            fault=self.fault,
+            mode=-1,
+            reset=self._reset_seen,
+        )
+
+    def _new_reset(self, io: Io) -> int:
+        """The operator's reset request if a new one came (requests count up), else 0."""
+        seq = io.seq(bufs.RESET.name)
+        if seq == self._reset_seq:
+            return 0
+        self._reset_seq = seq
+        request = int(io.read(bufs.RESET.name)["request"])
+        if request <= self._reset_seen:
+            return 0
+        self._reset_seen = request
+        return request
 
     def run(self, io: Io) -> None:
         jf, ex = io.read("joint_feedback"), io.read("excmd")
         if ex.empty or jf.empty:
             return  # nothing commanded yet: no torque, so the brakes stay on
         now, s = io.now, self.settings
+        reset = self._new_reset(io)  # (one while nothing is latched is spent for nothing)
         if self.fault:
-            return self._hold(io, self.fault, jf.t_sample)
+            if not reset:
+                return self._hold(io, self.fault, jf.t_sample)
+            # Try it: the checks below latch the fault again if its cause is still there.
+            self.fault, self._reset_trying = 0, reset
         key = ex.content()
         if key != self._ex_key:  # the Job Assigner reissues the same Excmd every cycle
             self._ex_key = key
@@ -411,6 +446,9 @@ class Execution(CyclicProcess):
         if self._switch is not None and switch != self._switch and self._last_tau is not None:
             self._offset, self._t_switch = self._last_tau - raw, now  # bumpless transfer
         self._switch = switch
+        if self._reset_trying:  # resumed: from the float-mode torque (gravity alone)
+            self._reset_trying = 0
+            self._offset, self._t_switch = g - raw, now
         if self._offset is not None:
             w = 1.0 - (now - self._t_switch) / s.switch_blend_s if s.switch_blend_s > 0 else 0.0
             if w <= 0.0:
@@ -429,6 +467,7 @@ class Execution(CyclicProcess):
             mode=bufs.MODES.index(cmd.mode),
             hold=0,
             fault=0,
+            reset=self._reset_seen,
         )
 
 

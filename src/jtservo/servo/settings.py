@@ -13,7 +13,7 @@ from jtservo.robot import k1607
 from jtservo.robot.interface import Interface, interface
 from jtservo.robot.model import ArmModel
 from jtservo.servo.exceptions import InvalidCommandError
-from jtservo.servo.params import ServoParams
+from jtservo.servo.params import ServoFile, ServoParams
 from jtservo.settings import OptionalPath, Real, SettingsBase, settings
 
 _AGE = Annotated[float, Real(0.0, 10.0, "s")]
@@ -54,6 +54,19 @@ class ServoSettings(SettingsBase):
     interface_overrides: tuple[tuple[str, float], ...] = ()
     servo_overrides: tuple[tuple[str, Any], ...] = ()
 
+    def __post_init__(self) -> None:
+        # An age limit below one servo period holds the arm for ever: the newest
+        # feedback is already that old when Execution reads it.
+        for name in ("max_feedback_age_s", "max_kinematics_age_s", "max_excmd_age_s"):
+            value = getattr(self, name)
+            if value < self.period_s:
+                raise InvalidCommandError(
+                    name,
+                    f"{value} s",
+                    f"at least the servo period ({self.period_s} s): fresher feedback "
+                    "never exists, and the arm would never leave its brakes",
+                )
+
     def interface(self) -> Interface:
         """The K-1607 interface data with this config's overrides."""
         base = interface()
@@ -64,6 +77,21 @@ class ServoSettings(SettingsBase):
         return k1607.nominal(with_gripper=True)
 
     def servo_params(self) -> ServoParams:
-        """The servo law's parameters at this period."""
+        """The servo law's parameters at this period.
+
+        Raises:
+            InvalidCommandError: a bad servo file, or one whose ``period_s`` is not this
+                period (the servo runs at the config's: a file that says otherwise was
+                written for another config).
+        """
         over = {"period": self.period_s, **dict(self.servo_overrides)}
-        return ServoParams.load(k1607.spec(), self.servo_file, **over)
+        if self.servo_file is None:  # the packaged file: its period is the seed's default
+            return ServoParams.load(k1607.spec(), None, **over)
+        file = ServoFile.load(self.servo_file)
+        if abs(file.period_s - self.period_s) > 1e-12:
+            raise InvalidCommandError(
+                "period_s",
+                f"{file.period_s} s",
+                f"the config's servo_period_s, {self.period_s} s",
+            )
+        return ServoParams.from_file(k1607.spec(), file, **over)

@@ -102,6 +102,8 @@ class JointCentering:
             raise InvalidCommandError("nullspace.k", f"{self.k}", "finite k >= 0 N·m/rad")
         if not (np.isfinite(self.damping) and self.damping >= 0):
             raise InvalidCommandError("nullspace.damping", f"{self.damping}", "finite >= 0")
+        if not (np.isfinite(self.centre) and abs(self.centre) <= np.pi):
+            raise InvalidCommandError("nullspace.centre", f"{self.centre}", "−π to π rad")
         if not (0 <= self.joint < 7):
             raise InvalidCommandError("nullspace.joint", f"{self.joint}", "0..6")
 

@@ -54,6 +54,7 @@ class K1607Controller:
         self.hold_time: float | None = None
         self._packet = 0
         self._cmd_seq = 0
+        self._reset = 0  # the newest reset request seen in a packet
         self._last_new = -np.inf
         self.substeps = round(interface.tick_s / plant.timestep)
         self._limit = plant.arm.limits.torque  # the amplifiers' limits
@@ -78,6 +79,9 @@ class K1607Controller:
         if pkt is not None:
             self._packet = pkt.seq
             cmd_seq = int(pkt["cmd_seq"])
+            if int(pkt["reset"]) > self._reset:  # the operator's reset, through Execution
+                self._reset = int(pkt["reset"])
+                self.reset()
             if pkt["hold"] and self.state is not ControllerState.HELD:
                 self._hold(now, "hold requested by the servo")
             elif cmd_seq > self._cmd_seq and self.state is not ControllerState.HELD:

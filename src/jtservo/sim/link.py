@@ -61,12 +61,17 @@ class SerialLink:
 
     # -- the RRC side ------------------------------------------------------------------
     def send_command(
-        self, now: float, cmd_seq: int, tau: NDArray[np.float64], hold: bool, t_sample: float
+        self,
+        now: float,
+        cmd_seq: int,
+        tau: NDArray[np.float64],
+        hold: bool,
+        t_sample: float,
+        reset: int = 0,
     ) -> int:
         """Sends a command packet; returns its packet seq (to match the reply)."""
-        return self._write(
-            COMMAND.name, {"cmd_seq": cmd_seq, "tau": tau, "hold": int(hold)}, now, t_sample
-        )
+        values = {"cmd_seq": cmd_seq, "tau": tau, "hold": int(hold), "reset": reset}
+        return self._write(COMMAND.name, values, now, t_sample)
 
     def reply(self, packet: int, now: float) -> Record | None:
         """The controller's reply to command packet ``packet``, once it has arrived."""

@@ -34,6 +34,10 @@ class Trace:
         return {k: np.asarray(getattr(self, k)) for k in ("t", "q", "tool", "tau")}
 
 
+#: The longest run of one call, s of simulated time (a day).
+MAX_RUN_S = 86400.0
+
+
 class ClosedLoop:
     """The servo law closing the loop around the plant, in simulated time.
 
@@ -49,6 +53,8 @@ class ClosedLoop:
         self.plant = plant
         self.servo = servo
         period = servo.params.period if period is None else period
+        if not isinstance(period, int | float) or not 0.0 < period <= 1.0:
+            raise SimulationError(f"period: {period!r} s (allowed: more than 0, at most 1 s)")
         ratio = period / plant.timestep
         if ratio < 1 or abs(ratio - round(ratio)) > 1e-9:
             raise SimulationError(
@@ -84,7 +90,15 @@ class ClosedLoop:
         return out
 
     def run(self, duration: float) -> ServoOutput | None:
-        """Runs servo cycles for ``duration`` seconds of simulated time."""
+        """Runs servo cycles for ``duration`` seconds of simulated time.
+
+        Raises:
+            SimulationError: ``duration`` is not a finite time from 0 to a day.
+        """
+        if not isinstance(duration, int | float) or not 0.0 <= duration <= MAX_RUN_S:
+            raise SimulationError(
+                f"duration: {duration!r} s (allowed: 0 to {MAX_RUN_S:g} s, finite)"
+            )
         for _ in range(round(duration / self.period)):
             self.step()
         return self.last

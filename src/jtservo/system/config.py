@@ -207,6 +207,7 @@ class SystemConfig:
             registry.BUFFERS,
             step,
         )
+        registry.check_triggers(rc)
         missing = sorted(set(servo_buffers.PROCESSES) - set(rc.processes))
         if missing:
             raise ConfigError(

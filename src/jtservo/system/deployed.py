@@ -240,9 +240,8 @@ class DeployedSystem:
                 self._recording.__enter__()
             self._measure_offsets()
             if self.listen:  # where a remote operator or a ROS 2 node may connect
-                self.relay = RemoteRelay(
-                    self.session, system, self.store.schema(RELAYED), self.write
-                )
+                schemas = {n: self.store.schema(n) for n in RELAYED}
+                self.relay = RemoteRelay(self.session, system, schemas, self.write)
                 self.goals = GoalSubscriber(self.session, Operator(self))
         except BaseException:
             self._shutdown()

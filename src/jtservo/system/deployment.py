@@ -43,15 +43,12 @@ PRESETS = ("loopback",)
 #: The emulated K-1607 (the plant process): its serial link and its camera.
 PLANT = "plant"
 #: Records the plant writes, and reads (the serial link's packets, the camera's pairs).
-PLANT_WRITES = frozenset({link.FEEDBACK.name, "camera_pair"})
+PLANT_WRITES = registry.HARDWARE_WRITES
 PLANT_READS = frozenset({link.COMMAND.name})
-#: RRC Communications' end of the serial link (reached as a device, not declared).
-_LINK_WRITES = {"rrc_communications": frozenset({link.COMMAND.name})}
-_LINK_READS = {"rrc_communications": frozenset({link.FEEDBACK.name})}
 #: What the operator writes, and reads (every status record; not the link's packets or
 #: the camera's images, which only the boards use).
 OPERATOR = "operator"
-OPERATOR_WRITES = frozenset({"servo_command", "primitive_command"})
+OPERATOR_WRITES = registry.OPERATOR_WRITES
 _NOT_WATCHED = frozenset({link.COMMAND.name, link.FEEDBACK.name, "camera_pair", "rrc_feedback"})
 
 _NAME = Annotated[
@@ -229,9 +226,8 @@ class Deployment:
         for spec in config.rcs.processors:
             node = where[spec.name]
             for p in spec.processes:
-                cls = registry.LEVELS[registry.LEVEL_OF[p]][p]
-                writes[node] |= set(cls.writes) | _LINK_WRITES.get(p, frozenset())
-                reads[node] |= set(cls.reads) | _LINK_READS.get(p, frozenset())
+                writes[node] |= registry.writes_of(p)
+                reads[node] |= registry.reads_of(p)
                 if p in servo_buffers.PROCESSES and p not in servo_buffers.ALWAYS_ACTIVE:
                     reads[node].add(servo_buffers.ACTIVATION.name)  # its schedule looks
                 trig = config.rcs.processes[p].trigger

@@ -41,6 +41,13 @@ from jtservo.system.config import SystemConfig
 Array = NDArray[np.float64]
 
 
+#: A held arm is still below this tool speed, m/s.
+STILL_M_S = 0.001
+#: How long a safe hold may run on, past its settling time, for the arm to be still, s.
+STILL_WAIT_S = 5.0
+_STILL_WINDOW_S = 0.05  # the speed is measured over this window
+
+
 class LockstepSystem:
     """Every process of a config, the emulated controller and the arm, in lockstep.
 
@@ -177,8 +184,9 @@ class LockstepSystem:
 
         The Primitive processes are stopped (so that nothing overwrites the command), the
         Job Assigner gets a world-mode hold of the pose measured now, with the free-space
-        gains, and the system runs ``settle_s`` more so that the arm comes to rest. An
-        arm that never left its brakes stays on them.
+        gains, and the system runs ``settle_s`` more, and on until the tool is still
+        (below :data:`STILL_M_S`, for at most :data:`STILL_WAIT_S` more). An arm that
+        never left its brakes stays on them.
         """
         for name in ("primitive_planning", "primitive_execution"):
             if name in self.processes:
@@ -188,6 +196,16 @@ class LockstepSystem:
             p, R = self.config.servo.model().pose(np.asarray(jf["q"], dtype=float))
             self.command(ServoCommand.cartesian(p, quat_from_matrix(R), FREE_SPACE))
         self.run(settle_s)
+        # Still: two windows running under half the bound (a margin for the small
+        # shake of a held arm, measured over any shorter stretch after).
+        deadline = self.now + STILL_WAIT_S
+        before, calm = self.plant.tool_position.copy(), 0
+        while self.now < deadline and calm < 2:
+            self.run(_STILL_WINDOW_S)
+            after = self.plant.tool_position.copy()
+            slow = np.linalg.norm(after - before) < 0.5 * STILL_M_S * _STILL_WINDOW_S
+            calm = calm + 1 if slow else 0
+            before = after
 
     def kill_process(self, name: str) -> None:
         """Stops one process for good (failure injection)."""

@@ -136,6 +136,7 @@ class Node:
         self._liveliness: Liveliness | None = None
         self._alive_lock = threading.Lock()
         self._operator_gone = threading.Event()
+        self._idle_until = 0.0
         self._running = False
         self.session: zenoh.Session | None = None
         self.queries: Any = None
@@ -213,7 +214,7 @@ class Node:
             self.session = None
 
     def _loop(self) -> int:
-        idle_until = time.monotonic() + self.idle_timeout_s
+        self._idle_until = time.monotonic() + self.idle_timeout_s
         next_check = 0.0
         while True:
             q = self.queries.try_recv()
@@ -222,10 +223,13 @@ class Node:
                 if self._running and now >= next_check:
                     next_check = now + 0.02
                     self._check(self.events)
-                if self._running and self._operator_gone.is_set():
-                    self._stop()  # nobody to answer: the boards stop, the brakes set
+                if self._operator_gone.is_set():  # nobody to answer, or to start a run
+                    if self._running:
+                        self._stop()  # the boards stop, the brakes set
                     return 1
-                if not self._running and self.executor is None and now > idle_until:
+                # Not running (not yet, or its boards failed): no operator's word for the
+                # idle time, and it goes (an orphan never lingers).
+                if not self._running and now > self._idle_until:
                     return 1
                 time.sleep(0.002)
                 continue
@@ -241,6 +245,8 @@ class Node:
             q.drop()
             if op == "stop":
                 return 0
+            if op == "prepare":  # set up: the start may come up to the idle time later
+                self._idle_until = time.monotonic() + self.idle_timeout_s
             if op == "cut" and answer[0] == "ok":  # answered first; the link goes, then returns
                 self._close()
                 time.sleep(float(arg or 0.0))
@@ -349,6 +355,7 @@ class Node:
             self._drop_tokens()
             events.put(pickle.dumps(self.failure))
             self._stop_boards()  # what the others kept is gathered at the stop
+            self._idle_until = time.monotonic() + self.idle_timeout_s
 
     def _stop_boards(self) -> ProcessFailedError | None:
         """Stops this node's boards (their results stay in the executor's); returns a

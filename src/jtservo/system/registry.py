@@ -15,13 +15,16 @@ from typing import Any
 from jtservo.primitive import buffers as primitive_buffers
 from jtservo.primitive.processes import FACTORIES as PRIMITIVE
 from jtservo.primitive.settings import PrimitiveSettings
-from jtservo.rcs.process import CyclicProcess
+from jtservo.rcs.config import RcsConfig
+from jtservo.rcs.exceptions import ConfigError
+from jtservo.rcs.process import CyclicProcess, OnNew
 from jtservo.rcs.schema import RecordSchema
 from jtservo.rcs.store import Store
 from jtservo.sensory import buffers as vision_buffers
 from jtservo.sensory.processes import FACTORIES as VISION
 from jtservo.sensory.settings import VisionSettings
 from jtservo.servo import buffers as servo_buffers
+from jtservo.servo import link
 from jtservo.servo.processes import FACTORIES as SERVO
 from jtservo.servo.settings import ServoSettings
 
@@ -42,6 +45,69 @@ SCHEMAS: tuple[RecordSchema, ...] = (
 )
 #: Every buffer a trigger may name (the vision's included).
 BUFFERS = frozenset(s.name for s in SCHEMAS) | frozenset(vision_buffers.NAMES)
+#: Records written from outside the processes: by the arm's hardware (the serial
+#: link's feedback packet, the camera's image pairs) and by the operator (its commands).
+HARDWARE_WRITES = frozenset({link.FEEDBACK.name, "camera_pair"})
+OPERATOR_WRITES = frozenset({"servo_command", "primitive_command", "reset"})
+#: RRC Communications' end of the serial link (reached as a device, not declared).
+LINK_WRITES = {"rrc_communications": frozenset({link.COMMAND.name})}
+LINK_READS = {"rrc_communications": frozenset({link.FEEDBACK.name})}
+
+
+def writes_of(process: str) -> frozenset[str]:
+    """The records a process writes (its class's, and the serial link's packet)."""
+    cls = LEVELS[LEVEL_OF[process]][process]
+    return frozenset(cls.writes) | LINK_WRITES.get(process, frozenset())
+
+
+def reads_of(process: str) -> frozenset[str]:
+    """The records a process reads (its class's, and the serial link's packet)."""
+    cls = LEVELS[LEVEL_OF[process]][process]
+    return frozenset(cls.reads) | LINK_READS.get(process, frozenset())
+
+
+def check_triggers(rc: RcsConfig) -> None:
+    """Every triggered process can fire: its buffer is written by the hardware, the
+    operator, or a process that itself runs (a period, free, or a chain from those).
+    A process waiting on a buffer written only by processes that wait, in turn, on it
+    (a cycle), or by none, would never run.
+
+    Raises:
+        ConfigError: ``processes.<name>.on_new`` names such a buffer.
+    """
+
+    def waits_on(p: str) -> str | None:
+        trig = rc.processes[p].trigger
+        return trig.buffer if isinstance(trig, OnNew) else None
+
+    firing = {p for p in rc.processes if waits_on(p) is None}
+    written = set(HARDWARE_WRITES | OPERATOR_WRITES).union(*(writes_of(p) for p in firing))
+    grew = True
+    while grew:
+        grew = False
+        for p in rc.processes:
+            if p not in firing and waits_on(p) in written:
+                firing.add(p)
+                written |= writes_of(p)
+                grew = True
+
+    def writers_of(buffer: str | None) -> list[str]:
+        return sorted(q for q in rc.processes if buffer in writes_of(q))
+
+    # The root first: a buffer nobody writes, before the processes that wait behind it.
+    for p in sorted(set(rc.processes) - firing, key=lambda p: (bool(writers_of(waits_on(p))), p)):
+        buffer = waits_on(p)
+        writers = writers_of(buffer)
+        why = (
+            f"'{buffer}' is written only by {writers}, which never run either (a cycle of triggers)"
+            if writers
+            else f"no configured process writes '{buffer}'"
+        )
+        raise ConfigError(
+            f"processes.{p}.on_new",
+            why,
+            "a buffer written by the hardware, the operator or a process that runs",
+        )
 
 
 @dataclass(frozen=True)

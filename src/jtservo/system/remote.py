@@ -20,7 +20,7 @@ from __future__ import annotations
 import struct
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
@@ -36,6 +36,7 @@ from jtservo.rcs.network import (
     ZenohStore,
     remote_key,
     session_id,
+    undeclare_all,
 )
 from jtservo.rcs.schema import RecordSchema
 from jtservo.rcs.store import LocalStore, Record
@@ -75,7 +76,7 @@ class RemoteOperator:
         self.credentials = credentials
         self.clock = Clock(time.monotonic_ns())
         self.store: ZenohStore | None = None
-        self._pub: zenoh.Publisher | None = None
+        self._pubs: dict[str, zenoh.Publisher] = {}
         self._trace = Trace()
 
     def start(self, timeout_s: float = 10.0) -> None:
@@ -98,7 +99,7 @@ class RemoteOperator:
         flows = self.deployment.flows(self.config)[OPERATOR]
         local = LocalStore(self.config.schemas(), self.clock.domain)
         self.store = ZenohStore(local, session, system, (), flows.imports, self.clock, True)
-        self._pub = session.declare_publisher(remote_key(system))
+        self._pubs = {r: session.declare_publisher(remote_key(system, r)) for r in RELAYED}
         try:
             if self.store.wait_new("joint_feedback", 0, timeout_s) == 0:
                 raise NotConnectedError(
@@ -107,7 +108,7 @@ class RemoteOperator:
                     "operator's credentials?)"
                 )
             deadline = time.monotonic() + timeout_s
-            while not _matched(self._pub):  # the running operator's relay hears this one
+            while not all(map(_matched, self._pubs.values())):  # the relay hears this one
                 if time.monotonic() > deadline:
                     raise NotConnectedError(
                         f"the operator at {', '.join(self.connect)} takes no remote commands "
@@ -131,14 +132,15 @@ class RemoteOperator:
         return self.store.read(name)
 
     def write(self, name: str, values: dict[str, Any]) -> None:
-        """Sends a Primitive command to the running operator (which writes it)."""
-        if self.store is None or self._pub is None:
+        """Sends a command record (:data:`RELAYED`) to the running operator, which
+        writes it."""
+        if self.store is None or not self._pubs:
             raise NotConnectedError("not connected")
-        if name != RELAYED:
-            raise RcsError(f"a remote operator sends {RELAYED} only, not {name}")
+        if name not in RELAYED:
+            raise RcsError(f"a remote operator sends {' and '.join(RELAYED)} only, not {name}")
         now = self.now
         seq = self.store.write(name, values, now)  # kept here: the next id counts from it
-        self._pub.put(
+        self._pubs[name].put(
             self.store.read(name).raw().tobytes(),
             attachment=ATTACHMENT.pack(self.clock.ns(), time.monotonic_ns(), 0),
         )
@@ -160,16 +162,15 @@ class RemoteOperator:
 
     def close(self) -> None:
         """Leaves the running system."""
-        if self._pub is not None:
-            self._pub.undeclare()
-            self._pub = None
+        undeclare_all(self._pubs.values())
+        self._pubs = {}
         if self.store is not None:
             self.store.close()
             self.store = None
 
 
-#: The one record a remote operator sends.
-RELAYED = "primitive_command"
+#: The records a remote operator sends: Primitive commands, and resets of a fault latch.
+RELAYED = ("primitive_command", "reset")
 
 
 def _matched(pub: zenoh.Publisher) -> bool:
@@ -179,14 +180,14 @@ def _matched(pub: zenoh.Publisher) -> bool:
 
 class RemoteRelay:
     """The running operator's end: takes each command a remote operator puts on the
-    remote key and hands its values to ``write`` (the running system's own command
-    path: recorded and traced there, then checked by Primitive Planning on its node).
-    A sample that is not a whole ``primitive_command`` record is dropped and counted.
+    remote keys and hands its values to ``write`` (the running system's own command
+    path: recorded and traced there, then checked by Primitive Planning or Execution).
+    A sample that is not a whole record of :data:`RELAYED` is dropped and counted.
 
     Args:
         session: the running operator's session.
         system: the deployment's system name.
-        schema: the ``primitive_command`` record's schema.
+        schemas: the relayed records' schemas, by name.
         write: writes a command (``write(name, values)``).
     """
 
@@ -194,10 +195,10 @@ class RemoteRelay:
         self,
         session: zenoh.Session,
         system: str,
-        schema: RecordSchema,
+        schemas: Mapping[str, RecordSchema],
         write: Callable[[str, dict[str, Any]], None],
     ) -> None:
-        self.schema = schema
+        self.schemas = {n: schemas[n] for n in RELAYED}
         self.write = write
         self.relayed = 0
         self.malformed = 0
@@ -207,14 +208,16 @@ class RemoteRelay:
     def _on_sample(self, sample: zenoh.Sample) -> None:
         payload = sample.payload.to_bytes()
         att = sample.attachment
+        name = str(sample.key_expr).rsplit("/", 1)[-1]
+        schema = self.schemas.get(name)
         try:
-            if len(payload) != self.schema.nbytes or att is None:
+            if schema is None or len(payload) != schema.nbytes or att is None:
                 raise ValueError("not a whole record")
             ATTACHMENT.unpack(att.to_bytes())
-            rec = np.frombuffer(payload, dtype=self.schema.dtype)
-            values = {f.name: rec[f.name][0] for f in self.schema.fields}
+            rec = np.frombuffer(payload, dtype=schema.dtype)
+            values = {f.name: rec[f.name][0] for f in schema.fields}
             with self._lock:
-                self.write(RELAYED, values)
+                self.write(name, values)
                 self.relayed += 1
         except (ValueError, struct.error, RcsError):
             with self._lock:

@@ -236,7 +236,7 @@ def access_control(deployment: Deployment, session: str) -> dict[str, Any]:
     subjects.append({"id": ROS2_USER, "usernames": [ROS2_USER]})
     policies.append({"rules": ["watch", "egress"], "subjects": [ROS2_USER]})
     if session == OPERATOR:  # a remote operator's commands, for the operator to relay
-        rules.append(_rule("remote-operator-puts", ["put"], [remote_key(system)]))
+        rules.append(_rule("remote-operator-puts", ["put"], [remote_key(system, "*")]))
         subjects.append(
             {"id": REMOTE, "zids": [session_id(system, REMOTE)], "usernames": [OPERATOR]}
         )
