@@ -29,8 +29,10 @@ operator's credentials may put it (the operator's access-control list,
 
 Each publishing session is a ROS node in ``rmw_zenoh``'s graph (``jtservo_<node>``;
 the operator's, ``jtservo_operator``, subscribes to the goal): it declares the
-liveliness tokens ``rmw_zenoh`` reads (:func:`graph_token`), so that ``ros2 node list``
-and ``ros2 topic list`` see them.
+liveliness tokens ``rmw_zenoh``'s graph cache reads (:func:`graph_token`), for
+``ros2 node list`` and ``ros2 topic list``. Their format follows ``rmw_zenoh``'s
+parser (the tests read them by its rules); no ROS installation was at hand to see them
+listed.
 """
 
 from __future__ import annotations
@@ -39,7 +41,6 @@ import hashlib
 import queue
 import re
 import threading
-import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -407,7 +408,7 @@ class GoalSubscriber:
         self.operator = operator
         self.policy = policy
         self.log = GoalLog()
-        self._queue: queue.Queue[tuple[float, bytes, bytes | None]] = queue.Queue(maxsize=4)
+        self._queue: queue.Queue[tuple[bytes, bytes | None]] = queue.Queue(maxsize=4)
         self._stop = threading.Event()
         self._busy_until = -np.inf
         self._last_id = 0
@@ -422,11 +423,7 @@ class GoalSubscriber:
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         att = sample.attachment
-        item = (
-            time.monotonic(),
-            bytes(sample.payload.to_bytes()),
-            None if att is None else bytes(att.to_bytes()),
-        )
+        item = (bytes(sample.payload.to_bytes()), None if att is None else bytes(att.to_bytes()))
         try:
             self._queue.put_nowait(item)
         except queue.Full:
@@ -435,7 +432,7 @@ class GoalSubscriber:
     def _run(self) -> None:
         while not self._stop.is_set():
             try:
-                _, payload, att = self._queue.get(timeout=0.1)
+                payload, att = self._queue.get(timeout=0.1)
             except queue.Empty:
                 continue
             self._take(payload, att)
