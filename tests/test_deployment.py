@@ -341,7 +341,10 @@ def test_a_vision_node_killed_during_a_catch_holds_the_arm(tmp_path):
     system = episode.system
     assert episode.killed_at is not None
     assert system.final["execution_fault"] == "none"  # the servo's processes are alive
-    assert not system.plant_log()["braked"][-1]  # held by the servo, not on the brakes
+    log = system.plant_log()
+    held = log["t"] < system.stop_requested_s
+    assert not log["braked"][held][-1]  # held by the servo, not on the brakes, to the stop
+    assert log["braked"][-1]  # then stopped safely: the plant last, on its brakes
     counts = _counts(tmp_path / "run.mcap")
     # (the run lasts the kill's 0.3 s and the hold's 0.5 s grace past the release: about
     # 160 torques at 200 Hz when idle, 98 once under a full test suite's load)

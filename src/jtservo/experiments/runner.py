@@ -285,6 +285,7 @@ def _run_realtime(
             setup.config, deployment, listen=listen, credentials_dir=creds, **common
         )
     result: Any = None
+    failed = False
     try:
         try:
             system.start()
@@ -292,11 +293,11 @@ def _run_realtime(
         except KeyboardInterrupt:
             episode.interrupted = True
             episode.on_interrupt()
-        finally:
-            if isinstance(system, RealtimeSystem):  # interrupted: the plant stops braked
-                system.stop(brake=episode.interrupted)
-            else:
-                system.stop()
+        except BaseException:
+            failed = True
+            raise
+        finally:  # interrupted or failed: the plant stops last, on its brakes
+            system.stop(brake=episode.interrupted or failed)
         if not (episode.interrupted and len(system.plant_log()["t"]) < 2):
             result = episode.result(system)  # before the arm's first tick: nothing to say
     finally:

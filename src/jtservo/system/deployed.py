@@ -153,6 +153,8 @@ class DeployedSystem:
         #: Nodes seen again after they were lost (a link restored), with the time.
         self.restored: list[dict[str, Any]] = []
         self.failures: list[ProcessFailedError] = []
+        #: When the stop was asked, s on the run's clock (what the plant log ends after).
+        self.stop_requested_s: float | None = None
         self.running = False
         self._token: Any = None
         self._nodes_seen: set[str] = set()
@@ -429,9 +431,9 @@ class DeployedSystem:
                 raise NodeLostError(first["node"], f"lost at {first['t_s']:.3f} s: {first['why']}")
 
     def safe_hold(self, settle_s: float = 1.0) -> None:
-        """Stops every node; the controller's watchdog then sets the brakes."""
+        """Stops every node, the plant last: the controller sets the brakes first."""
         if self.running:
-            self.stop()
+            self.stop(brake=True)
 
     def kill_node(self, name: str) -> None:
         """SIGKILLs a node started here (failure injection: its host loses power)."""
@@ -458,8 +460,10 @@ class DeployedSystem:
 
     # -- stop ----------------------------------------------------------------------------
 
-    def stop(self) -> dict[str, Any]:
-        """Stops every node that is still up and gathers what each kept, on one clock."""
+    def stop(self, brake: bool = False) -> dict[str, Any]:
+        """Stops every node that is still up and gathers what each kept, on one clock.
+        With ``brake`` (a lost node, an interrupt) the plant's node stops its processors
+        first and the plant once the controller has set the brakes."""
         if self.store is not None:
             tq, ja = self.store.read("torque"), self.store.read("ja_status")
             self.final = {
@@ -467,6 +471,8 @@ class DeployedSystem:
                 "rejected_commands": int(ja["rejected"]) if not ja.empty else 0,
                 "refused_commands": int(ja["refused"]) if not ja.empty else 0,
             }
+        if self.clock is not None:  # on the run's clock (the plant node's)
+            self.stop_requested_s = self.now + self._shift_ns(OPERATOR) / NS
         self.alive_at_stop = self.alive()  # what the operator saw alive, at the end
         self._close_listeners()
         self.running = False
@@ -479,7 +485,7 @@ class DeployedSystem:
             answers: dict[str, Any] = {}
             for n in up:
                 try:
-                    answers.update(self._ask_all("stop", None, 30.0, (n,)))
+                    answers.update(self._ask_all("stop", brake, 30.0, (n,)))
                 except ProcessFailedError as exc:
                     self.failures.append(exc)
             self.node_results = answers

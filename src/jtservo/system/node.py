@@ -72,7 +72,7 @@ from jtservo.servo import buffers as bufs
 from jtservo.sim.scenes import has_force_sensor
 from jtservo.system.config import SystemConfig
 from jtservo.system.deployment import PLANT, Deployment, Flows
-from jtservo.system.realtime import PlantSpec, SystemFactory, plant_main
+from jtservo.system.realtime import PlantSpec, SystemFactory, brake_wait_s, plant_main
 from jtservo.system.ros2 import Ros2Publisher, ros_node_name, topics_of
 from jtservo.system.security import access_control, check_within
 
@@ -146,6 +146,7 @@ class Node:
         self._processes: tuple[str, ...] = ()
         self.ros2: Ros2Publisher | None = None
         self._force_sensor = False  # the plant's scene has the force/torque sensor
+        self._brake_wait_s = 0.0
 
     # -- the loop ------------------------------------------------------------------------
 
@@ -225,7 +226,7 @@ class Node:
                     self._check(self.events)
                 if self._operator_gone.is_set():  # nobody to answer, or to start a run
                     if self._running:
-                        self._stop()  # the boards stop, the brakes set
+                        self._stop(brake=True)  # the boards stop, the brakes set
                     return 1
                 # Not running (not yet, or its boards failed): no operator's word for the
                 # idle time, and it goes (an orphan never lingers).
@@ -267,7 +268,7 @@ class Node:
             self.executor.kill(str(arg))
             return None
         if op == "stop":
-            return self._stop()
+            return self._stop(bool(arg))
         if op == "cut":
             if not 0.0 < float(arg) <= 60.0:
                 raise RcsError(f"node {self.name}: a cut of {arg} s (0 to 60 s)")
@@ -286,6 +287,8 @@ class Node:
         self.boards = self.deployment.boards(self.name, config)
         flows = self._flows = self.deployment.flows(config)[self.name]
         self._force_sensor = has_force_sensor(spec.plant.scene)
+        # The plant's node stops its processors before the plant, when it stops safely.
+        self._brake_wait_s = brake_wait_s(config) if PLANT in self.boards else 0.0
         self.store = SharedStore.create(config.schemas())
         self.bridge = ZenohStore(self.store, session, self.system, flows.exports, flows.imports)
         self.record_dir = tempfile.mkdtemp(prefix=f"jtservo-{self.name}-") if spec.record else None
@@ -354,16 +357,17 @@ class Node:
             )
             self._drop_tokens()
             events.put(pickle.dumps(self.failure))
-            self._stop_boards()  # what the others kept is gathered at the stop
+            self._stop_boards(brake=True)  # what the others kept is gathered at the stop
             self._idle_until = time.monotonic() + self.idle_timeout_s
 
-    def _stop_boards(self) -> ProcessFailedError | None:
+    def _stop_boards(self, brake: bool = False) -> ProcessFailedError | None:
         """Stops this node's boards (their results stay in the executor's); returns a
-        board's failure at the stop, named on this node."""
+        board's failure at the stop, named on this node. With ``brake``, on the plant's
+        node, the plant stops last, once the controller has set the brakes."""
         assert self.executor is not None
         self._running = False
         try:
-            self.executor.stop()
+            self.executor.stop(hold_s=self._brake_wait_s if brake else 0.0)
         except ProcessFailedError as exc:
             return ProcessFailedError(
                 f"{self.name}/{exc.who}", exc.remote_traceback, exc.error_type, exc.message
@@ -375,8 +379,9 @@ class Node:
             t.undeclare()
         self._tokens = {}
 
-    def _stop(self) -> dict[str, Any]:
-        """Stops the boards; their results, the bridge's statistics, the record files."""
+    def _stop(self, brake: bool = False) -> dict[str, Any]:
+        """Stops the boards (``brake``: the plant last, on its brakes); their results, the
+        bridge's statistics, the record files."""
         results: dict[str, Any] = {}
         error = self.failure
         bridge = self.bridge
@@ -384,7 +389,7 @@ class Node:
         # receiving for ~0.1 s while its boards are torn down: not the run's latency).
         links = bridge.link_latency() if bridge is not None else {}
         if self.executor is not None and self._running:
-            error = error or self._stop_boards()
+            error = error or self._stop_boards(brake)
         if self.executor is not None:
             results = self.executor.results
         self._running = False

@@ -245,6 +245,13 @@ def plant_main(
         )
 
 
+def brake_wait_s(config: SystemConfig) -> float:
+    """How long after the processors stop the plant runs on, so that the controller sees
+    the torques stop and sets the brakes: its watchdog and two ticks, s."""
+    iface = config.servo.interface()
+    return iface.watchdog_s + 2 * iface.tick_s
+
+
 def _pct(values: list[int] | np.ndarray, q: float) -> float | None:
     return float(np.percentile(np.asarray(values) / 1e6, q)) if len(values) else None
 
@@ -365,10 +372,8 @@ class RealtimeSystem:
 
     @property
     def brake_wait_s(self) -> float:
-        """How long after the processors stop the plant runs on, so that the controller
-        sees the torques stop and sets the brakes: its watchdog and two ticks, s."""
-        iface = self.config.servo.interface()
-        return iface.watchdog_s + 2 * iface.tick_s
+        """How long after the processors stop the plant runs on (:func:`brake_wait_s`)."""
+        return brake_wait_s(self.config)
 
     def stop(self, brake: bool = False) -> dict[str, Any]:
         """Stops everything and gathers traces, plant log and statistics (once: a
