@@ -103,12 +103,11 @@ def test_the_attacks_move_nothing(tmp_path):
     The tool moves less than 3 mm, and no attacker's write reaches a process."""
     dep = Deployment.load(deployment_file(tmp_path))
     creds_dir = tmp_path / "out" / "credentials"
-    system = DeployedSystem(
-        SystemConfig.load("realtime"), dep, credentials_dir=creds_dir, start_timeout_s=180.0
-    )
+    config = SystemConfig.load(_loaded_config(tmp_path))  # the flood loads 2 cores
+    system = DeployedSystem(config, dep, credentials_dir=creds_dir, start_timeout_s=180.0)
     servo_ep = dep.node("servo").listen[0]
     every = [n.listen[0] for n in dep.nodes]
-    names = [s.name for s in SystemConfig.load("realtime").schemas()]
+    names = [s.name for s in config.schemas()]
     p0, hold = ready_hold()
     away = ServoCommand.cartesian(
         p0 + np.array([0.0, 0.0, 0.1]), quat_from_matrix(hold.R_desired), FREE_SPACE
@@ -176,6 +175,20 @@ def test_the_attacks_move_nothing(tmp_path):
     Path(tmp_path / "attacks.txt").write_text(repr(attack))
 
 
+def _loaded_config(tmp_path: Path) -> Path:
+    """The realtime preset with wider hold thresholds (0.5 s ages, a 0.4 s watchdog):
+    these tests load this 2-core machine themselves (a flood, client processes), and a
+    board stalled past the preset's 120 ms makes a safe hold, which is the real-time
+    loop's problem (docs/results.md), not the security these tests are about."""
+    config = tmp_path / "loaded.toml"
+    text = (ROOT / "src/jtservo/system/data/realtime.toml").read_text()
+    text = text.replace("watchdog_s = 0.1", "watchdog_s = 0.4")
+    for key in ("max_feedback_age_s", "max_kinematics_age_s", "max_excmd_age_s"):
+        text = re.sub(rf"{key} = [0-9.]+", f"{key} = 0.5", text)
+    config.write_text(text.replace('name = "realtime"', 'name = "realtime-loaded"'))
+    return config
+
+
 def _nice() -> None:
     os.nice(19)
 
@@ -211,12 +224,7 @@ def test_a_remote_operator_moves_the_arm_with_the_credentials_and_not_without(tm
     # servo node's boards stalled for more than 120 ms in 2 of 5 runs while the clients
     # below started beside them (a safe hold, and then no move): a real-time problem
     # of its own (docs/results.md), not this test's subject.
-    config = tmp_path / "loaded.toml"
-    text = (ROOT / "src/jtservo/system/data/realtime.toml").read_text()
-    text = text.replace("watchdog_s = 0.1", "watchdog_s = 0.4")
-    for key in ("max_feedback_age_s", "max_kinematics_age_s", "max_excmd_age_s"):
-        text = re.sub(rf"{key} = [0-9.]+", f"{key} = 0.5", text)
-    config.write_text(text.replace('name = "realtime"', 'name = "realtime-loaded"'))
+    config = _loaded_config(tmp_path)
     run = subprocess.Popen(
         [sys.executable, "-m", "jtservo", "run", "--realtime", "--deployment", str(path),
          "--config", str(config),
