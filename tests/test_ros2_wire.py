@@ -39,6 +39,7 @@ from jtservo.system.ros2 import (
 )
 from jtservo.system.security import REMOTE
 from test_deployment import _hold, deployment_file
+from test_security import _loaded_config
 from zenoh_helpers import free_port
 
 STORE = get_typestore(Stores.ROS2_JAZZY)
@@ -207,7 +208,7 @@ def test_a_goal_on_jtservo_goal_moves_the_arm_only_from_the_operator_and_only_wh
     creds = tmp_path / "credentials"
     listen = f"tcp/127.0.0.1:{free_port()}"
     system = DeployedSystem(
-        SystemConfig.load("realtime"),
+        SystemConfig.load(_loaded_config(tmp_path)),  # the attackers load the 2 cores
         dep,
         credentials_dir=creds,
         listen=(listen,),
