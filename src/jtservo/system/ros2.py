@@ -379,7 +379,7 @@ class GoalLog:
             "received": len(self.entries) + self.dropped,
             "accepted": ok,
             "refused": len(self.entries) - ok,
-            "dropped_busy": self.dropped,
+            "dropped": self.dropped,  # arrived faster than they were checked
             "goals": list(self.entries),
         }
 
