@@ -228,10 +228,15 @@ def test_t_sample_defaults_to_nan_and_sample_age_is_then_inf(store):
     assert rec.sample_age(2.5, store.clock) == math.inf
 
 
-def test_a_read_is_a_private_copy(store):
+def test_a_reader_cannot_change_common_memory(store):
+    """A read is a private copy (shared memory) or read-only (a local store's reads of
+    one write share it, and the stores over it): either way the value stays."""
     store.write("sample", values(2), stamp=0.0)
     rec = store.read("sample")
-    rec["x"][:] = -1.0
+    try:
+        rec["x"][:] = -1.0
+    except ValueError as exc:
+        assert "read-only" in str(exc)
     assert np.array_equal(store.read("sample")["x"], np.arange(N) + 2.0)
     # Nor does a later write change a record already read.
     store.write("sample", values(4), stamp=0.0)

@@ -560,3 +560,48 @@ def test_a_declared_channel_without_messages_reads_as_empty(tmp_path: Path) -> N
         a = r.record_arrays("/rcs/servo_command")
         assert a["Kp"].shape == (0, 7, 7) and a["mode"].dtype == np.int64
         assert a["seq"].shape == (0,) and list(r.messages("/rcs/servo_command")) == []
+
+
+_floats = st.floats(-1e6, 1e6, allow_nan=False)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    stamp=st.integers(0, 2**40),
+    values=st.lists(_floats, min_size=21, max_size=21),
+    parts=st.tuples(st.booleans(), st.booleans(), st.booleans()),
+    frame=st.sampled_from(["world", "", "ft_sensor"]),
+)
+def test_the_recorders_fast_messages_are_the_generic_encoders_bytes(
+    tmp_path_factory, stamp, values, parts, frame
+):
+    """write_joint_state and write_vectors pack one struct per message; their bytes are
+    the ones write_ros2 makes from the builders, for every field present or left empty."""
+    path = tmp_path_factory.mktemp("fast") / "run.mcap"
+    v = np.array(values)
+    q, qd, tau = (v[7 * i : 7 * i + 7] if on else None for i, on in enumerate(parts))
+    names = tuple(f"joint{i}" for i in range(1, 8))
+    quat = (
+        v[3:7] / np.linalg.norm(v[3:7]) if np.linalg.norm(v[3:7]) > 0 else np.array([1, 0, 0, 0.0])
+    )
+    with RunWriter(path) as w:
+        w.write_joint_state("/a/js", stamp, names, q, qd, tau, 1)
+        w.write_ros2("/b/js", JOINT_STATE, joint_state(stamp, names, q, qd, tau), 1)
+        w.write_vectors("/a/pt", POINT_STAMPED, stamp, frame, v[:3], log_time_ns=1)
+        w.write_ros2("/b/pt", POINT_STAMPED, point_stamped(stamp, frame, v[:3]), 1)
+        w.write_vectors("/a/ps", POSE_STAMPED, stamp, frame, v[:3], quat, log_time_ns=1)
+        w.write_ros2("/b/ps", POSE_STAMPED, pose_stamped(stamp, frame, v[:3], quat), 1)
+        w.write_vectors("/a/w", WRENCH_STAMPED, stamp, frame, v[:3], v[3:6], log_time_ns=1)
+        w.write_ros2("/b/w", WRENCH_STAMPED, wrench_stamped(stamp, frame, v[:3], v[3:6]), 1)
+    with open(path, "rb") as f:
+        data = {c.topic: m.data for _, c, m in make_reader(f).iter_messages()}
+    for kind in ("js", "pt", "ps", "w"):
+        assert data[f"/a/{kind}"] == data[f"/b/{kind}"], kind
+
+
+def test_a_fast_message_of_the_wrong_shape_is_refused(tmp_path):
+    with RunWriter(tmp_path / "run.mcap") as w:
+        with pytest.raises(ShapeError, match="position"):
+            w.write_joint_state("/js", 0, ("a", "b"), np.zeros(3), None, None, 0)
+        with pytest.raises(ShapeError):
+            w.write_vectors("/p", POSE_STAMPED, 0, "world", np.zeros(3), log_time_ns=0)

@@ -9,9 +9,19 @@ from numpy.typing import ArrayLike, NDArray
 
 from jtservo.exceptions import InvalidInputError, NonFiniteError, ShapeError
 
+_F8 = np.dtype(np.float64)
+
 
 def finite_array(field: str, value: ArrayLike, shape: tuple[int, ...]) -> NDArray[np.float64]:
     """Returns ``value`` as a float array of ``shape``, or raises naming ``field``."""
+    # The hot path (every command, every cycle): a float array of the right shape whose
+    # sum is finite is finite (NaN and Inf propagate into the sum; a sum that overflows
+    # takes the full check below).
+    if type(value) is np.ndarray and value.shape == shape and value.dtype == _F8:
+        # (A list's sum is faster than an array's for a few values.)
+        total = sum(value.tolist()) if value.ndim == 1 else value.sum()
+        if math.isfinite(total):
+            return value
     try:
         arr = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError) as exc:
@@ -49,6 +59,15 @@ def symmetric_psd(
     error: type[InvalidInputError] = InvalidInputError,
 ) -> NDArray[np.float64]:
     """Returns ``value`` as an (n, n) symmetric positive semi-definite matrix, or raises."""
+    # The hot path (gains are checked on every servo command, three times a cycle on the
+    # catch's gain schedule): a finite float matrix whose nonzero entries are all on its
+    # diagonal, none negative, is symmetric PSD (its eigenvalues are its diagonal).
+    if type(value) is np.ndarray and value.shape == (n, n) and value.dtype == _F8:
+        rows = value.tolist()
+        if math.isfinite(sum(map(sum, rows))):
+            diag = [rows[i][i] for i in range(n)]
+            if np.count_nonzero(value) == sum(1 for x in diag if x) and min(diag) >= 0.0:
+                return value
     try:
         K = finite_array(field, value, (n, n))
     except InvalidInputError as exc:
@@ -56,8 +75,7 @@ def symmetric_psd(
             raise
         raise error(field, exc.problem, exc.allowed) from None
     scale = max(1.0, float(np.abs(K).max()))
-    # (Plain max-abs tests: np.allclose costs more than the rest; gains are checked on
-    # every servo command.)
+    # (Plain max-abs tests: np.allclose costs more than the rest.)
     if float(np.abs(K - K.T).max()) > rtol * scale:
         raise error(field, "not symmetric", "symmetric positive semi-definite matrix")
     d = np.diagonal(K)
@@ -74,6 +92,7 @@ def symmetric_psd(
     return K
 
 
+_EYE3 = np.eye(3)
 ROTATION_TOLERANCE = 1e-6  # |RᵀR − I| allowed: float round-off, not a sheared matrix
 
 
@@ -85,13 +104,28 @@ def rotation_matrix(
     Common memory and files can hold anything: a reflection or a sheared matrix would
     pass a finiteness check and then drive the arm somewhere wild.
     """
+    if type(value) is np.ndarray and value.shape == (3, 3) and value.dtype == _F8:
+        # The hot path (two rotations in every command), on floats: RᵀR − I and det.
+        (a, b, c), (d, e, f), (g, h, i) = value.tolist()
+        if math.isfinite(a + b + c + d + e + f + g + h + i):
+            err = max(
+                abs(a * a + d * d + g * g - 1.0),
+                abs(b * b + e * e + h * h - 1.0),
+                abs(c * c + f * f + i * i - 1.0),
+                abs(a * b + d * e + g * h),
+                abs(a * c + d * f + g * i),
+                abs(b * c + e * f + h * i),
+            )
+            det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+            if err <= ROTATION_TOLERANCE and det > 0.0:
+                return value
     try:
         R = finite_array(field, value, (3, 3))
     except InvalidInputError as exc:
         if error is InvalidInputError:
             raise
         raise error(field, exc.problem, exc.allowed) from None
-    err = float(np.abs(R.T @ R - np.eye(3)).max())
+    err = float(np.abs(R.T @ R - _EYE3).max())
     det = float(np.linalg.det(R))
     if err > ROTATION_TOLERANCE or det <= 0.0:
         raise error(

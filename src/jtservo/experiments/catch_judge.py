@@ -163,10 +163,14 @@ class CatchJudge:
         self.prev_v = bv
         if self.t_exit is None:
             return  # on the board: nothing to judge yet
-        for c in self.d.contact[: self.d.ncon]:
-            pair = {int(c.geom1), int(c.geom2)}
-            if self.ball_geom in pair and pair & self.cup_geoms:
-                self.touched = True
+        ncon = self.d.ncon
+        if ncon and not self.touched:
+            # (The contact list's columns, not its items: an item costs about 90 µs here.)
+            con, ball, cup = self.d.contact, self.ball_geom, self.cup_geoms
+            for g1, g2 in zip(con.geom1[:ncon].tolist(), con.geom2[:ncon].tolist(), strict=True):
+                if (g1 == ball and g2 in cup) or (g2 == ball and g1 in cup):
+                    self.touched = True
+                    break
         inside = ball_in_cup(self.m, self.d)
         self.entered |= inside
         if self.cross is None:

@@ -237,9 +237,14 @@ class Operator:
             PrimitiveError: it did not: the fault's cause is still there (named), or no
                 answer within ``timeout_s``.
         """
+        # A remote operator hears the torque record only after it joined: wait for it.
+        limit = self.system.now + timeout_s
         tq = self.system.read("torque")
+        while tq.empty and self.system.now < limit:
+            self.system.run(self.poll_s)
+            tq = self.system.read("torque")
         if tq.empty:
-            raise PrimitiveError("no torque record yet: nothing to reset")
+            raise PrimitiveError(f"no torque record within {timeout_s} s: nothing to reset")
         request = int(tq["reset"]) + 1
         self.system.write("reset", {"request": request})
         limit = self.system.now + timeout_s

@@ -15,6 +15,7 @@ import math
 import time
 from collections.abc import Callable, Generator, Mapping
 from dataclasses import dataclass, field
+from types import GeneratorType
 from typing import Any, Protocol
 
 from jtservo.rcs import interrupt
@@ -79,16 +80,29 @@ class _Io:
             ) from None
 
 
-@dataclass
 class _Job:
-    process: CyclicProcess
-    io: _Io
-    start_ns: int
-    gen: Generator[Await, Any, None] | None = None
-    wait: Await | None = None
-    wait_since_ns: int = 0
-    finish_ns: int | None = None
-    host_ns: int = 0  # wall-clock time of its code on this host, over all its segments
+    """One run of a process on its board (a plain class: one is made per run)."""
+
+    __slots__ = (
+        "finish_ns",
+        "gen",
+        "host_ns",
+        "io",
+        "process",
+        "start_ns",
+        "wait",
+        "wait_until_ns",
+    )
+
+    def __init__(self, process: CyclicProcess, io: _Io, start_ns: int) -> None:
+        self.process = process
+        self.io = io
+        self.start_ns = start_ns
+        self.gen: Generator[Await, Any, None] | None = None
+        self.wait: Await | None = None
+        self.wait_until_ns = 0  # when the wait times out
+        self.finish_ns: int | None = None
+        self.host_ns = 0  # wall-clock time of its code on this host, over all its segments
 
 
 @dataclass
@@ -133,6 +147,10 @@ class LockstepExecutor:
         self.now_ns = 0
         self.boards: list[_Board] = []
         self._exec_ns = {n: max(1, to_ns(s.exec_s)) for n, s in config.processes.items()}
+        # One view per process, reused by its runs (a run's writes are cleared when it
+        # starts, so a run lost to a kill leaves nothing behind).
+        self._ios = {n: _Io(self, p) for n, p in self.processes.items()}
+        self._devices = tuple(self.devices_by_name.values())
         for spec in config.processors:
             sched = ProcessorSchedule(spec, config, store, active)
             self.boards.append(_Board(sched, names=spec.processes))
@@ -164,31 +182,32 @@ class LockstepExecutor:
     def _next_time(self, t_end: int) -> int:
         """The earliest event after now (or ``t_end``)."""
         now = self.now_ns
-        cands = [t_end]
-        for d in self.devices_by_name.values():
+        best = t_end if t_end > now else None
+        for d in self._devices:
             t = d.next_event_ns(now)
-            if t is not None:
-                cands.append(t)
+            if t is not None and t > now and (best is None or t < best):
+                best = t
         waiting = False
         for b in self.boards:
             if b.killed:
                 continue
             j = b.job
             if j is None:
-                r = b.schedule.next_release(now)
-                if r is not None:
-                    cands.append(r)
+                t = b.schedule.next_release(now)
             elif j.finish_ns is not None:
-                cands.append(j.finish_ns)
+                t = j.finish_ns
             elif j.wait is not None:
                 waiting = True
-                cands.append(j.wait_since_ns + to_ns(j.wait.timeout_s))
+                t = j.wait_until_ns
+            else:
+                continue
+            if t is not None and t > now and (best is None or t < best):
+                best = t
         if waiting and self.wake_hint is not None:
-            h = self.wake_hint()
-            if h is not None:
-                cands.append(h)
-        future = [c for c in cands if c > now]
-        return min(future) if future else now
+            t = self.wake_hint()
+            if t is not None and t > now and (best is None or t < best):
+                best = t
+        return now if best is None else best
 
     def _fail(self, job: _Job, exc: BaseException) -> ProcessFailedError:
         import traceback
@@ -204,16 +223,16 @@ class LockstepExecutor:
         try:
             if first:
                 res = job.process.run(job.io)
-                if isinstance(res, Generator):
+                if res is not None and (type(res) is GeneratorType or isinstance(res, Generator)):
                     job.gen = res
-                    job.wait = next(res)
-                    job.wait_since_ns = self.now_ns
+                    job.wait = w = next(res)
+                    job.wait_until_ns = self.now_ns + to_ns(w.timeout_s)
                 else:
                     job.finish_ns = self.now_ns + self._exec_ns[job.process.name]
             else:
                 assert job.gen is not None
-                job.wait = job.gen.send(value)
-                job.wait_since_ns = self.now_ns
+                job.wait = w = job.gen.send(value)
+                job.wait_until_ns = self.now_ns + to_ns(w.timeout_s)
         except StopIteration:
             job.wait = None
             job.finish_ns = self.now_ns + self._exec_ns[job.process.name]
@@ -226,10 +245,12 @@ class LockstepExecutor:
         job = b.job
         assert job is not None
         name = job.process.name
-        for buf, values, t_sample in job.io.pending:
-            seq = self.store.write(buf, values, self.now_ns / NS, t_sample)
-            self.trace.add(self.now_ns, WRITE, buf, seq, t_sample)
-        self.trace.add(self.now_ns, FINISH, name)
+        now_ns = self.now_ns
+        pending, job.io.pending = job.io.pending, []
+        for buf, values, t_sample in pending:
+            seq = self.store.write(buf, values, now_ns / NS, t_sample)
+            self.trace.add(now_ns, WRITE, buf, seq, t_sample)
+        self.trace.add(now_ns, FINISH, name)
         self.trace.host_ns[name].append(job.host_ns)
         b.schedule.finished(name, self.now_ns)
         b.job = None
@@ -237,27 +258,28 @@ class LockstepExecutor:
     def _at(self, t: int) -> None:
         """Everything due at instant ``t``: devices, finishes, wake-ups, then starts."""
         self.now_ns = t
-        for d in self.devices_by_name.values():
+        for d in self._devices:
             d.advance(t)
-        for b in self.boards:
+        boards = self.boards
+        for b in boards:
             if b.job is not None and b.job.finish_ns == t:
                 self._commit(b)
-        for b in self.boards:
+        for b in boards:
             j = b.job
             if j is not None and j.wait is not None:
                 v = j.wait.poll(t / NS)
-                timed_out = t >= j.wait_since_ns + to_ns(j.wait.timeout_s)
-                if v is not None or timed_out:
+                if v is not None or t >= j.wait_until_ns:
                     j.wait = None
                     self._step_job(b, j, v)
-        for b in self.boards:
+        for b in boards:
             if b.killed or b.job is not None:
                 continue
             name = b.schedule.pick(t)
             if name is None:
                 continue
-            proc = self.processes[name]
-            job = _Job(proc, _Io(self, proc), t)
+            io = self._ios[name]
+            io.pending = []  # (a run lost to a kill left its writes here)
+            job = _Job(self.processes[name], io, t)
             b.job = job
             self.trace.add(t, START, name)
             self._step_job(b, job, first=True)

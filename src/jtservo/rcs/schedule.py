@@ -13,6 +13,18 @@ from jtservo.rcs.config import ProcessorSpec, RcsConfig, to_ns
 from jtservo.rcs.process import Free, OnNew, Period
 from jtservo.rcs.store import Store
 
+_PERIOD, _ON_NEW, _FREE = 0, 1, 2
+
+
+def _kind(trigger: object) -> int:
+    if isinstance(trigger, Period):
+        return _PERIOD
+    if isinstance(trigger, OnNew):
+        return _ON_NEW
+    if isinstance(trigger, Free):
+        return _FREE
+    return -1  # never ready
+
 
 @dataclass
 class ProcessStats:
@@ -59,17 +71,14 @@ class ProcessorSchedule:
         }
         self._release = {n: ph for n, (_, ph) in self._period.items()}
         self._seen = dict.fromkeys(self.members, 0)
+        # The trigger of each member as (name, kind, buffer): the hot loop's form of it
+        # (kinds: _PERIOD, _ON_NEW, _FREE).
+        self._kinds = tuple(
+            (n, _kind(t), t.buffer if isinstance(t, OnNew) else "") for n, t in self._trig.items()
+        )
         self._rr = 0
         self._pending_release: dict[str, int] = {}
         self.stats: Mapping[str, ProcessStats] = {n: ProcessStats() for n in self.members}
-
-    def _ready(self, name: str, now: int) -> bool:
-        trig = self._trig[name]
-        if isinstance(trig, Period):
-            return now >= self._release[name]
-        if isinstance(trig, OnNew):
-            return self.store.seq(trig.buffer) != self._seen[name]
-        return isinstance(trig, Free)
 
     def _skip_inactive(self, name: str, now: int) -> None:
         # An inactive periodic process keeps its phase but does not pile up missed releases.
@@ -89,16 +98,23 @@ class ProcessorSchedule:
 
     def pick(self, now: int) -> str | None:
         """The next process to start at ``now`` (ns), in round-robin order, or None."""
-        n = len(self.members)
+        kinds, killed, active = self._kinds, self.killed, self.active
+        n = len(kinds)
         for k in range(n):
             i = (self._rr + k) % n
-            name = self.members[i]
-            if name in self.killed:
+            name, kind, buffer = kinds[i]
+            if killed and name in killed:
                 continue
-            if not self.active(name):
+            if not active(name):
                 self._skip_inactive(name, now)
                 continue
-            if self._ready(name, now):
+            if kind == _PERIOD:
+                ready = now >= self._release[name]
+            elif kind == _ON_NEW:
+                ready = self.store.seq(buffer) != self._seen[name]
+            else:
+                ready = kind == _FREE
+            if ready:
                 self._rr = (i + 1) % n
                 self._started(name, now)
                 return name
@@ -142,9 +158,10 @@ class ProcessorSchedule:
 
     def next_release(self, now: int) -> int | None:
         """The earliest future release of an active periodic process, ns, or None."""
-        times = [
-            self._release[n]
-            for n in self._period
-            if n not in self.killed and self.active(n) and self._release[n] > now
-        ]
-        return min(times) if times else None
+        best = None
+        release, killed = self._release, self.killed
+        for n in self._period:
+            t = release[n]
+            if t > now and (best is None or t < best) and n not in killed and self.active(n):
+                best = t
+        return best

@@ -43,7 +43,8 @@ _COUNTER = 8  # the seqlock word before each record
 
 
 class Record:
-    """One read of a buffer: a private copy of the value and its header.
+    """One read of a buffer: the value and its header, read-only (the writer never
+    changes a record it wrote; a :class:`LocalStore`'s reads of one write share it).
 
     Attributes:
         name: the buffer.
@@ -206,49 +207,69 @@ class Store(ABC):
         """
 
 
+def _frozen(rec: np.ndarray) -> np.ndarray:
+    rec.flags.writeable = False
+    return rec
+
+
 class LocalStore(Store):
     """Buffers in this process's memory (the lockstep executor's common memory, or
-    threads' of one process: :meth:`wait_new` sleeps on a condition variable)."""
+    threads' of one process: :meth:`wait_new` sleeps on a condition variable).
+
+    A write makes a new record and never changes it again (it is read-only), so every
+    read of it can share one :class:`Record`: a read is a lookup, not a copy (the
+    lockstep executor reads about 7,000 times per simulated second).
+    """
 
     def __init__(self, schemas: Iterable[RecordSchema], clock: ClockDomain = SIMULATED) -> None:
         super().__init__(schemas, clock)
-        self._recs = {n: np.zeros(1, dtype=s.dtype) for n, s in self.schemas.items()}
+        self._latest = {
+            n: Record(n, _frozen(np.zeros(1, dtype=s.dtype))) for n, s in self.schemas.items()
+        }
         self._changed = threading.Condition()
         self._waiting = 0  # waiters in wait_new: a write notifies only when there are
 
     def read(self, name: str) -> Record:
-        self.schema(name)
-        return Record(name, self._recs[name].copy())
+        try:
+            return self._latest[name]
+        except KeyError:
+            self.schema(name)  # raises, naming the known buffers
+            raise
+
+    def _store(self, name: str, rec: np.ndarray) -> int:
+        seq = self._latest[name].seq + 1
+        rec["seq"] = seq
+        self._latest[name] = Record(name, _frozen(rec))
+        return seq
+
+    def _notify(self) -> None:
+        if self._waiting:
+            with self._changed:
+                self._changed.notify_all()
 
     def write(
         self, name: str, values: Mapping[str, Any], stamp: float, t_sample: float = math.nan
     ) -> int:
         rec = self._pack(name, values, stamp, t_sample)
-        seq = int(self._recs[name]["seq"][0]) + 1
-        rec["seq"] = seq
-        self._recs[name] = rec
+        seq = self._store(name, rec)
         for tap in self.taps:
             tap(name, rec)
-        if self._waiting:
-            with self._changed:
-                self._changed.notify_all()
+        self._notify()
         return seq
 
     def seq(self, name: str) -> int:
-        self.schema(name)
-        return int(self._recs[name]["seq"][0])
+        try:
+            return self._latest[name].seq
+        except KeyError:
+            self.schema(name)
+            raise
 
     def put_record(self, name: str, rec: np.ndarray) -> int:
         s = self.schema(name)
         if rec.dtype != s.dtype or rec.shape != (1,):
             raise BufferUsageError(f"{name}: a record of another layout")
-        rec = rec.copy()
-        seq = int(self._recs[name]["seq"][0]) + 1
-        rec["seq"] = seq
-        self._recs[name] = rec
-        if self._waiting:
-            with self._changed:
-                self._changed.notify_all()
+        seq = self._store(name, rec.copy())
+        self._notify()
         return seq
 
     def wait_new(self, name: str, after_seq: int, timeout_s: float) -> int:

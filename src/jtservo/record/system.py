@@ -51,13 +51,8 @@ from jtservo.rcs import interrupt
 from jtservo.rcs.schema import RecordSchema
 from jtservo.rcs.trace import Trace
 from jtservo.record.exceptions import RecordError
-from jtservo.record.writer import (
-    RunWriter,
-    joint_state,
-    point_stamped,
-    pose_stamped,
-    wrench_stamped,
-)
+from jtservo.record.schemas import POINT_STAMPED, POSE_STAMPED, WRENCH_STAMPED
+from jtservo.record.writer import RunWriter
 from jtservo.robot import k1607
 from jtservo.servo.buffers import FAULTS, MODES
 from jtservo.servo.command import Mode
@@ -341,20 +336,18 @@ class BufferRecorder:
             return
         w.write_record(f"/rcs/{name}", self._schemas[name], rec, t)
         if name == "joint_feedback":
-            msg = joint_state(stamp_ns, JOINTS, position=r["q"], velocity=r["qd"])
-            w.write_ros2("/joint_states", "sensor_msgs/msg/JointState", msg, t)
+            w.write_joint_state("/joint_states", stamp_ns, JOINTS, r["q"], r["qd"], None, t)
         elif name == "torque":
-            msg = joint_state(stamp_ns, JOINTS, effort=r["tau"])
-            w.write_ros2("/joint_torque_command", "sensor_msgs/msg/JointState", msg, t)
+            w.write_joint_state("/joint_torque_command", stamp_ns, JOINTS, None, None, r["tau"], t)
         elif name == "cartesian_feedback":
-            msg = pose_stamped(stamp_ns, WORLD, r["p"], _quat(r["R"]))
-            w.write_ros2("/tool_pose", "geometry_msgs/msg/PoseStamped", msg, t)
+            w.write_vectors(
+                "/tool_pose", POSE_STAMPED, stamp_ns, WORLD, r["p"], _quat(r["R"]), log_time_ns=t
+            )
         elif name == "excmd" and int(r["mode"]) in self._cartesian_codes:
-            msg = pose_stamped(stamp_ns, WORLD, r["p_desired"], _quat(r["R_desired"]))
-            w.write_ros2("/goal_pose", "geometry_msgs/msg/PoseStamped", msg, t)
+            goal = (r["p_desired"], _quat(r["R_desired"]))
+            w.write_vectors("/goal_pose", POSE_STAMPED, stamp_ns, WORLD, *goal, log_time_ns=t)
         elif name == "ball_state" and int(r["valid"]):
-            msg = point_stamped(stamp_ns, WORLD, r["p_world"])
-            w.write_ros2("/ball", "geometry_msgs/msg/PointStamped", msg, t)
+            w.write_vectors("/ball", POINT_STAMPED, stamp_ns, WORLD, r["p_world"], log_time_ns=t)
 
 
 #: Writes a real-time process keeps before it encodes them as they come (see below).
@@ -424,34 +417,23 @@ class SystemRecorder:
         w = self.writer
         t = self.segment.log_time(t_s)
         stamp = round(t_s * NS)
-        msg = joint_state(
-            stamp, JOINTS, position=plant.q, velocity=plant.qd, effort=plant.commanded_torque
+        w.write_joint_state(
+            "/truth/joint_states", stamp, JOINTS, plant.q, plant.qd, plant.commanded_torque, t
         )
-        w.write_ros2("/truth/joint_states", "sensor_msgs/msg/JointState", msg, t)
-        w.write_ros2(
-            "/truth/tool",
-            "geometry_msgs/msg/PointStamped",
-            point_stamped(stamp, WORLD, plant.tool_position),
-            t,
+        w.write_vectors(
+            "/truth/tool", POINT_STAMPED, stamp, WORLD, plant.tool_position, log_time_ns=t
         )
         if self._ft:
             f, m = plant.sensor_mean("ft_force"), plant.sensor_mean("ft_torque")
-            w.write_ros2(
-                "/ft_sensor",
-                "geometry_msgs/msg/WrenchStamped",
-                wrench_stamped(stamp, "ft_sensor", f, m),
-                t,
-            )
+            w.write_vectors("/ft_sensor", WRENCH_STAMPED, stamp, "ft_sensor", f, m, log_time_ns=t)
 
     def write_points(self, topic: str, t_s: np.ndarray, p: np.ndarray) -> None:
         """Writes a path (N,) s, (N, 3) world m, as PointStamped messages."""
-        for ti, pi in zip(t_s, p, strict=True):
-            self.writer.write_ros2(
-                topic,
-                "geometry_msgs/msg/PointStamped",
-                point_stamped(round(float(ti) * NS), WORLD, pi),
-                self.segment.log_time(float(ti)),
-            )
+        for ti, pi in zip(t_s.tolist(), p, strict=True):
+            self.writer.write_vectors(
+                topic, POINT_STAMPED, round(ti * NS), WORLD, pi,
+                log_time_ns=self.segment.log_time(ti),
+            )  # fmt: skip
 
     def finish(self) -> None:
         """Writes the timing trace and detaches from the system."""
@@ -487,11 +469,8 @@ def write_plant_log(writer: RunWriter, segment: Segment, log: Mapping[str, np.nd
     tick) as ``/truth/joint_states`` and ``/truth/tool``."""
     for t, q, p, tau in zip(log["t"], log["q"], log["tool"], log["tau"], strict=True):
         stamp, lt = round(float(t) * NS), segment.log_time(float(t))
-        msg = joint_state(stamp, JOINTS, position=q, effort=tau)
-        writer.write_ros2("/truth/joint_states", "sensor_msgs/msg/JointState", msg, lt)
-        writer.write_ros2(
-            "/truth/tool", "geometry_msgs/msg/PointStamped", point_stamped(stamp, WORLD, p), lt
-        )
+        writer.write_joint_state("/truth/joint_states", stamp, JOINTS, q, None, tau, lt)
+        writer.write_vectors("/truth/tool", POINT_STAMPED, stamp, WORLD, p, log_time_ns=lt)
 
 
 def merge_parts(

@@ -202,6 +202,7 @@ class RunWriter:
         self._schemas: dict[tuple[str, str, bytes], int] = {}
         self._channels: dict[str, _Channel] = {}
         self._records: dict[str, tuple[_Channel, _RecordEncoder]] = {}
+        self._packers: dict[tuple[Any, ...], _Packer] = {}
         self._closed = False
 
     # --- context manager -----------------------------------------------------------
@@ -309,9 +310,14 @@ class RunWriter:
                 topic, schema_name, SchemaEncoding.JSONSchema, data, MessageEncoding.JSON
             )
         try:
-            text = json.dumps(_jsonable(payload), allow_nan=False, separators=(",", ":"))
-        except (TypeError, ValueError) as exc:
-            raise InvalidInputError(f"{topic} payload", str(exc), "JSON values") from None
+            # Plain values (the trace's batches of ints and strings) go straight to the C
+            # encoder; numpy values and non-finite floats take the conversion first.
+            text = json.dumps(payload, allow_nan=False, separators=(",", ":"))
+        except (TypeError, ValueError):
+            try:
+                text = json.dumps(_jsonable(payload), allow_nan=False, separators=(",", ":"))
+            except (TypeError, ValueError) as exc:
+                raise InvalidInputError(f"{topic} payload", str(exc), "JSON values") from None
         self._add(ch, log_time_ns, text.encode())
 
     def declare_record(self, topic: str, record_schema: RecordSchema) -> None:
@@ -408,6 +414,69 @@ class RunWriter:
             )
         data = encode_ros2(type_name, msg, msgdef, f"{topic} message")
         self._add(ch, log_time_ns, data)
+
+    # The recorders' messages, at every write and every tick: the bytes of
+    # :meth:`write_ros2` with the builders below, packed by one struct call each.
+
+    def _ros2_channel(self, topic: str, type_name: str) -> _Channel:
+        ch = self._channels.get(topic)
+        if ch is None or ch.schema_name != type_name:
+            text = ROS2_MSGDEFS[type_name]
+            ch = self._channel(
+                topic, type_name, SchemaEncoding.ROS2, text.encode(), MessageEncoding.CDR
+            )
+        return ch
+
+    def write_joint_state(
+        self,
+        topic: str,
+        stamp_ns: int,
+        names: tuple[str, ...],
+        position: np.ndarray | None,
+        velocity: np.ndarray | None,
+        effort: np.ndarray | None,
+        log_time_ns: int,
+    ) -> None:
+        """Writes :func:`joint_state` (``stamp_ns``, ``names``, ...) as
+        :meth:`write_ros2` would, fast: the arrays (n,) float64 (None: left empty)."""
+        parts = [
+            () if a is None else _vec(f"{topic} {k}", a, len(names))
+            for k, a in (("position", position), ("velocity", velocity), ("effort", effort))
+        ]
+        key = (JOINT_STATE, names, len(parts[0]), len(parts[1]), len(parts[2]))
+        packer = self._packers.get(key)
+        if packer is None:
+            packer = self._packers[key] = _joint_state_packer(
+                names, (len(parts[0]), len(parts[1]), len(parts[2]))
+            )
+        ch = self._ros2_channel(topic, JOINT_STATE)
+        self._add(ch, log_time_ns, packer.pack(int(stamp_ns), *parts))
+
+    def write_vectors(
+        self,
+        topic: str,
+        type_name: str,
+        stamp_ns: int,
+        frame_id: str,
+        *vectors: np.ndarray,
+        log_time_ns: int,
+    ) -> None:
+        """Writes a PointStamped (p), PoseStamped (p, quat (w, x, y, z)) or
+        WrenchStamped (force, torque) as :meth:`write_ros2` with :func:`point_stamped`,
+        :func:`pose_stamped` or :func:`wrench_stamped` would, fast."""
+        sizes = _VECTOR_TYPES[type_name]
+        if len(vectors) != len(sizes):
+            raise ShapeError(f"{topic} message", f"{len(vectors)} arrays", f"{len(sizes)}")
+        parts = [_vec(f"{topic} message", v, n) for v, n in zip(vectors, sizes, strict=True)]
+        if type_name == POSE_STAMPED:  # (w, x, y, z) here, (x, y, z, w) in ROS
+            w, x, y, z = parts[1]
+            parts[1] = [x, y, z, w]
+        key = (type_name, frame_id)
+        packer = self._packers.get(key)
+        if packer is None:
+            packer = self._packers[key] = _vectors_packer(frame_id, sizes)
+        ch = self._ros2_channel(topic, type_name)
+        self._add(ch, log_time_ns, packer.pack(int(stamp_ns), *parts))
 
     def write_image(
         self,
@@ -524,6 +593,8 @@ class RunWriter:
 # and the NUL; sequences a uint32 count, then the items.
 
 _CDR_LE = b"\x00\x01\x00\x00"
+#: The double arrays of the stamped vector messages, in order.
+_VECTOR_TYPES = {POINT_STAMPED: (3,), POSE_STAMPED: (3, 4), WRENCH_STAMPED: (3, 3)}
 _U32 = struct.Struct("<I")
 _TIME = struct.Struct("<iI")
 _D3 = struct.Struct("<3d")
@@ -616,6 +687,104 @@ def _cdr_compressed_image(m: Mapping[str, Any]) -> bytes:
     c.align(4)
     c.put(_U32.pack(len(data)) + data)
     return c.bytes()
+
+
+class _Packer:
+    """One message layout whose strings and sequence lengths are fixed (a recorder's
+    joint states: the same names every time), packed by one ``struct`` call: about
+    1 µs against about 15 for :class:`_Cdr`, at every controller tick.
+
+    Built by laying the message out once: :meth:`fixed` bytes and :meth:`values` slots
+    of doubles, each aligned as CDR aligns it (counted from after the encapsulation
+    header); :meth:`pack` fills the slots in order, the stamp first.
+    """
+
+    def __init__(self) -> None:
+        self._fmt = ["<4siI"]  # the encapsulation header, then the stamp (sec, nanosec)
+        self._fixed: list[bytes] = []
+        self._pending = b""
+        self._n = 8
+        self._slots: list[int] = []  # doubles per slot, in order
+
+    def fixed(self, b: bytes) -> None:
+        self._pending += b
+        self._n += len(b)
+
+    def align(self, size: int) -> None:
+        r = self._n % size
+        if r:
+            self.fixed(b"\0" * (size - r))
+
+    def string(self, value: str) -> None:
+        b = value.encode()
+        self.align(4)
+        self.fixed(_U32.pack(len(b) + 1) + b + b"\0")
+
+    def _flush(self) -> None:
+        if self._pending:
+            self._fmt.append(f"{len(self._pending)}s")
+            self._fixed.append(self._pending)
+            self._pending = b""
+        else:
+            self._fixed.append(b"")
+            self._fmt.append("0s")
+
+    def values(self, n: int) -> None:
+        """A slot of ``n`` doubles (a fixed array or a sequence's items), aligned."""
+        if n:
+            self.align(8)
+        self._flush()
+        self._fmt.append(f"{n}d")
+        self._n += 8 * n
+        self._slots.append(n)
+
+    def sequence(self, n: int) -> None:
+        """A sequence of ``n`` doubles: its count, then the slot."""
+        self.align(4)
+        self.fixed(_U32.pack(n))
+        self.values(n)
+
+    def done(self) -> _Packer:
+        self._flush()
+        self._struct = struct.Struct("".join(self._fmt))
+        return self
+
+    def pack(self, stamp_ns: int, *slots: Sequence[float]) -> bytes:
+        """The message at ``stamp_ns`` with the slots' values, in layout order."""
+        sec, nanosec = divmod(stamp_ns, _NS)
+        args: list[Any] = [_CDR_LE, sec, nanosec]
+        fixed = self._fixed
+        for i, values in enumerate(slots):
+            args.append(fixed[i])
+            args.extend(values)
+        args.append(fixed[-1])
+        return self._struct.pack(*args)
+
+
+def _header_packer(frame_id: str) -> _Packer:
+    p = _Packer()
+    p.string(frame_id)
+    return p
+
+
+def _joint_state_packer(names: tuple[str, ...], counts: tuple[int, int, int]) -> _Packer:
+    p = _header_packer("")
+    p.align(4)
+    p.fixed(_U32.pack(len(names)))
+    for name in names:
+        p.string(name)
+    for n in counts:
+        p.sequence(n)
+    return p.done()
+
+
+def _vectors_packer(frame_id: str, sizes: tuple[int, ...]) -> _Packer:
+    """A stamped message of fixed double arrays: PointStamped (3), PoseStamped (3, 4),
+    WrenchStamped (3, 3)."""
+    p = _header_packer(frame_id)
+    for n in sizes:
+        p.values(n)
+    return p.done()
 
 
 _FAST_CDR: dict[str, Callable[[Mapping[str, Any]], bytes]] = {

@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, fields
+from functools import cached_property
 from importlib import resources
 from pathlib import Path
 from typing import Annotated, Any
@@ -700,9 +701,10 @@ class BoardScene:
 
     # ----------------------------------------------------------------- geometry
 
-    @property
+    @cached_property
     def rotation(self) -> Array:
-        """R_world_board (3, 3): columns are u, v, n in the world frame."""
+        """R_world_board (3, 3), read-only: columns are u, v, n in the world frame (made
+        once: the judge maps the ball into the board frame at every tick)."""
         th, psi = math.radians(self.tilt_deg), math.radians(self.yaw_deg)
         c, s = math.cos(psi), math.sin(psi)
         Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
@@ -715,12 +717,17 @@ class BoardScene:
                 [0.0, math.sin(th), math.cos(th)],
             ]
         )
-        return Rz @ B
+        R = Rz @ B
+        R.flags.writeable = False
+        return R
 
-    @property
+    @cached_property
     def origin(self) -> Array:
-        """The board frame's origin (bottom edge centre, on the surface), world (3,), m."""
-        return np.array(self.edge_centre)
+        """The board frame's origin (bottom edge centre, on the surface), world (3,), m,
+        read-only."""
+        o = np.array(self.edge_centre)
+        o.flags.writeable = False
+        return o
 
     def to_world(self, uvn: ArrayLike) -> Array:
         """Board (u, v, n) (…, 3) m to world (…, 3) m."""
