@@ -4,8 +4,9 @@ A :class:`RunWriter` holds three kinds of channel:
 
 - record channels (:meth:`RunWriter.write_record`): a common-memory record, header
   included, as JSON with the JSON Schema generated from its typed schema. Floats are
-  written with 17 significant digits, so they read back exactly, except the non-finite
-  ones, which JSON cannot hold: NaN and ±inf are written as ``null`` and read as NaN.
+  written in their shortest exact form, so they read back exactly, except the
+  non-finite ones, which JSON cannot hold: NaN and ±inf are written as ``null`` and
+  read as NaN.
 - ROS 2 channels (:meth:`RunWriter.write_ros2` and :meth:`RunWriter.write_image`): CDR
   with the ``ros2msg`` definitions of :mod:`jtservo.record.schemas`, so that the arm's
   joint states, poses and wrenches show in Foxglove's 3D and plot panels as they are.
@@ -25,13 +26,13 @@ import io
 import json
 import math
 import os
-import re
 import struct
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import IO, Any
 
 import numpy as np
+import orjson
 from mcap.exceptions import McapError
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType
@@ -74,72 +75,47 @@ class _Channel:
     count: int = 0
 
 
-_NEGATIVE_ZERO = re.compile(r"-0(?=[,\]]|$)")
-#: struct codes of the record kinds (little-endian, as the record layouts are)
-_STRUCT = {"<f8": "d", "<i8": "q", "<u8": "Q", "|u1": "B"}
-
-
 class _RecordEncoder:
-    """Encodes one record schema's values as JSON text, fast.
+    """Encodes one record schema's values as JSON text, fast: one orjson call on views
+    of the record's bytes (its floats formatted in Rust: about 0.05 µs a float, against
+    0.7 for Python's ``%``, which made the JSON records a fifth of a recorded catch
+    trial's time).
 
-    Formatting floats is most of the cost, and a record changes few of its fields from
-    one write to the next (the gains of a servo command, identity rotations, state
-    codes): each field's text is kept with the bytes it was made from and formatted
-    again only when those bytes change. A changed field is unpacked by a precompiled
-    ``struct`` and formatted by one ``%`` on a precomputed template of its shape.
-
-    Floats are written with 17 significant digits (``%.17g``), which reads back to the
-    same float for every float64, so the record is lossless; ``repr``'s shortest form
-    is exact too but costs 1.6 times as much (1.2 against 0.77 µs a float here). A
-    reader sees the same numbers; only the text is longer (0.1 is
-    0.10000000000000001), and integral floats are written without a point (1.0 as 1,
-    but -0.0 as -0.0, to keep its sign).
+    Floats are written in their shortest form that reads back to the same float
+    (orjson's), so the record is lossless; integral floats keep their point (1.0), -0.0
+    its sign; NaN and ±inf, which JSON cannot hold, are written as ``null``.
     """
 
     def __init__(self, schema: RecordSchema) -> None:
         dtype = schema.dtype
-        assert dtype.fields is not None
+        assert dtype.fields is not None and dtype.itemsize % 8 == 0
         self.schema = schema
         self.dtype = dtype
-        # (byte offset, byte size, unpacker, '"key":', value template, is float)
-        self._fields: list[tuple[int, int, Callable[..., tuple[Any, ...]], str, str, bool]] = []
+        # (name, view, start, stop, shape): the field is views[view][start:stop] of the
+        # record's bytes seen as items of one of its element types (the layout is
+        # aligned: a field of 8-byte items starts at a multiple of 8).
+        self._bases: list[np.dtype[Any]] = []
+        self._fields: list[tuple[str, int, int, int, tuple[int, ...]]] = []
         for name in dtype.names or ():
             sub, offset = dtype.fields[name][:2]
-            code = _STRUCT[sub.base.str]
-            count = math.prod(sub.shape)
-            template = _template(sub.shape, "%.17g" if code == "d" else "%d")
-            unpack = struct.Struct(f"<{count}{code}").unpack_from
-            key = json.dumps(name) + ":"
-            self._fields.append((offset, sub.itemsize, unpack, key, template, code == "d"))
-        self._last: list[bytes] = [b""] * len(self._fields)
-        self._text: list[str] = [""] * len(self._fields)
+            if sub.base not in self._bases:
+                self._bases.append(sub.base)
+            start = offset // sub.base.itemsize
+            stop = start + math.prod(sub.shape)
+            self._fields.append((name, self._bases.index(sub.base), start, stop, sub.shape))
 
     def __call__(self, rec: np.ndarray) -> bytes:
-        raw = rec.tobytes()
-        last, text = self._last, self._text
-        for i, (offset, nbytes, unpack, key, template, is_float) in enumerate(self._fields):
-            chunk = raw[offset : offset + nbytes]
-            if chunk == last[i]:
-                continue
-            s = template % unpack(raw, offset)
-            if is_float:
-                # "nan", "inf", "-inf" (no other float's text has an "n"): not JSON
-                if "n" in s:
-                    s = s.replace("-inf", "null").replace("inf", "null").replace("nan", "null")
-                # -0.0 is "-0", which JSON readers take for the integer 0 (no sign): the
-                # only text where "-0" is followed by a separator or the end
-                if "-0," in s or "-0]" in s or s.endswith("-0"):
-                    s = _NEGATIVE_ZERO.sub("-0.0", s)
-            last[i], text[i] = chunk, key + s
-        return ("{" + ",".join(text) + "}").encode()
-
-
-def _template(shape: tuple[int, ...], leaf: str) -> str:
-    """A %-format template of nested JSON arrays of ``shape`` (C order)."""
-    if not shape:
-        return leaf
-    inner = _template(shape[1:], leaf)
-    return "[" + ",".join([inner] * shape[0]) + "]"
+        views = [rec.view(b) for b in self._bases]
+        doc: dict[str, Any] = {}
+        for name, view, start, stop, shape in self._fields:
+            v = views[view]
+            if not shape:
+                doc[name] = v[start]
+            elif len(shape) == 1:
+                doc[name] = v[start:stop]
+            else:
+                doc[name] = v[start:stop].reshape(shape)
+        return orjson.dumps(doc, option=orjson.OPT_SERIALIZE_NUMPY)
 
 
 def _jsonable(x: Any) -> Any:
