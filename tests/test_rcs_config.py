@@ -55,7 +55,7 @@ def test_every_preset_loads(name):
 
 
 def test_presets_are_the_ones_listed():
-    assert set(PRESETS) == {"seed", "measured", "fast", "realtime"}
+    assert set(PRESETS) == {"seed", "measured", "fast", "realtime", "realtime-1khz"}
 
 
 def test_seed_preset_contents():

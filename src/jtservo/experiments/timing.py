@@ -113,7 +113,9 @@ class RealtimeTiming(Result):
     Attributes are those of the ``jtservo run --realtime`` JSON; times in ms.
     """
 
-    optional: ClassVar[frozenset[str]] = frozenset({"vision", "network"})
+    optional: ClassVar[frozenset[str]] = frozenset(
+        {"vision", "network", "around_the_loop_max_ms", "realtime", "interface"}
+    )
     vision: Mapping[str, Any] | None
     cpu_load: Mapping[str, float]
     overruns: Mapping[str, int]
@@ -137,6 +139,13 @@ class RealtimeTiming(Result):
     #: On a deployment: the transport, the nodes (name, pid, boards), per-link latency,
     #: clock offsets, and the nodes lost.
     network: Mapping[str, Any] | None = None
+    around_the_loop_max_ms: float | None = None
+    #: On one host: what each OS process got of its hardening (SCHED_FIFO priority,
+    #: CPU, locked memory, the collector), and the line saying what the OS refused.
+    realtime: Mapping[str, Any] | None = None
+    #: The torque interface's deadlines: late ticks, their lateness, exchanges that
+    #: slipped a tick, the watchdog.
+    interface: Mapping[str, Any] | None = None
 
 
 class HoldEpisode(Episode):
@@ -255,6 +264,9 @@ class HoldEpisode(Episode):
             braked_at_end=bool(log["braked"][-1]),
             config=self.config.describe(),
             network={k: out[k] for k in _NETWORK if k in out} or None,
+            around_the_loop_max_ms=out.get("around_the_loop_max_ms"),
+            realtime=out.get("realtime"),
+            interface=out.get("interface"),
         )
 
 

@@ -6,21 +6,27 @@ integer multiple of the physics step (the time quantum of the lockstep executor)
 process must sit on exactly one processor, and every trigger must name a known buffer.
 A bad config raises :class:`ConfigError` naming the entry and what is allowed, before
 anything starts.
+
+In real time a processor may also have a SCHED_FIFO priority and a CPU, and the
+``[realtime]`` table says whether memory is locked and the garbage collector kept out
+of the cycle (:class:`RealtimeTable`, applied by :mod:`jtservo.rcs.hardening`).
 """
 
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Collection, Mapping
-from dataclasses import dataclass
-from typing import Annotated, Any
+from dataclasses import dataclass, field
+from typing import Annotated, Any, Literal
 
 from pydantic import Field, Strict
 
 from jtservo.rcs.clock import NS
 from jtservo.rcs.exceptions import ConfigError
+from jtservo.rcs.hardening import PRIORITIES, Hardening
 from jtservo.rcs.process import Free, OnNew, Period, Trigger
-from jtservo.settings import Allowed, Real, SettingsBase, Text, settings
+from jtservo.settings import Allowed, Flag, Real, SettingsBase, Text, settings
 
 
 def to_ns(seconds: float) -> int:
@@ -60,10 +66,71 @@ class ProcessSpec:
 
 @dataclass(frozen=True)
 class ProcessorSpec:
-    """A processor (a board): processes run one after another, in round-robin order."""
+    """A processor (a board): processes run one after another, in round-robin order.
+
+    Attributes:
+        name: the processor.
+        processes: its processes, in order.
+        priority: in real time, its SCHED_FIFO priority (1 to 99), or None.
+        cpu: in real time, the CPU its OS process is pinned to, or None.
+    """
 
     name: str
     processes: tuple[str, ...]
+    priority: int | None = None
+    cpu: int | None = None
+
+
+#: The CPUs a processor may be pinned to: those of this host.
+CPUS = os.cpu_count() or 1
+
+#: A SCHED_FIFO priority.
+_PRIORITY = Annotated[
+    int | None,
+    Strict(),
+    Field(ge=PRIORITIES[0], le=PRIORITIES[1]),
+    Allowed(f"a SCHED_FIFO priority, an integer {PRIORITIES[0]} to {PRIORITIES[1]}"),
+]
+#: A CPU of this host.
+_CPU = Annotated[
+    int | None, Strict(), Field(ge=0, le=CPUS - 1), Allowed(f"a CPU of this host, 0 to {CPUS - 1}")
+]
+
+
+@settings
+class Placement(SettingsBase):
+    """Where a real-time child other than a processor (the plant) runs: its SCHED_FIFO
+    ``priority`` (1 to 99) and ``cpu``, each optional."""
+
+    error = ConfigError
+    priority: _PRIORITY = None
+    cpu: _CPU = None
+
+
+@settings
+class RealtimeTable(SettingsBase):
+    """A config's ``[realtime]`` table: how each real-time child is hardened
+    (:mod:`jtservo.rcs.hardening`); the processors' priorities and CPUs are in their
+    own entries.
+
+    Attributes:
+        harden: False: ask the OS for nothing, whatever the entries say (the opt-out
+            in a file; ``JTSERVO_REALTIME_HARDENING=off`` is the one for a run).
+        lock_memory: lock every child's memory (``mlockall``).
+        gc: ``"off-in-cycle"``: the garbage collector is disabled in the cycle loop
+            (collections in idle time only); ``"on"``: as usual.
+    """
+
+    error = ConfigError
+    harden: Flag = True
+    lock_memory: Flag = False
+    gc: Annotated[Literal["on", "off-in-cycle"], Allowed("'on' or 'off-in-cycle'")] = "on"
+
+    def request(self, priority: int | None, cpu: int | None) -> Hardening:
+        """What a child with this priority and CPU asks of the OS."""
+        if not self.harden:
+            return Hardening()
+        return Hardening(priority, cpu, self.lock_memory, self.gc == "off-in-cycle")
 
 
 @dataclass(frozen=True)
@@ -74,11 +141,20 @@ class RcsConfig:
         step_s: the physics step, s; every period is a multiple of it.
         processes: scheduling of each process, by name.
         processors: the processors, in order.
+        realtime: how the real-time executor hardens each processor's OS process.
     """
 
     step_s: float
     processes: Mapping[str, ProcessSpec]
     processors: tuple[ProcessorSpec, ...]
+    realtime: RealtimeTable = field(default_factory=RealtimeTable)
+
+    def hardening(self, processor: str) -> Hardening:
+        """What a processor's OS process asks of the OS (nothing if it is not one)."""
+        for p in self.processors:
+            if p.name == processor:
+                return self.realtime.request(p.priority, p.cpu)
+        return Hardening()
 
     def processor_of(self, process: str) -> str:
         """The processor a process runs on."""
@@ -97,11 +173,29 @@ class RcsConfig:
                 return {"on_new": t.buffer}
             return {"free": True}
 
-        return {
+        out = {
             "physics_step_ms": self.step_s * 1e3,
             "processors": {p.name: list(p.processes) for p in self.processors},
             "processes": {
                 n: {**trig(s.trigger), "exec_ms": s.exec_s * 1e3} for n, s in self.processes.items()
+            },
+        }
+        rt = self.describe_realtime()
+        if rt["processors"] or self.realtime != RealtimeTable():  # only where a config asks
+            out["realtime"] = rt
+        return out
+
+    def describe_realtime(self) -> dict[str, Any]:
+        """The ``[realtime]`` table and the processors' priorities and CPUs (those that
+        have any), JSON-ready."""
+        return {
+            "harden": self.realtime.harden,
+            "lock_memory": self.realtime.lock_memory,
+            "gc": self.realtime.gc,
+            "processors": {
+                p.name: {"priority": p.priority, "cpu": p.cpu}
+                for p in self.processors
+                if p.priority is not None or p.cpu is not None
             },
         }
 
@@ -132,16 +226,20 @@ class ProcessEntry(SettingsBase):
 
 @settings
 class ProcessorEntry(SettingsBase):
-    """One ``[[processors]]`` entry: a board and the processes it runs, in order."""
+    """One ``[[processors]]`` entry: a board and the processes it runs, in order; in real
+    time, optionally its SCHED_FIFO ``priority`` (1 to 99) and the ``cpu`` it is pinned
+    to (one of this host's)."""
 
     error = ConfigError
     name: _NAME
     processes: Annotated[tuple[Text, ...], Field(min_length=1), Allowed("a non-empty list")]
+    priority: _PRIORITY = None
+    cpu: _CPU = None
 
 
 @settings
 class RcsTable(SettingsBase):
-    """The ``processes`` and ``processors`` tables of a config, typed."""
+    """The ``processes``, ``processors`` and ``realtime`` tables of a config, typed."""
 
     error = ConfigError
     processes: Annotated[
@@ -150,6 +248,7 @@ class RcsTable(SettingsBase):
     processors: Annotated[
         tuple[ProcessorEntry, ...], Field(min_length=1), Allowed("a list of {name, processes}")
     ]
+    realtime: RealtimeTable = field(default_factory=RealtimeTable)
 
 
 def _trigger(name: str, entry: ProcessEntry, step: float, buffers: Collection[str]) -> Trigger:
@@ -184,8 +283,9 @@ def parse(
     :class:`RcsTable`).
 
     Args:
-        table: with ``processes`` (name → {trigger, exec_s}) and ``processors``
-            (a list of {name, processes}); other keys are not read.
+        table: with ``processes`` (name → {trigger, exec_s}), ``processors``
+            (a list of {name, processes, priority, cpu}) and optionally ``realtime``;
+            other keys are not read.
         known: the process names that exist.
         buffers: the buffer names a trigger may name.
         step_s: the physics step, s.
@@ -195,7 +295,7 @@ def parse(
             processor or on two, an unknown key, a value of the wrong type or range.
     """
     if not isinstance(table, RcsTable):
-        parts = {k: table[k] for k in ("processes", "processors") if k in table}
+        parts = {k: table[k] for k in ("processes", "processors", "realtime") if k in table}
         table = RcsTable.from_table(parts)
     specs: dict[str, ProcessSpec] = {}
     for name, entry in table.processes.items():
@@ -219,11 +319,11 @@ def parse(
                     "each process on one processor",
                 )
             placed[m] = b.name
-        out.append(ProcessorSpec(b.name, b.processes))
+        out.append(ProcessorSpec(b.name, b.processes, b.priority, b.cpu))
     names = [p.name for p in out]
     if len(set(names)) != len(names):
         raise ConfigError("processors", f"repeated names {names}", "unique processor names")
     missing = sorted(set(specs) - set(placed))
     if missing:
         raise ConfigError("processors", f"{missing} on no processor", "every process on one")
-    return RcsConfig(step_s, specs, tuple(out))
+    return RcsConfig(step_s, specs, tuple(out), table.realtime)

@@ -9,11 +9,19 @@ run that ends after its next release is an overrun. A processor with nothing to 
 sleeps until its next release or, if a process waits on new data, in
 :meth:`~jtservo.rcs.store.Store.wait_new` on that buffer. Errors in a child reach the
 parent with their type and traceback, and every wait has a timeout.
+
+Before its cycle loop each child is hardened as its config asks
+(:mod:`jtservo.rcs.hardening`: SCHED_FIFO, a CPU, locked memory, the garbage
+collector out of the cycle); it tells the parent what it got with its ready message,
+and the parent says once, in one line, what the OS refused (the run goes on without
+it). Every child's :class:`~jtservo.rcs.hardening.Applied` is in
+:attr:`RealtimeExecutor.hardening` and in its results.
 """
 
 from __future__ import annotations
 
 import time
+from collections import deque
 from collections.abc import Callable, Generator, Iterator, Mapping
 from contextlib import contextmanager, nullcontext
 from typing import Any, Protocol
@@ -29,6 +37,7 @@ from jtservo.rcs.exceptions import (
     ReadTimeoutError,
     StartTimeoutError,
 )
+from jtservo.rcs.hardening import Applied, CycleGc, harden, refusal_line, relax, say
 from jtservo.rcs.process import Await, CyclicProcess, State
 from jtservo.rcs.schedule import ProcessorSchedule
 from jtservo.rcs.schema import RecordSchema
@@ -115,22 +124,71 @@ class _RtIo:
             raise BufferUsageError(f"no device '{name}'") from None
 
 
-def _run_one(proc: CyclicProcess, io: _RtIo, clock: Clock, control: ChildControl) -> None:
+class AwaitPace:
+    """When a process's awaited device usually answers: the shortest of its recent
+    waits. Under SCHED_FIFO (where a short sleep is as short as asked) the wait looks
+    at the device every ``POLL_S / 2`` until shortly before that, and every
+    :data:`FINE_POLL_S` from then on, so that an answer is taken in within tens of
+    microseconds instead of up to ``POLL_S / 2`` later, for a few more wake-ups per
+    wait (RRC Communications' reply: in the last 0.1 ms or so of its wait).
+
+    Args:
+        fine: look finely once an answer is due (False: every ``POLL_S / 2``, always).
+    """
+
+    #: The recent waits kept, and how long before the shortest of them the fine looks
+    #: begin, s.
+    KEPT, LEAD_S = 16, 0.0001
+
+    def __init__(self, fine: bool) -> None:
+        self.fine = fine
+        self._recent: deque[int] = deque(maxlen=self.KEPT)
+
+    def fine_from(self, t0_ns: int, deadline_ns: int) -> int:
+        """From when on the wait that began at ``t0_ns`` looks finely, ns."""
+        if not self.fine or not self._recent:
+            return deadline_ns
+        return t0_ns + max(min(self._recent) - to_ns(self.LEAD_S), 0)
+
+    def answered(self, waited_ns: int) -> None:
+        """Books a wait that got its answer after ``waited_ns``."""
+        self._recent.append(waited_ns)
+
+
+#: How often a wait looks at its device once the answer is due, s (:class:`AwaitPace`).
+FINE_POLL_S = 0.00002
+
+
+def _run_one(
+    proc: CyclicProcess,
+    io: _RtIo,
+    clock: Clock,
+    control: ChildControl,
+    pace: AwaitPace | None = None,
+) -> None:
     res = proc.run(io)
     if not isinstance(res, Generator):
         return
     gen = res
+    pace = pace or AwaitPace(False)
+    coarse = to_ns(POLL_S / 2)
     try:
         wait: Await = next(gen)
         while True:
             t0 = clock.ns()
             deadline = t0 + to_ns(wait.timeout_s)
+            fine_from = pace.fine_from(t0, deadline)
             value = None
             while not control.stopping():
-                value = wait.poll(clock.ns() / NS)
-                if value is not None or clock.ns() >= deadline:
+                now = clock.ns()
+                value = wait.poll(now / NS)
+                if value is not None:
+                    pace.answered(now - t0)
                     break
-                time.sleep(POLL_S / 2)
+                if now >= deadline:
+                    break
+                step = FINE_POLL_S if now >= fine_from else min(coarse, fine_from - now) / NS
+                time.sleep(step)
             wait = gen.send(value)
     except StopIteration:
         return
@@ -150,13 +208,20 @@ def child_session(control: ChildControl, transport: Transport) -> Iterator[Store
                 close()
 
 
-def await_start(control: ChildControl, store: Store, who: str, timeout_s: float) -> Clock:
-    """Reports ready, then waits (with a timeout) for the parent's common epoch; from
-    then on ``store``'s writes are stamped on the run's clock.
+def await_start(
+    control: ChildControl,
+    store: Store,
+    who: str,
+    timeout_s: float,
+    hardening: Applied | None = None,
+) -> Clock:
+    """Reports ready (with the ``hardening`` the child got, for the parent), then waits
+    (with a timeout) for the parent's common epoch; from then on ``store``'s writes are
+    stamped on the run's clock.
 
     Gives up at once if the parent stops the run (another child failed to start).
     """
-    control.ready()
+    control.ready(None if hardening is None else {"hardening": hardening})
     try:
         start = control.wait_start(timeout_s)
     except StartTimeoutError as exc:
@@ -184,14 +249,19 @@ def processor_main(
         endpoints = factory.endpoints(store, trace.recorder())
         for n in spec.processes:
             trace.processor[n] = spec.name
-        clock = await_start(control, store, spec.name, start_timeout_s)
+        applied = harden(config.hardening(spec.name))  # after the setup: never at RT priority
+        clock = await_start(control, store, spec.name, start_timeout_s, applied)
         sched.begin(clock.start_ns)
         ios = {n: _RtIo(store, clock, p, trace, endpoints) for n, p in procs.items()}
         clock.sleep_until(clock.start_ns)
         cpu0 = time.process_time()
         recording = getattr(factory, "recording", None)  # the factory may record the writes
+        cycle_gc = CycleGc(applied.gc_off)
+        paces = {n: AwaitPace(applied.fifo is not None) for n in procs}
         with recording(store, spec.name) if recording is not None else nullcontext():
-            _processor_loop(procs, ios, sched, store, clock, trace, control)
+            with cycle_gc:
+                _processor_loop(procs, ios, sched, store, clock, trace, control, cycle_gc, paces)
+        relax(applied)
         stats = {
             n: {
                 "runs": s.runs,
@@ -202,14 +272,30 @@ def processor_main(
             }
             for n, s in sched.stats.items()
         }
-        control.done({"trace": trace, "stats": stats, "cpu_s": time.process_time() - cpu0})
+        control.done(
+            {
+                "trace": trace,
+                "stats": stats,
+                "cpu_s": time.process_time() - cpu0,
+                "hardening": {**applied.describe(), **cycle_gc.describe()},
+            }
+        )
 
 
-def _idle(sched: ProcessorSchedule, store: Store, clock: Clock, now: int) -> None:
+def _idle(
+    sched: ProcessorSchedule, store: Store, clock: Clock, now: int, cycle_gc: CycleGc
+) -> None:
     """Sleeps until the next release or, if an active process waits on new data, until
-    its buffer is written (in ``wait_new``: no polling), whichever comes first."""
+    its buffer is written (in ``wait_new``: no polling), whichever comes first.
+
+    With the garbage collector out of the cycle, a collection is made first where only
+    periodic processes wait and the next release is far enough (:meth:`CycleGc.idle`);
+    never where new data may come at any time.
+    """
     nxt = sched.next_release(now)
     waits = sched.waiting()
+    if nxt is not None and not waits:
+        cycle_gc.idle(nxt - now)
     if not waits:
         # Only periodic processes, or none active yet (an activation is looked for).
         until = min(nxt, now + to_ns(IDLE_MAX_S)) if nxt is not None else now + to_ns(POLL_S)
@@ -232,17 +318,19 @@ def _processor_loop(
     clock: Clock,
     trace: Trace,
     control: ChildControl,
+    cycle_gc: CycleGc,
+    paces: Mapping[str, AwaitPace],
 ) -> None:
     """Runs the processor's processes until the stop (or the parent is gone)."""
     while not control.stopping():
         now = clock.ns()
         name = sched.pick(now)
         if name is None:
-            _idle(sched, store, clock, now)
+            _idle(sched, store, clock, now, cycle_gc)
             continue
         trace.add(now, START, name)
         t0 = time.perf_counter_ns()
-        _run_one(procs[name], ios[name], clock, control)
+        _run_one(procs[name], ios[name], clock, control, paces[name])
         trace.host_ns[name].append(time.perf_counter_ns() - t0)
         end = clock.ns()
         trace.add(end, FINISH, name)
@@ -292,6 +380,10 @@ class RealtimeExecutor:
         self._owner: SharedStore | None = None
         #: Every child's results, once stopped (those that sent theirs).
         self.results: dict[str, Any] = {}
+        #: What each child got of its hardening, once ready (those that asked).
+        self.hardening: dict[str, Applied] = {}
+        #: The line that said what the OS refused, or None.
+        self.refused: str | None = None
         self._stopped = False
 
     @classmethod
@@ -346,7 +438,19 @@ class RealtimeExecutor:
             self.state = State.FAILED
             self._teardown()
             raise
+        self._hardened(self.supervisor.ready_info())
         self.state = State.READY
+
+    def _hardened(self, info: Mapping[str, Any]) -> None:
+        """Keeps what each child got of its hardening, and says once what was refused."""
+        self.hardening = {
+            n: i["hardening"]
+            for n, i in info.items()
+            if isinstance(i, Mapping) and isinstance(i.get("hardening"), Applied)
+        }
+        self.refused = refusal_line(self.hardening)
+        if self.refused is not None:
+            say(self.refused)
 
     def release(self, epoch_ns: int, offset_ns: int = 0) -> None:
         """Starts every (ready) child on the common epoch, CLOCK_MONOTONIC ns; their

@@ -4,7 +4,8 @@ and send their results or their error (with its type) to the parent.
 Two interfaces, one per side, so that the executor does not depend on how the message
 travels:
 
-- :class:`ChildControl`, what a child sees: ``ready``, ``wait_start`` (the common
+- :class:`ChildControl`, what a child sees: ``ready`` (with what the child wants the
+  parent to know before the start: the hardening it got), ``wait_start`` (the common
   epoch, with a timeout), ``stopping`` (a stop was asked, or the parent is gone),
   ``done`` and ``failed``;
 - :class:`Supervisor`, what the parent sees: ``spawn``, ``wait_ready``, ``release``,
@@ -48,9 +49,16 @@ class StartMethod(StrEnum):
 
 @dataclass(frozen=True)
 class Ready:
-    """A child has built its processes and waits for the start."""
+    """A child has built its processes and waits for the start.
+
+    Attributes:
+        pid: its OS process.
+        info: what it tells the parent before the start (``{"hardening": Applied}``),
+            or None.
+    """
 
     pid: int
+    info: Any = None
 
 
 @dataclass(frozen=True)
@@ -111,8 +119,8 @@ def failed(who: str, failure: Failure | str) -> ProcessFailedError:
 class ChildControl(Protocol):
     """What a child of a real-time run sees of its parent."""
 
-    def ready(self) -> None:
-        """Reports that the child is set up."""
+    def ready(self, info: Any = None) -> None:
+        """Reports that the child is set up, with ``info`` for the parent (picklable)."""
         ...
 
     def wait_start(self, timeout_s: float) -> Start:
@@ -169,9 +177,9 @@ class PipeControl:
         self._ppid = 0
         self._calls = 0
 
-    def ready(self) -> None:
+    def ready(self, info: Any = None) -> None:
         self._ppid = os.getppid()
-        self._conn.send(Ready(os.getpid()))
+        self._conn.send(Ready(os.getpid(), info))
 
     def wait_start(self, timeout_s: float) -> Start:
         deadline = time.monotonic() + timeout_s
@@ -239,6 +247,10 @@ class Supervisor(Protocol):
         """Starts every child on the common epoch (their clocks reading ``offset_ns``)."""
         ...
 
+    def ready_info(self) -> dict[str, Any]:
+        """What each ready child sent with its ready message (those that sent any)."""
+        ...
+
     def check(self) -> None:
         """Raises :class:`ProcessFailedError` if a child failed (the others run on: the
         caller stops them, in the order it wants, with :meth:`stop_some`)."""
@@ -280,6 +292,7 @@ class _Child:
     state: State = State.CREATED
     pid: int = 0
     result: Any = None
+    info: Any = None
 
 
 class PipeSupervisor:
@@ -333,7 +346,7 @@ class PipeSupervisor:
                     c.state = State.FAILED
                     raise failed(c.name, msg)
                 assert isinstance(msg, Ready)
-                c.state, c.pid = State.READY, msg.pid
+                c.state, c.pid, c.info = State.READY, msg.pid, msg.info
         except BaseException:
             self.teardown()
             raise
@@ -342,6 +355,9 @@ class PipeSupervisor:
         for c in self.children.values():
             c.conn.send(Start(epoch_ns, offset_ns))
             c.state = State.RUNNING
+
+    def ready_info(self) -> dict[str, Any]:
+        return {n: c.info for n, c in self.children.items() if c.info is not None}
 
     def check(self) -> None:
         for c in self.children.values():

@@ -1,11 +1,18 @@
 """The system config: the allocation of every level's processes to processors, their
 triggers and execution times, and each level's settings, composed.
 
-A config file (a packaged preset, ``seed``, ``measured``, ``fast``, ``realtime``, or a
-TOML file) is checked whole when it is loaded, before anything starts: the processes and
-processors (:func:`jtservo.rcs.config.parse`), the servo period against the serial
-link's exchange time, the settings of each level. The composed :class:`LevelSettings`
-is what every process is built from, in lockstep or in a spawned OS process.
+A config file (a packaged preset, ``seed``, ``measured``, ``fast``, ``realtime``,
+``realtime-1khz``, or a TOML file) is checked whole when it is loaded, before anything
+starts: the processes and processors (:func:`jtservo.rcs.config.parse`), the servo
+period against the serial link's exchange time, the settings of each level. The
+composed :class:`LevelSettings` is what every process is built from, in lockstep or
+in a spawned OS process.
+
+For real time a config may also harden its OS processes (:mod:`jtservo.rcs.hardening`):
+a SCHED_FIFO ``priority`` and a ``cpu`` in a processor's entry and in the ``[plant]``
+table (the plant's OS process, the emulated controller's), and the ``[realtime]``
+table (memory locking, the garbage collector, and ``harden = false`` to ask for none
+of it).
 """
 
 from __future__ import annotations
@@ -22,8 +29,9 @@ from pydantic import Field
 from jtservo.exceptions import InvalidInputError
 from jtservo.primitive.settings import PrimitiveSettings
 from jtservo.rcs import config as rcs_config
-from jtservo.rcs.config import ProcessEntry, ProcessorEntry, RcsTable
+from jtservo.rcs.config import Placement, ProcessEntry, ProcessorEntry, RcsTable, RealtimeTable
 from jtservo.rcs.exceptions import ConfigError
+from jtservo.rcs.hardening import Hardening
 from jtservo.rcs.process import Period
 from jtservo.rcs.schema import RecordSchema
 from jtservo.robot.exceptions import ArmDataError
@@ -42,7 +50,7 @@ from jtservo.settings import (
 from jtservo.system import registry
 from jtservo.system.registry import LevelSettings
 
-PRESETS = ("seed", "measured", "fast", "realtime")
+PRESETS = ("seed", "measured", "fast", "realtime", "realtime-1khz")
 _LINK_S = Annotated[float | None, Real(0.0, 1.0, "s", gt=True)]
 
 
@@ -66,7 +74,8 @@ class ConfigFile(SettingsBase):
     """A system config file, typed: the top-level keys and each table's type. The
     ``[execution]``, ``[primitive]`` and ``[vision]`` tables are each level's own
     settings (:class:`ServoSettings`, :class:`PrimitiveSettings`,
-    :class:`VisionSettings`), checked by them."""
+    :class:`VisionSettings`), checked by them; ``[realtime]`` and ``[plant]`` say how the
+    real-time OS processes are hardened."""
 
     error = ConfigError
     processes: Annotated[
@@ -88,6 +97,8 @@ class ConfigFile(SettingsBase):
         default_factory=dict
     )
     vision: Annotated[dict[str, Any] | None, Allowed("a table of vision settings")] = None
+    realtime: RealtimeTable = dataclasses.field(default_factory=RealtimeTable)
+    plant: Placement = dataclasses.field(default_factory=Placement)
 
 
 #: Settings a level gets from the system, not from its table in the file.
@@ -135,6 +146,13 @@ class SystemConfig:
     measure: bool = False
     source: str = ""
     table: Mapping[str, Any] = field(default_factory=dict, compare=False, repr=False)
+    plant: Placement = field(default_factory=Placement)
+
+    def hardening(self, child: str) -> Hardening:
+        """What a real-time child (a processor, or ``"plant"``) asks of the OS."""
+        if child == "plant":
+            return self.rcs.realtime.request(self.plant.priority, self.plant.cpu)
+        return self.rcs.hardening(child)
 
     @property
     def levels(self) -> LevelSettings:
@@ -157,7 +175,8 @@ class SystemConfig:
 
     @classmethod
     def load(cls, name_or_path: str | Path = "seed") -> SystemConfig:
-        """A packaged preset (``seed``, ``measured``, ``fast``, ``realtime``) or a TOML file.
+        """A packaged preset (``seed``, ``measured``, ``fast``, ``realtime``,
+        ``realtime-1khz``) or a TOML file.
 
         Raises:
             ConfigError: unknown preset, missing or malformed file, or a bad entry.
@@ -202,7 +221,7 @@ class SystemConfig:
             processes.update(extra.processes)
             processors.extend(extra.processors)
         rc = rcs_config.parse(
-            RcsTable(processes, tuple(processors)),
+            RcsTable(processes, tuple(processors), f.realtime),
             tuple(registry.LEVEL_OF),
             registry.BUFFERS,
             step,
@@ -276,6 +295,7 @@ class SystemConfig:
             f.exec_s == "measured",
             source,
             base,
+            f.plant,
         )
 
     def with_exec_times(self, exec_s: Mapping[str, float]) -> SystemConfig:
@@ -290,13 +310,18 @@ class SystemConfig:
         return replace(self, rcs=replace(self.rcs, processes=procs), measure=False)
 
     def describe(self) -> dict[str, Any]:
-        """A JSON-ready summary of allocation, periods, execution times and interface."""
+        """A JSON-ready summary of allocation, periods, execution times and interface
+        (and, where the config hardens its real-time processes, ``realtime``)."""
         i = self.servo.interface()
+        rcs = self.rcs.describe()
+        if self.plant != Placement():
+            rt = rcs.setdefault("realtime", self.rcs.describe_realtime())
+            rt["plant"] = {"priority": self.plant.priority, "cpu": self.plant.cpu}
         return {
             "name": self.name,
             "description": self.description,
             "servo_period_ms": self.period_s * 1e3,
-            **self.rcs.describe(),
+            **rcs,
             "interface": {
                 "tick_ms": i.tick_s * 1e3,
                 "watchdog_ms": i.watchdog_s * 1e3,

@@ -295,7 +295,8 @@ class Node:
         procs = tuple(p for p in config.rcs.processors if p.name in self.boards)
         extra = {}
         if PLANT in self.boards:
-            extra[PLANT] = (plant_main, (spec.plant, config.servo, self.record_dir))
+            plant_args = (spec.plant, config.servo, self.record_dir, config.hardening(PLANT))
+            extra[PLANT] = (plant_main, plant_args)
         self.executor = RealtimeExecutor(
             replace(config.rcs, processors=procs),
             SharedMemoryTransport(self.store.layout),

@@ -5,7 +5,8 @@ registry`); only the executor differs. The plant process runs the emulated K-160
 wall clock: every tick it takes the newest command packet, latches and sends feedback,
 and advances the MuJoCo arm by one tick of physics; with the vision, the board camera's
 frame grabber writes its image pairs to common memory from there, as a camera on its
-own host would.
+own host would. The plant's OS process is hardened as the config's ``[plant]`` table
+asks, as the processors are (:mod:`jtservo.rcs.hardening`).
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import numpy as np
 
 from jtservo.rcs.config import NS, to_ns
 from jtservo.rcs.exceptions import ConfigError, ProcessFailedError, RcsError
+from jtservo.rcs.hardening import Applied, CycleGc, Hardening, Refusal, harden, refusal_line, relax
 from jtservo.rcs.process import CyclicProcess, Period
 from jtservo.rcs.realtime import RealtimeExecutor, await_start, child_session
 from jtservo.rcs.store import Store
@@ -153,11 +155,13 @@ def plant_main(
     spec: PlantSpec,
     settings: ServoSettings,
     record_dir: str | None = None,
+    hardening: Hardening | None = None,
 ) -> None:
     """The plant's OS process: the emulated controller and the arm on the wall clock,
     the board camera's frame grabber when the system runs the vision, and the ball's
     rolls; with ``record_dir``, the writes made here (the link's, the camera's) are
-    recorded there (``plant.mcap``)."""
+    recorded there (``plant.mcap``). With ``hardening``, it asks the OS for it before
+    its first tick (:func:`~jtservo.rcs.hardening.harden`)."""
     with child_session(control, transport) as store:
         iface = settings.interface()
         plant = Plant(spec.arm, spec.step_s, spec.scene)
@@ -196,11 +200,15 @@ def plant_main(
             if board is not None and spec.rolls is not None
             else None
         )
-        clock = await_start(control, store, "plant", start_timeout_s)
+        granted = harden(hardening or Hardening())
+        clock = await_start(control, store, "plant", start_timeout_s, granted)
         lateness: list[int] = []
         k = 0
         cpu0 = time.process_time()
-        with _recording(record_dir, store, "plant"):
+        # The collector stays off from tick to tick: the plant has no idle time long
+        # enough for a collection between two ticks of a fast interface.
+        cycle_gc = CycleGc(granted.gc_off)
+        with _recording(record_dir, store, "plant"), cycle_gc:
             while not control.stopping():
                 t_tick = clock.start_ns + k * tick
                 clock.sleep_until(t_tick)  # late ticks run back to back: physics keeps pace
@@ -226,6 +234,7 @@ def plant_main(
                         clock.now(),
                         (t_tick + tick) / NS,
                     )
+        relax(granted)
         ctl = {
             "state": controller.state.name,
             "hold_reason": controller.hold_reason,
@@ -241,6 +250,7 @@ def plant_main(
                 "camera_pairs": 0 if grabber is None else grabber.pairs,
                 "ball_releases": 0 if releaser is None else releaser.released,
                 "referee": None if spec.referee is None else spec.referee.result(),
+                "hardening": {**granted.describe(), **cycle_gc.describe()},
             }
         )
 
@@ -254,6 +264,22 @@ def brake_wait_s(config: SystemConfig) -> float:
 
 def _pct(values: list[int] | np.ndarray, q: float) -> float | None:
     return float(np.percentile(np.asarray(values) / 1e6, q)) if len(values) else None
+
+
+def _ticks_since(t: np.ndarray | list[float], since_s: float) -> int:
+    """The index of the first plant tick at or after ``since_s`` (the plant logs one
+    row per tick, as it records one lateness)."""
+    return int(np.searchsorted(np.asarray(t, dtype=float), since_s - 1e-12))
+
+
+def _refused(hardening: Mapping[str, Mapping[str, Any]]) -> str | None:
+    """The refusal line (:func:`~jtservo.rcs.hardening.refusal_line`) from the children's
+    described hardening."""
+    applied = {
+        n: Applied(refused=tuple(Refusal(k, v) for k, v in h.get("refused", {}).items()))
+        for n, h in hardening.items()
+    }
+    return refusal_line(applied)
 
 
 class RealtimeSystem:
@@ -291,7 +317,8 @@ class RealtimeSystem:
         self.config = config
         self.record_dir = None if record_dir is None else str(record_dir)
         plant = PlantSpec.of(config, arm, scene, start_q, rolls, referee)
-        extra = {"plant": (plant_main, (plant, config.servo, self.record_dir))}
+        plant_args = (plant, config.servo, self.record_dir, config.hardening("plant"))
+        extra = {"plant": (plant_main, plant_args)}
         self.executor = RealtimeExecutor.on_shared_memory(
             config.rcs,
             config.schemas(),
@@ -430,11 +457,21 @@ def realtime_report(
     since_s: float = 0.0,
 ) -> dict[str, Any]:
     """A real-time run's report from its children's results: overruns per process,
-    jitter p50/p99 and around-the-loop p50/p99, in ms.
+    jitter p50/p99 and around-the-loop p50/p99/max, in ms, the torque interface's
+    deadlines, and the hardening each child got.
 
     Jitter is the release lateness (start − release) of periodic processes, the
     plant tick's lateness, and for RRC Communications and Execution the deviation of
     each cycle (start to start) from the servo period.
+
+    ``interface`` counts the torque interface's missed deadlines after ``since_s``:
+    ``late_ticks``, controller ticks that started a tick or more late;
+    ``late_exchanges``, RRC Communications cycles (start to start) longer than the
+    servo period by half a tick or more (an exchange that slipped a tick: its torque
+    reached the arm a tick late); ``watchdog``, whether the controller's watchdog held
+    the arm. ``realtime.hardening`` is what each child got of its hardening
+    (:meth:`~jtservo.rcs.hardening.Applied.describe`), ``realtime.refused`` the line
+    that said what the OS refused (None: nothing).
     """
     since = to_ns(since_s)
     overruns: dict[str, int] = {}
@@ -453,15 +490,30 @@ def realtime_report(
     tick = config.servo.interface().tick_s
     plant_overruns = int(sum(1 for x in late if x > tick * NS))
     period = config.period_s * 1e3
+    late_exchanges = 0
     for proc in ("rrc_communications", "execution"):
         starts = tr.spans(proc)[:, 0]
         starts = starts[starts >= since]
         if len(starts) > 2:
-            dev = np.abs(np.diff(starts) / 1e6 - period)
+            cycles = np.diff(starts) / 1e6
+            dev = np.abs(cycles - period)
             jitter[f"{proc}_cycle"] = {
                 "p50_ms": float(np.percentile(dev, 50)),
                 "p99_ms": float(np.percentile(dev, 99)),
             }
+            if proc == "rrc_communications":
+                late_exchanges = int(np.sum(cycles >= period + tick * 1e3 / 2))
+    tick_from = _ticks_since(results["plant"]["log"]["t"], since_s)
+    late_after = np.asarray(late[tick_from:], dtype=np.int64)
+    ctl = results["plant"]["controller"]
+    interface = {
+        "late_ticks": int(np.sum(late_after >= tick * NS)),
+        "tick_lateness_p99_ms": _pct(late_after, 99),
+        "tick_lateness_max_ms": float(late_after.max() / 1e6) if len(late_after) else None,
+        "late_exchanges": late_exchanges,
+        "watchdog": str(ctl.get("hold_reason", "")).startswith("watchdog"),
+    }
+    hardening = {n: r["hardening"] for n, r in results.items() if "hardening" in r}
     atl = tr.around_the_loop_ns(since)
     wall = results["plant"]["log"]["t"][-1] if len(results["plant"]["log"]["t"]) else 0
     cpu = {n: round(r["cpu_s"] / wall, 3) for n, r in results.items() if wall and "cpu_s" in r}
@@ -479,7 +531,10 @@ def realtime_report(
         "jitter": jitter,
         "around_the_loop_p50_ms": _pct(atl, 50),
         "around_the_loop_p99_ms": _pct(atl, 99),
+        "around_the_loop_max_ms": float(atl.max() / 1e6) if len(atl) else None,
         "around_the_loop_ms": _pct(atl, 50),
+        "interface": interface,
+        "realtime": {"hardening": hardening, "refused": _refused(hardening)},
         "processes": tr.exec_ms(),
         "controller": results["plant"]["controller"],
         **final,
