@@ -39,6 +39,7 @@ from jtservo.experiments.catch import CatchSettings, CatchTrial
 from jtservo.experiments.runner import run_episode
 from jtservo.record.exceptions import RecordError
 from jtservo.record.reader import RunReader
+from jtservo.servo.processes import warm_up
 
 
 def _digest_record(h: hashlib._Hash, path: Path) -> None:
@@ -75,6 +76,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     digest = hashlib.sha256()
     walls, sims, cpus = [], [], []
     prof = cProfile.Profile() if args.profile else None
+    warm_up()  # the compiled kernels, once per process, as `jtservo catch` loads them
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(args.trials):
             trial = CatchTrial(settings, args.seed, i)

@@ -50,6 +50,7 @@ from jtservo.record.system import (
 )
 from jtservo.record.writer import RunWriter
 from jtservo.robot.spec import ArmSpec
+from jtservo.servo.processes import warm_up
 from jtservo.sim.board import BallRolls
 from jtservo.sim.plant import Plant, Scene
 from jtservo.system import (
@@ -374,6 +375,7 @@ def _worker_init() -> None:
     global _in_worker
     _in_worker = True
     interrupt.install(idle_ignores=True)
+    warm_up()
 
 
 def _run_in_worker(job: tuple[Episode, str | None]) -> Any:
@@ -452,6 +454,7 @@ def run_pool(
 
     try:
         if workers <= 1:
+            warm_up()  # (a spawned worker warms up in its initializer)
             for j in jobs:
                 take(_run_in_worker(j))
         else:

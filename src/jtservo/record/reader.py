@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from typing import IO, Any
 
 import numpy as np
+import orjson
 from mcap.exceptions import McapError
 from mcap.reader import McapReader, breakup_chunk, make_reader
 from mcap.records import Channel, Chunk, Message, Schema
@@ -384,7 +385,7 @@ class RunReader:
             js: Any = None
             if schema is not None and schema.encoding == SchemaEncoding.JSONSchema:
                 js = json.loads(schema.data)
-            return lambda data: _numbers(json.loads(data), js)
+            return lambda data: _numbers(orjson.loads(data), js)
         if info.message_encoding == MessageEncoding.CDR and schema is not None:
             try:
                 decode = self._ros2.decoder_for(MessageEncoding.CDR, schema)
@@ -476,7 +477,7 @@ class RunReader:
             raise RecordError(f"{self.path}: '{topic}' is not a record channel") from None
         times: list[int] = []
         cols: dict[str, list[Any]] = {name: [] for name in layout}
-        loads = json.loads
+        loads = orjson.loads  # strict JSON, three times json's speed on these
         for _, _, message in self._raw_messages([topic], start_ns, end_ns, log_time_order=True):
             times.append(message.log_time)
             try:

@@ -334,17 +334,21 @@ class Execution(CyclicProcess):
         p, R = self.servo.model.pose(q)
         warm = ServoCommand(Mode.WORLD, FREE_SPACE, p, R)
         self.servo.cycle(q, np.zeros(7), warm)
-        # And one whole cycle on values read back from common-memory records: their
+        # And whole cycles on values read back from common-memory records: their
         # arrays are other types to the compiled kernels, and the first cycle on them
         # took 15 ms here, 20 to 150 ms on a busy machine (the watchdog's own scale).
+        # Both kinds of read: a local store's (read-only, shared) and a shared-memory
+        # store's (a private copy).
         store = _ready_feedback()
         store.write("excmd", {**bufs.encode(warm), "switch": 0}, 0.0, 0.0)
-        io = _WarmIo(store)
-        for model in (ForwardKinematics, Jacobian, Gravity, Nullspace):
-            proc = model(self.settings)
-            proc.setup()
-            proc.run(io)
-        self.run(io)
+        for copies in (False, True):
+            io = _WarmIo(store, copies)
+            for model in (ForwardKinematics, Jacobian, Gravity, Nullspace):
+                proc = model(self.settings)
+                proc.setup()
+                proc.run(io)
+            self._ex_key = b""
+            self.run(io)
         self.fault, self._ex_key, self._cmd = 0, b"", None
         self._switch = self._last_tau = self._offset = None
         self._alive_seq, self._alive = 0, None
@@ -476,12 +480,14 @@ class _WarmIo:
 
     now = 0.0
 
-    def __init__(self, store: LocalStore) -> None:
+    def __init__(self, store: LocalStore, copies: bool = False) -> None:
         self._store = store
+        self._copies = copies
         self.clock = store.clock
 
     def read(self, name: str) -> Record:
-        return self._store.read(name)
+        rec = self._store.read(name)
+        return Record(name, rec.raw().copy()) if self._copies else rec
 
     def seq(self, name: str) -> int:
         return self._store.seq(name)
@@ -491,6 +497,20 @@ class _WarmIo:
 
     def device(self, name: str) -> Any:
         raise RuntimeError(f"no device '{name}' in a warm-up cycle")
+
+
+def warm_up() -> None:
+    """Loads the servo's compiled kernels into this OS process (from numba's cache, or
+    compiled the first time): about 0.4 s, once per process, which the first Execution
+    set up would otherwise spend inside the first episode (a pool worker calls it
+    before its first). Once per process: later calls return at once."""
+    global _warm
+    if not _warm:
+        Execution(ServoSettings()).setup()
+        _warm = True
+
+
+_warm = False
 
 
 def _ready_feedback() -> LocalStore:
