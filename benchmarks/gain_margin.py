@@ -15,32 +15,17 @@ Servo Level configs,
 
 and classifies each run as stable or unstable from the plant's measured response.
 
-Each run (``run_step``): a fresh nominal plant at ``k1607.spec().ready_q``; world-frame
-Cartesian hold of the start pose for 0.3 s with the seed's own FREE_SPACE gains (so that
-every run starts from the same settled state); then a step of the goal by 2 cm along world
-x and 5° about the world axis (1, 1, 0)/√2, with the gains under test, simulated for
-``--duration`` s (default 3 s). Recorded at every torque-interface tick: joint angles and
-applied torques (``LockstepSystem.log``); every 10 ms: the true tool orientation
-(``plant.tool_rotation``) and position.
-
-Classification (``classify``), on the interval after the step. Wrist velocities are the
-joint 5–7 rates, differentiated from the logged joint angles; "amplitude" is the
-peak-to-peak wrist velocity, the largest of the three joints, in a 0.5 s window. A run is
-STABLE only if every one of these holds, and UNSTABLE otherwise (the failed criteria are
-reported):
-
-1. ``finite``: the simulation did not diverge (no exception, every sample finite);
-2. ``no hold``: the controller never braked (fault hold) after the step;
-3. ``decays``: the amplitude in the last 0.5 s window is at most 0.5× the amplitude in
-   the first 0.5 s window after the step, or below 0.01 rad/s (a settled wrist);
-4. ``no saturation``: in the last 0.5 s window, at most 1 % of the ticks have any wrist
-   joint's applied torque at or above 99 % of its torque limit (a limit cycle chatters
-   between the limits);
-5. ``converged``: the largest orientation error to the goal in the last 0.5 s window is
-   below 1°.
-
-The "largest stable Kv_rot" of a config is the top of its stable range: the largest swept
-value such that it and every smaller swept value are stable (None if the smallest is not).
+Each run (``run_step``) and its classification (``classify``) are those of the stability
+map, :mod:`jtservo.experiments.stability` (its docstring states them in full): a 0.3 s
+hold of the ready pose with the seed's gains, then a step of the goal by 2 cm along world x
+and 5° about (1, 1, 0)/√2 with the gains under test, simulated for ``--duration`` s
+(default 3 s). A run is STABLE only if it is finite, never held, its joint-velocity
+amplitude decays (last 0.5 s at most 0.5× the first, or below 0.01 rad/s), at most 1 % of
+the last 0.5 s's ticks have a joint at its torque limit, and the last 0.5 s stays within
+1° and 10 mm of the goal. The "largest stable Kv_rot" of a config is the top of its stable
+range: the largest swept value such that it and every smaller swept value are stable
+(None if the smallest is not). ``benchmarks/stability_map.py`` sweeps the other gains and
+more loop times, with lag-lead off and on.
 
 Run from the repository root::
 
@@ -57,24 +42,37 @@ import json
 import math
 import platform
 import sys
-import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from jtservo._json import json_safe
-from jtservo.exceptions import JtservoError
-from jtservo.robot import k1607
-from jtservo.servo.command import ServoCommand
-from jtservo.servo.gains import FREE_SPACE, Gains
-from jtservo.sim.plant import Plant
-from jtservo.spatial import quat_conj, quat_from_matrix, quat_from_rotvec, quat_mul, quat_to_rotvec
-from jtservo.system import LockstepSystem, SystemConfig, measure_exec_times
+from jtservo.experiments import stability
+from jtservo.experiments.stability import (
+    DEFAULT_DURATION_S,
+    WINDOW_S,
+    StepResponse,
+    Verdict,
+    classify,
+    largest_stable,
+    prepared_config,
+)
+from jtservo.servo.gains import Gains
+from jtservo.system import SystemConfig
 
-Array = NDArray[np.float64]
+__all__ = [
+    "StepResponse",
+    "Verdict",
+    "classify",
+    "gains",
+    "largest_stable",
+    "main",
+    "prepared_config",
+    "run_step",
+    "sweep",
+]
 
 #: Configs compared, with the around-the-loop time each is meant to have (labels only).
 # "measured" is the control: the seed's 15 ms loop with this host's execution times and a
@@ -85,214 +83,17 @@ DEFAULT_KV_ROT: tuple[float, ...] = (30, 40, 50, 60, 80, 100, 150, 200, 300)
 #: The seed's translational Kp, Kv and rotational Kp (§4.1).
 KP_TRANS, KV_TRANS, KP_ROT = 4000.0, 200.0, 700.0
 
-HOLD_S = 0.3
-STEP_M = np.array([0.02, 0.0, 0.0])
-STEP_DEG = 5.0
-STEP_AXIS = np.array([1.0, 1.0, 0.0]) / math.sqrt(2.0)
-SAMPLE_S = 0.01
-DEFAULT_DURATION_S = 3.0
-WRIST = slice(4, 7)  # joints 5, 6, 7
-
-# Classification thresholds (see the module docstring).
-WINDOW_S = 0.5
-DECAY_RATIO_MAX = 0.5
-SETTLED_AMPLITUDE_RAD_S = 0.01
-SATURATION_LEVEL = 0.99
-SATURATED_FRACTION_MAX = 0.01
-ORIENTATION_ERROR_MAX_DEG = 1.0
-
 
 def gains(kv_rot: float) -> Gains:
     """The seed's free-space gains with rotational Kv replaced by ``kv_rot``."""
-    return Gains.diagonal([KP_TRANS] * 3 + [KP_ROT] * 3, [KV_TRANS] * 3 + [kv_rot] * 3)
-
-
-def prepared_config(name: str) -> SystemConfig:
-    """A packaged config with its execution times fixed (measured once here if it says so)."""
-    cfg = SystemConfig.load(name)
-    if cfg.measure:
-        cfg = cfg.with_exec_times(measure_exec_times(cfg))
-    return cfg
-
-
-@dataclass
-class StepResponse:
-    """What one run measured, from the step command on (t = 0 at the step).
-
-    Attributes:
-        config: config name.
-        kv_rot: rotational Kv, N·m·s/rad.
-        t: (N,) tick times, s.
-        q_wrist: (N, 3) joint 5–7 angles, rad.
-        tau_wrist: (N, 3) applied joint 5–7 torques, N·m.
-        braked: (N,) brake engaged.
-        torque_limit: (3,) joint 5–7 torque limits, N·m.
-        t_sample: (M,) orientation sample times, s.
-        orientation_error_deg: (M,) angle between true and goal tool orientation, °.
-        position_error_m: (M,) distance of the true tool point to the goal, m.
-        around_the_loop_ms: median measured around-the-loop time after the step, ms.
-        error: the exception text if the simulation stopped, else None.
-    """
-
-    config: str
-    kv_rot: float
-    t: Array
-    q_wrist: Array
-    tau_wrist: Array
-    braked: Array
-    torque_limit: Array
-    t_sample: Array
-    orientation_error_deg: Array
-    position_error_m: Array
-    around_the_loop_ms: float | None = None
-    error: str | None = None
-    wall_s: float = 0.0
-
-
-@dataclass(frozen=True)
-class Verdict:
-    """The classification of one run and the figures it rests on."""
-
-    stable: bool
-    failed: tuple[str, ...]
-    first_amplitude_rad_s: float
-    last_amplitude_rad_s: float
-    decay_ratio: float
-    saturated_fraction: float
-    final_orientation_error_deg: float
-    last_window_max_orientation_error_deg: float
-    final_position_error_mm: float
-    peak_wrist_torque_Nm: float
-    last_window_peak_wrist_torque_Nm: float
-    criteria: dict[str, bool] = field(default_factory=dict)
-
-
-def _orientation_error_deg(goal: Array, R: Array) -> float:
-    return math.degrees(
-        float(np.linalg.norm(quat_to_rotvec(quat_mul(goal, quat_conj(quat_from_matrix(R))))))
-    )
+    return stability.gains_with("kv_rot", kv_rot)
 
 
 def run_step(
     config: SystemConfig, kv_rot: float, duration: float = DEFAULT_DURATION_S
 ) -> StepResponse:
     """Hold, then a 2 cm / 5° step with rotational Kv ``kv_rot``; the measured response."""
-    spec = k1607.spec()
-    p0, R0 = k1607.nominal(True).pose(spec.ready_q)
-    quat0 = quat_from_matrix(R0)
-    p_goal = p0 + STEP_M
-    quat_goal = quat_mul(quat_from_rotvec(math.radians(STEP_DEG) * STEP_AXIS), quat0)
-    wall = time.perf_counter()
-    system = LockstepSystem(config, Plant(spec))
-    system.command(ServoCommand.cartesian(p0, quat0, FREE_SPACE))
-    system.run(HOLD_S)
-    t_step = system.now
-    system.command(ServoCommand.cartesian(p_goal, quat_goal, gains(kv_rot)))
-    ts: list[float] = []
-    errs: list[float] = []
-    perr: list[float] = []
-    error = None
-    try:
-        for _ in range(round(duration / SAMPLE_S)):
-            system.run(SAMPLE_S)
-            ts.append(system.now - t_step)
-            errs.append(_orientation_error_deg(quat_goal, system.plant.tool_rotation))
-            perr.append(float(np.linalg.norm(system.plant.tool_position - p_goal)))
-    except (JtservoError, FloatingPointError, ValueError) as exc:
-        error = f"{type(exc).__name__}: {exc}"
-    wall = time.perf_counter() - wall
-    log = system.log.arrays() if system.log is not None else {}
-    t = np.asarray(log.get("t", np.zeros(0)), dtype=np.float64)
-    after = t >= t_step
-    try:
-        atl = system.summary(t_step).get("around_the_loop_ms")
-    except (JtservoError, ValueError):
-        atl = None
-    return StepResponse(
-        config=config.name,
-        kv_rot=float(kv_rot),
-        t=t[after] - t_step,
-        q_wrist=np.asarray(log["q"])[after][:, WRIST] if after.any() else np.zeros((0, 3)),
-        tau_wrist=np.asarray(log["tau"])[after][:, WRIST] if after.any() else np.zeros((0, 3)),
-        braked=np.asarray(log["braked"])[after] if after.any() else np.zeros(0, dtype=bool),
-        torque_limit=np.asarray(spec.limits.torque, dtype=np.float64)[WRIST],
-        t_sample=np.asarray(ts),
-        orientation_error_deg=np.asarray(errs),
-        position_error_m=np.asarray(perr),
-        around_the_loop_ms=None if atl is None else float(atl),
-        error=error,
-        wall_s=wall,
-    )
-
-
-def _amplitude(t: Array, qd: Array, lo: float, hi: float) -> float:
-    s = (t >= lo) & (t < hi)
-    if s.sum() < 2:
-        return math.nan
-    return float(np.ptp(qd[s], axis=0).max())
-
-
-def classify(r: StepResponse) -> Verdict:
-    """Stable or unstable, by the five criteria of the module docstring."""
-    n = len(r.t)
-    finite = (
-        r.error is None
-        and n > 2
-        and len(r.orientation_error_deg) > 0
-        and bool(np.isfinite(r.q_wrist).all() and np.isfinite(r.tau_wrist).all())
-        and bool(np.isfinite(r.orientation_error_deg).all())
-    )
-    end = float(r.t[-1]) if n else 0.0
-    nan = math.nan
-    first = last = ratio = sat = nan
-    err_final = err_win = pos_final = peak = peak_win = nan
-    if n > 2:
-        qd = np.gradient(r.q_wrist, r.t, axis=0)
-        first = _amplitude(r.t, qd, 0.0, WINDOW_S)
-        last = _amplitude(r.t, qd, end - WINDOW_S, end + 1e-9)
-        ratio = last / first if first > 0 else nan
-        win = r.t >= end - WINDOW_S
-        at_limit = np.abs(r.tau_wrist[win]) >= SATURATION_LEVEL * r.torque_limit
-        sat = float(at_limit.any(axis=1).mean())
-        peak = float(np.nanmax(np.abs(r.tau_wrist)))
-        peak_win = float(np.nanmax(np.abs(r.tau_wrist[win])))
-    if len(r.t_sample):
-        err_final = float(r.orientation_error_deg[-1])
-        pos_final = 1e3 * float(r.position_error_m[-1])
-        sw = r.t_sample >= r.t_sample[-1] - WINDOW_S
-        err_win = float(np.nanmax(r.orientation_error_deg[sw]))
-    criteria = {
-        "finite": finite,
-        "no hold": not bool(r.braked.any()),
-        "decays": bool(ratio <= DECAY_RATIO_MAX or last < SETTLED_AMPLITUDE_RAD_S),
-        "no saturation": bool(sat <= SATURATED_FRACTION_MAX),
-        "converged": bool(err_win < ORIENTATION_ERROR_MAX_DEG),
-    }
-    failed = tuple(k for k, ok in criteria.items() if not ok)
-    return Verdict(
-        stable=not failed,
-        failed=failed,
-        first_amplitude_rad_s=first,
-        last_amplitude_rad_s=last,
-        decay_ratio=ratio,
-        saturated_fraction=sat,
-        final_orientation_error_deg=err_final,
-        last_window_max_orientation_error_deg=err_win,
-        final_position_error_mm=pos_final,
-        peak_wrist_torque_Nm=peak,
-        last_window_peak_wrist_torque_Nm=peak_win,
-        criteria=criteria,
-    )
-
-
-def largest_stable(kvs: Sequence[float], stable: Sequence[bool]) -> float | None:
-    """The top of the stable range from the smallest swept value up."""
-    best = None
-    for kv, ok in sorted(zip(kvs, stable, strict=True)):
-        if not ok:
-            break
-        best = kv
-    return best
+    return stability.run_step(config, gains(kv_rot), duration)
 
 
 def sweep(
@@ -330,21 +131,8 @@ def sweep(
                 "kv_trans": KV_TRANS,
                 "kv_rot_swept": [float(k) for k in kvs],
             },
-            "step": {
-                "hold_s": HOLD_S,
-                "position_m": STEP_M.tolist(),
-                "angle_deg": STEP_DEG,
-                "axis": STEP_AXIS.tolist(),
-                "duration_s": duration,
-            },
-            "criteria": {
-                "window_s": WINDOW_S,
-                "decay_ratio_max": DECAY_RATIO_MAX,
-                "settled_amplitude_rad_s": SETTLED_AMPLITUDE_RAD_S,
-                "saturation_level": SATURATION_LEVEL,
-                "saturated_fraction_max": SATURATED_FRACTION_MAX,
-                "orientation_error_max_deg": ORIENTATION_ERROR_MAX_DEG,
-            },
+            "step": stability.step_description(duration),
+            "criteria": stability.criteria(),
             "configs": described,
             "runs": runs,
             "largest_stable_kv_rot": largest,
@@ -393,7 +181,7 @@ def print_report(doc: dict[str, Any]) -> None:
         )
     print("  err°: orientation error at the end; τpk / τend: peak |τ| of joints 5-7 after the")
     print("  step / in the last 0.5 s, N·m (limits 80, 80, 40); decay: last / first 0.5 s")
-    print("  wrist-velocity amplitude; sat%: ticks at the torque limit in the last 0.5 s")
+    print("  joint-velocity amplitude; sat%: ticks at a torque limit in the last 0.5 s")
     head = f"{'Kv_rot':>7}"
     for n in names:
         head += f" | {n + ' (' + CONFIGS.get(n, '?') + ')':<14}"

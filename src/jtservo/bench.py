@@ -23,18 +23,26 @@ on inputs drawn from a pool of random q near ``k1607.spec().ready_q`` and small 
 A breakdown of the cycle's pieces, each timed alone, is measured as well (it need not sum
 to the cycle: every piece pays its own call and timer overhead). :func:`format_report`
 renders the result as text; ``benchmarks/servo_cycle.py`` and ``jtservo bench`` print it.
+
+:func:`run_stability` is the other benchmark, ``jtservo bench --stability`` and
+``benchmarks/stability_map.py``: the stability map of
+:mod:`jtservo.experiments.stability` (the largest stable gains against the measured
+around-the-loop time, lag-lead off and on), written as a figure, a JSON document and a
+Markdown table.
 """
 
 from __future__ import annotations
 
 import gc
+import json
 import os
 import platform
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from types import ModuleType
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pinocchio as pin
@@ -52,6 +60,9 @@ from jtservo.servo.law import ServoOutput, WorldModel, world_model
 from jtservo.servo.terms import nullspace_torque
 from jtservo.spatial import quat_from_matrix, quat_from_rotvec, quat_mul
 from jtservo.system import SystemConfig
+
+if TYPE_CHECKING:
+    from jtservo.experiments.stability import Grid
 
 Array = NDArray[np.float64]
 
@@ -864,3 +875,51 @@ def format_report(r: dict[str, Any]) -> str:
     else:
         out(f"target: speedup vs peer >= {t['speedup_at_least']:.0f}×: not measured")
     return "\n".join(lines)
+
+
+# -- the stability map ----------------------------------------------------------------------
+
+#: The files :func:`run_stability` writes in its folder.
+STABILITY_FILES = ("stability_map.png", "stability_map.json", "stability_map.md")
+
+
+def run_stability(
+    out: str | Path,
+    quick: bool = False,
+    progress: Progress | None = None,
+    *,
+    grid: Grid | None = None,
+) -> dict[str, Any]:
+    """The stability map (:func:`jtservo.experiments.stability.stability_map`), saved.
+
+    Args:
+        out: folder for ``stability_map.png`` (the figure), ``stability_map.json`` (the
+            whole document, every run's verdict included) and ``stability_map.md`` (the
+            table); created if missing.
+        quick: the quick grid (:data:`~jtservo.experiments.stability.QUICK_GRID`: two
+            loop times, the rotational Kv only, 2 s after the step) instead of the full
+            one; ignored when ``grid`` is given.
+        progress: called as ``progress(runs_done, runs_at_most)``.
+        grid: a :class:`~jtservo.experiments.stability.Grid` (default: the full grid).
+
+    Returns:
+        The map's JSON-ready document with ``files`` added (the three paths) and
+        ``table`` (the Markdown table).
+    """
+    # Imported here: the map needs the simulator, the servo-cycle benchmark does not.
+    from jtservo.experiments.stability import QUICK_GRID, Grid, markdown_table, stability_map
+    from jtservo.figures.stability import stability_map_figure
+
+    if grid is None:
+        grid = QUICK_GRID if quick else Grid()
+    folder = Path(out)
+    folder.mkdir(parents=True, exist_ok=True)
+    doc = stability_map(grid, progress)
+    png, js, md = (folder / f for f in STABILITY_FILES)
+    stability_map_figure(doc, png)
+    table = markdown_table(doc)
+    md.write_text(table + "\n", encoding="utf-8")
+    doc["files"] = [str(png), str(js), str(md)]
+    doc["table"] = table
+    js.write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
+    return doc

@@ -317,7 +317,8 @@ def _print_demo(s: dict[str, Any]) -> None:
 )
 def timing(
     config: Annotated[
-        str, typer.Option(help="preset (seed, measured, fast, realtime) or a TOML file")
+        str,
+        typer.Option(help="preset (seed, measured, fast, realtime, realtime-1khz) or a TOML file"),
     ] = "seed",
     duration: Annotated[float, typer.Option(help="simulated seconds, 0.1 to 600")] = 1.0,
     out: Annotated[Path, typer.Option(help="run folder: figures and run.mcap")] = Path(
@@ -589,9 +590,24 @@ def _print_hold(s: dict[str, Any]) -> None:
     )
     p50, p99 = s.get("around_the_loop_p50_ms"), s.get("around_the_loop_p99_ms")
     if p50 is not None:
-        print(f"  around the loop     p50 {p50:.2f} ms, p99 {p99:.2f} ms")
+        top = s.get("around_the_loop_max_ms")
+        most = f", max {top:.2f} ms" if top is not None else ""
+        print(f"  around the loop     p50 {p50:.2f} ms, p99 {p99:.2f} ms{most}")
     over = {k: v for k, v in s.get("overruns", {}).items() if v}
     print(f"  overruns            {over if over else 'none'}")
+    iface = s.get("interface")
+    if iface:
+        print(
+            f"  torque interface    {iface['late_ticks']} late tick(s), "
+            f"{iface['late_exchanges']} exchange(s) a tick late, "
+            f"watchdog {'tripped' if iface['watchdog'] else 'never'}"
+        )
+    rt = s.get("realtime")
+    if rt and rt.get("hardening"):
+        fifo = {n: h.get("fifo") for n, h in rt["hardening"].items() if h.get("fifo")}
+        print(f"  hardening           SCHED_FIFO {fifo if fifo else 'none'}")
+        if rt.get("refused"):
+            print(f"  refused by the OS   {rt['refused']}")
     for name, j in s.get("jitter", {}).items():
         print(f"  jitter {name:22s} p50 {j['p50_ms']:.3f} ms, p99 {j['p99_ms']:.3f} ms")
     if "controller" in s:
@@ -1248,6 +1264,8 @@ def plot(
         "jtservo bench",
         "jtservo bench --samples 2000 --json",
         "jtservo bench --peer  # needs: pip install -e '.[bench]'",
+        "jtservo bench --stability --out runs/stability  # 6 to 7 minutes on 2 cores",
+        "jtservo bench --stability --quick --lag-zero 10 --lag-pole 20",
     )
 )
 def bench(
@@ -1258,9 +1276,41 @@ def bench(
             "--peer/--no-peer", help="compare with the Robotics Toolbox (default: if installed)"
         ),
     ] = None,
+    stability: Annotated[
+        bool,
+        typer.Option(
+            "--stability",
+            help="instead: the stability map, the largest stable gains against the "
+            "around-the-loop time, lag-lead off and on (seed §2, §4.1)",
+        ),
+    ] = False,
+    quick: Annotated[
+        bool,
+        typer.Option(help="with --stability: a small grid (15 and 6 ms, rotational Kv only)"),
+    ] = False,
+    lag_zero: Annotated[
+        float,
+        typer.Option(help="with --stability: the lag-lead's zero τ_z, servo periods, 0 to 20"),
+    ] = 0.0,
+    lag_pole: Annotated[
+        float,
+        typer.Option(help="with --stability: the lag-lead's pole τ_p, servo periods, 0 to 20"),
+    ] = 0.8,
+    out: Annotated[
+        Path,
+        typer.Option(help="with --stability: folder for the figure, the JSON and the table"),
+    ] = Path("runs/stability"),
     as_json: JsonOpt = False,
 ) -> None:
-    """Times one servo cycle (seed eq. 7) and each term beside the seed's Table 1."""
+    """Times one servo cycle (seed eq. 7) and each term beside the seed's Table 1; with
+    ``--stability``, maps the largest stable gains against the around-the-loop time."""
+    if stability:
+        if peer is not None:
+            raise OptionError("--peer: not with --stability")
+        _bench_stability(quick, lag_zero, lag_pole, out, as_json)
+        return
+    if quick:
+        raise OptionError("--quick: only with --stability")
     from jtservo.bench import run_bench
 
     if not 10 <= samples <= 1_000_000:
@@ -1268,6 +1318,32 @@ def bench(
     with _Progress(not as_json) as pr:
         s = run_bench(samples=samples, peer=peer, progress=pr.stage("measurements"))
     _emit(s, as_json, _print_bench)
+
+
+def _bench_stability(
+    quick: bool, lag_zero: float, lag_pole: float, out: Path, as_json: bool
+) -> None:
+    from jtservo.bench import run_stability
+    from jtservo.experiments.stability import QUICK_GRID, Grid, LeadLagRule
+
+    for name, v in (("--lag-zero", lag_zero), ("--lag-pole", lag_pole)):
+        _finite(name, v)
+        if not 0.0 <= v <= 20.0:
+            raise OptionError(f"{name}: {v:g}, allowed 0 to 20 servo periods")
+    rule = LeadLagRule(lag_zero, lag_pole)
+    base = QUICK_GRID if quick else Grid()
+    grid = Grid(base.points, base.axes, base.multipliers, base.duration_s, rule)
+    out = _out_dir(out)
+    with _Progress(not as_json) as pr:
+        doc = run_stability(out, grid=grid, progress=pr.stage("stability map runs"))
+    _emit(doc, as_json, _print_stability)
+
+
+def _print_stability(doc: dict[str, Any]) -> None:
+    from jtservo.experiments.stability import format_report
+
+    print(format_report(doc))
+    print("  files: " + ", ".join(doc["files"]))
 
 
 def _print_bench(s: dict[str, Any]) -> None:
