@@ -39,7 +39,8 @@ from jtservo.experiments.catch import CatchSettings, CatchTrial
 from jtservo.experiments.runner import run_episode
 from jtservo.record.exceptions import RecordError
 from jtservo.record.reader import RunReader
-from jtservo.servo.processes import warm_up
+from jtservo.servo.processes import Execution
+from jtservo.servo.settings import ServoSettings
 
 
 def _digest_record(h: hashlib._Hash, path: Path) -> None:
@@ -76,7 +77,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     digest = hashlib.sha256()
     walls, sims, cpus = [], [], []
     prof = cProfile.Profile() if args.profile else None
-    warm_up()  # the compiled kernels, once per process, as `jtservo catch` loads them
+    # The compiled kernels, once per process, before the trials, as `jtservo catch`
+    # loads them (written as warm_up does, so that this runs on older trees too).
+    Execution(ServoSettings()).setup()
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(args.trials):
             trial = CatchTrial(settings, args.seed, i)

@@ -16,6 +16,7 @@ import json
 import math
 import os
 import struct
+from collections import OrderedDict
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import IO, Any
@@ -161,6 +162,10 @@ def _stamp_s(header: Any) -> float:
     return float(header.stamp.sec) + header.stamp.nanosec / _NS
 
 
+#: Chunks a salvaging reader keeps parsed (1 MiB each, uncompressed, as written here).
+_KEPT_CHUNKS = 16
+
+
 class RunReader:
     """Reads a run's MCAP file; a context manager (or call :meth:`close`).
 
@@ -193,6 +198,7 @@ class RunReader:
             raise
         self._topics: dict[str, TopicInfo] | None = None
         self._ros2 = DecoderFactory()
+        self._kept: OrderedDict[int, list[Any]] = OrderedDict()
 
     def _open(self) -> tuple[McapReader, Summary | None]:
         s = self._stream
@@ -232,8 +238,8 @@ class RunReader:
         log_time_order: bool = False,
     ) -> Iterator[tuple[Schema | None, Channel, Message]]:
         """The undecoded messages, in file order unless ``log_time_order``."""
-        if self.salvage and self._summary is not None and self._summary.chunk_indexes:
-            yield from self._salvaged(topics, start_ns, end_ns, log_time_order)
+        if self._summary is not None and self._summary.chunk_indexes:
+            yield from self._indexed(topics, start_ns, end_ns, log_time_order)
             return
         try:
             yield from self._reader.iter_messages(
@@ -261,7 +267,21 @@ class RunReader:
         return sorted(ci.chunk_start_offset for ci in self._summary.chunk_indexes)
 
     def _chunk_records(self, offset: int) -> list[Any]:
-        """The records of the chunk at ``offset``, decompressed and CRC-checked."""
+        """The records of the chunk at ``offset``, decompressed and CRC-checked (the last
+        :data:`_KEPT_CHUNKS` read are kept: a figure reads several topics of one time
+        window, and parsing a chunk's records is most of reading it)."""
+        assert self._summary is not None
+        kept = self._kept.get(offset)
+        if kept is not None:
+            self._kept.move_to_end(offset)
+            return kept
+        records = self._read_chunk(offset)
+        self._kept[offset] = records
+        if len(self._kept) > _KEPT_CHUNKS:
+            self._kept.popitem(last=False)
+        return records
+
+    def _read_chunk(self, offset: int) -> list[Any]:
         assert self._summary is not None
         index = {ci.chunk_start_offset: ci for ci in self._summary.chunk_indexes}[offset]
         self._stream.seek(offset)
@@ -272,21 +292,36 @@ class RunReader:
             raise McapError(f"no chunk at byte {offset}")
         return breakup_chunk(chunk, validate_crc=True)
 
-    def _salvaged(
+    def _indexed(
         self,
         topics: list[str] | None,
         start_ns: int | None,
         end_ns: int | None,
         log_time_order: bool,
     ) -> Iterator[tuple[Schema | None, Channel, Message]]:
-        """The messages of every chunk that reads, the damaged ones skipped and noted."""
+        """The messages of the chunks that hold the window (by their index), through
+        the kept chunks; with ``salvage`` a damaged chunk is skipped and noted, without
+        it, it raises."""
         assert self._summary is not None
         channels, schemas = self._summary.channels, self._summary.schemas
         out: list[tuple[Schema | None, Channel, Message]] = []
+        spans = {
+            ci.chunk_start_offset: (ci.message_start_time, ci.message_end_time)
+            for ci in self._summary.chunk_indexes
+        }
         for offset in self._chunk_offsets():
+            first, last = spans[offset]
+            if (start_ns is not None and last < start_ns) or (
+                end_ns is not None and first >= end_ns
+            ):
+                continue  # (by its index) no message of the window in it
             try:
                 records = self._chunk_records(offset)
-            except _DAMAGE:
+            except _DAMAGE as exc:
+                if not self.salvage:
+                    raise RecordError(
+                        f"{self.path}: corrupt ({exc}) in the chunk at byte {offset}"
+                    ) from None
                 if offset not in self.damaged:
                     self.damaged.append(offset)
                 continue
