@@ -198,7 +198,7 @@ def test_what_is_granted_is_reported(monkeypatch):
 @pytest.mark.parametrize("value", ["off", "0", "no", "FALSE"])
 def test_the_environment_turns_it_off_without_asking(refusing_os, value):
     got = harden(Hardening(80, 1, True, True), environ={ENV: value})
-    assert refusing_os == []
+    assert refusing_os == ["freeze"]  # no request to the OS; the setup's heap is frozen
     assert got.off == f"{ENV}={value}" and not got.refused and got.fifo is None
     assert got.gc == "on"
     assert harden(Hardening(80, 1, True, True), environ={ENV: "on"}).refused  # asked
@@ -206,7 +206,9 @@ def test_the_environment_turns_it_off_without_asking(refusing_os, value):
 
 def test_nothing_asked_nothing_tried(refusing_os):
     assert harden(Hardening()) == Applied()
-    assert refusing_os == []
+    # No request to the OS; the setup's heap (a forked child's: its parent's too) is
+    # frozen, so that a collection in a cycle does not walk it.
+    assert refusing_os == ["freeze"]
 
 
 def test_a_finite_memlock_limit_without_the_capability_refuses_mlockall(monkeypatch):

@@ -169,11 +169,18 @@ def harden(h: Hardening, environ: Mapping[str, str] | None = None) -> Applied:
     first, so that the process is on its CPU before it may preempt anything there; the
     memory is locked (every page faulted in) and the collection made before it runs
     at real-time priority.
+
+    Whatever it asks, the objects made so far (the setup's and, in a forked child, the
+    parent's whole heap) are moved out of the collector's reach (``gc.freeze``): a
+    collection of the oldest generation would otherwise walk them all in the middle of
+    a cycle (a forked child of a long test run held the arm on a stale Jacobian).
     """
     if not h.asked:
+        gc.freeze()
         return Applied()
     off = disabled(environ)
     if off:
+        gc.freeze()
         return Applied(off=off)
     refused: list[Refusal] = []
     cpu = fifo = None
@@ -194,6 +201,8 @@ def harden(h: Hardening, environ: Mapping[str, str] | None = None) -> Applied:
         # Whatever setup left is collected now, and what survives is frozen: the
         # collections in idle time then look at young objects only.
         gc.collect()
+        gc.freeze()
+    else:
         gc.freeze()
     if h.priority is not None:
         try:
