@@ -10,7 +10,6 @@ never put under SCHED_FIFO); the one real run asserts behaviour, not tight timin
 from __future__ import annotations
 
 import gc
-import resource
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -350,23 +349,18 @@ def test_a_paced_wait_looks_finely_only_shortly_before_its_usual_answer():
 # -- one real run ------------------------------------------------------------------------------
 
 
-def _fifo_allowed(priority: int = 90) -> bool:
-    """Whether this process's children may run under SCHED_FIFO: CAP_SYS_NICE (root in
-    a container may lack it), or an RLIMIT_RTPRIO that allows the priority."""
-    return hardening._capability(23) or resource.getrlimit(resource.RLIMIT_RTPRIO)[0] >= priority
-
-
 @pytest.mark.slow
 def test_the_1khz_preset_runs_holds_and_reports_its_hardening(capsys):
-    config = SystemConfig.load(PRESET)
-    if not _fifo_allowed():
-        # Without SCHED_FIFO a loaded machine stalls a process for milliseconds: the
-        # hold thresholds of the realtime preset, so that the test is about the report.
-        table = _preset_table()
-        table["interface"] = {**table["interface"], "watchdog_s": 0.1}
-        ages = dict.fromkeys(("max_feedback_age_s", "max_excmd_age_s"), 0.1)
-        table["execution"] = {**table["execution"], **ages, "max_kinematics_age_s": 0.12}
-        config = SystemConfig.from_table(table)
+    # The preset's timing with wider hold thresholds: a shared 2-core test machine
+    # stalls a process for tens of milliseconds now and then, under SCHED_FIFO too (a
+    # CI run held on a 20 ms stale Excmd at 2.7 s), and this test is about the preset
+    # running and reporting its hardening; its latencies are the benchmark's
+    # (benchmarks/realtime_loop.py, docs/results.md), measured on an idle machine.
+    table = _preset_table()
+    table["interface"] = {**table["interface"], "watchdog_s": 0.1}
+    ages = dict.fromkeys(("max_feedback_age_s", "max_excmd_age_s"), 0.1)
+    table["execution"] = {**table["execution"], **ages, "max_kinematics_age_s": 0.12}
+    config = SystemConfig.from_table(table)
     goal, cmd = ready_hold()
     system = RealtimeSystem(config, real_arm())
     system.start()
