@@ -77,7 +77,10 @@ def test_an_interrupted_realtime_run_ends_on_the_brakes(sig, tmp_path):
             assert proc.poll() is None, proc.communicate()
             assert time.monotonic() < deadline
             time.sleep(0.1)
-        time.sleep(5.0)  # the children up, and the hold running
+        # The children up and the hold running: a start takes about 6 s here from the
+        # record's creation, more on a loaded 2-core machine (signalled at 5 s, a CI
+        # run caught one still at power-up, on the brakes); the run lasts 30 s.
+        time.sleep(10.0)
         proc.send_signal(sig)
         _, err = proc.communicate(timeout=90)
     finally:
@@ -88,6 +91,31 @@ def test_an_interrupted_realtime_run_ends_on_the_brakes(sig, tmp_path):
         (end,) = [m["result"] for _, m in reader.messages("/run/segment") if m["event"] == "end"]
     assert end["controller"]["state"] == "HELD", end["controller"]
     assert "watchdog" in end["controller"]["hold_reason"]
+
+
+@pytest.mark.slow
+def test_an_interrupt_while_the_realtime_run_starts_exits_cleanly(tmp_path):
+    """SIGTERM while the OS processes start (before the plant's has sent anything):
+    exit 130, no traceback (it raised KeyError 'plant' before), the arm never moved."""
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "jtservo", "run", "--realtime", "--duration", "30", "--json",
+         "--out", str(out)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+    )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 90.0
+        while not list(out.glob(".run.mcap.*.partial")):
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < deadline
+            time.sleep(0.05)
+        time.sleep(1.0)  # the children starting (a start takes about 6 s here)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=90)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, err.decode()[-2000:]
+    assert b"Traceback" not in err, err.decode()[-2000:]
 
 
 def _segments(reader: RunReader) -> list[dict]:

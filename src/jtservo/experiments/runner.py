@@ -299,8 +299,10 @@ def _run_realtime(
             raise
         finally:  # interrupted or failed: the plant stops last, on its brakes
             system.stop(brake=episode.interrupted or failed)
-        if not (episode.interrupted and len(system.plant_log()["t"]) < 2):
-            result = episode.result(system)  # before the arm's first tick: nothing to say
+        # Interrupted before the arm's first ticks (or before the plant's process was
+        # up: no log at all): nothing to say.
+        if not (episode.interrupted and _ticks(system) < 2):
+            result = episode.result(system)
     finally:
         episode.close()
         if record is not None and parts is not None:
@@ -311,6 +313,15 @@ def _run_realtime(
     if episode.interrupted:
         raise KeyboardInterrupt
     return result
+
+
+def _ticks(system: RealtimeSystem | DeployedSystem) -> int:
+    """The plant's ticks logged, 0 if its process left no results (stopped while it
+    started)."""
+    try:
+        return len(system.plant_log()["t"])
+    except KeyError:
+        return 0
 
 
 def record_realtime(

@@ -44,7 +44,8 @@ _COUNTER = 8  # the seqlock word before each record
 
 class Record:
     """One read of a buffer: the value and its header, read-only (the writer never
-    changes a record it wrote; a :class:`LocalStore`'s reads of one write share it).
+    changes a record it wrote; a :class:`LocalStore`'s reads of one write share it, a
+    :class:`SharedStore`'s are private copies).
 
     Attributes:
         name: the buffer.
@@ -432,7 +433,9 @@ class SharedStore(Store):
             if not c1 & 1:
                 copy = val.copy()
                 if int(ctr[0]) == c1:
-                    return Record(name, copy)
+                    # Read-only, as a local store's reads: one kind of array for the
+                    # compiled kernels (each kind is compiled apart, in its first cycle).
+                    return Record(name, _frozen(copy))
             spins += 1
             if spins % 256 == 0:  # a writer is mid-copy, or died there: yield, then give up
                 now = time.monotonic()

@@ -334,21 +334,18 @@ class Execution(CyclicProcess):
         p, R = self.servo.model.pose(q)
         warm = ServoCommand(Mode.WORLD, FREE_SPACE, p, R)
         self.servo.cycle(q, np.zeros(7), warm)
-        # And whole cycles on values read back from common-memory records: their
-        # arrays are other types to the compiled kernels, and the first cycle on them
-        # took 15 ms here, 20 to 150 ms on a busy machine (the watchdog's own scale).
-        # Both kinds of read: a local store's (read-only, shared) and a shared-memory
-        # store's (a private copy).
+        # And one whole cycle on values read back from common-memory records: their
+        # arrays (read-only, from every store) are other types to the compiled
+        # kernels, and the first cycle on them took 15 ms here, 20 to 150 ms on a busy
+        # machine (the watchdog's own scale).
         store = _ready_feedback()
         store.write("excmd", {**bufs.encode(warm), "switch": 0}, 0.0, 0.0)
-        for copies in (False, True):
-            io = _WarmIo(store, copies)
-            for model in (ForwardKinematics, Jacobian, Gravity, Nullspace):
-                proc = model(self.settings)
-                proc.setup()
-                proc.run(io)
-            self._ex_key = b""
-            self.run(io)
+        io = _WarmIo(store)
+        for model in (ForwardKinematics, Jacobian, Gravity, Nullspace):
+            proc = model(self.settings)
+            proc.setup()
+            proc.run(io)
+        self.run(io)
         self.fault, self._ex_key, self._cmd = 0, b"", None
         self._switch = self._last_tau = self._offset = None
         self._alive_seq, self._alive = 0, None
@@ -480,14 +477,12 @@ class _WarmIo:
 
     now = 0.0
 
-    def __init__(self, store: LocalStore, copies: bool = False) -> None:
+    def __init__(self, store: LocalStore) -> None:
         self._store = store
-        self._copies = copies
         self.clock = store.clock
 
     def read(self, name: str) -> Record:
-        rec = self._store.read(name)
-        return Record(name, rec.raw().copy()) if self._copies else rec
+        return self._store.read(name)
 
     def seq(self, name: str) -> int:
         return self._store.seq(name)
