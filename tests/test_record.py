@@ -576,7 +576,10 @@ def test_the_recorders_fast_messages_are_the_generic_encoders_bytes(
     tmp_path_factory, stamp, values, parts, frame
 ):
     """write_joint_state and write_vectors pack one struct per message; their bytes are
-    the ones write_ros2 makes from the builders, for every field present or left empty."""
+    mcap_ros2's generic encoder's for the builders' messages, for every field present
+    or left empty."""
+    from mcap_ros2._dynamic import serialize_dynamic
+
     path = tmp_path_factory.mktemp("fast") / "run.mcap"
     v = np.array(values)
     q, qd, tau = (v[7 * i : 7 * i + 7] if on else None for i, on in enumerate(parts))
@@ -584,19 +587,22 @@ def test_the_recorders_fast_messages_are_the_generic_encoders_bytes(
     quat = (
         v[3:7] / np.linalg.norm(v[3:7]) if np.linalg.norm(v[3:7]) > 0 else np.array([1, 0, 0, 0.0])
     )
+    want = {
+        "js": (JOINT_STATE, joint_state(stamp, names, q, qd, tau)),
+        "pt": (POINT_STAMPED, point_stamped(stamp, frame, v[:3])),
+        "ps": (POSE_STAMPED, pose_stamped(stamp, frame, v[:3], quat)),
+        "w": (WRENCH_STAMPED, wrench_stamped(stamp, frame, v[:3], v[3:6])),
+    }
     with RunWriter(path) as w:
-        w.write_joint_state("/a/js", stamp, names, q, qd, tau, 1)
-        w.write_ros2("/b/js", JOINT_STATE, joint_state(stamp, names, q, qd, tau), 1)
-        w.write_vectors("/a/pt", POINT_STAMPED, stamp, frame, v[:3], log_time_ns=1)
-        w.write_ros2("/b/pt", POINT_STAMPED, point_stamped(stamp, frame, v[:3]), 1)
-        w.write_vectors("/a/ps", POSE_STAMPED, stamp, frame, v[:3], quat, log_time_ns=1)
-        w.write_ros2("/b/ps", POSE_STAMPED, pose_stamped(stamp, frame, v[:3], quat), 1)
-        w.write_vectors("/a/w", WRENCH_STAMPED, stamp, frame, v[:3], v[3:6], log_time_ns=1)
-        w.write_ros2("/b/w", WRENCH_STAMPED, wrench_stamped(stamp, frame, v[:3], v[3:6]), 1)
+        w.write_joint_state("/js", stamp, names, q, qd, tau, 1)
+        w.write_vectors("/pt", POINT_STAMPED, stamp, frame, v[:3], log_time_ns=1)
+        w.write_vectors("/ps", POSE_STAMPED, stamp, frame, v[:3], quat, log_time_ns=1)
+        w.write_vectors("/w", WRENCH_STAMPED, stamp, frame, v[:3], v[3:6], log_time_ns=1)
     with open(path, "rb") as f:
         data = {c.topic: m.data for _, c, m in make_reader(f).iter_messages()}
-    for kind in ("js", "pt", "ps", "w"):
-        assert data[f"/a/{kind}"] == data[f"/b/{kind}"], kind
+    for kind, (type_name, msg) in want.items():
+        generic = serialize_dynamic(type_name, ROS2_MSGDEFS[type_name])[type_name]
+        assert data[f"/{kind}"] == bytes(generic(msg)), kind
 
 
 def test_a_fast_message_of_the_wrong_shape_is_refused(tmp_path):

@@ -22,6 +22,7 @@ builders below convert to ROS's (x, y, z, w).
 
 from __future__ import annotations
 
+import functools
 import io
 import json
 import math
@@ -178,7 +179,6 @@ class RunWriter:
         self._schemas: dict[tuple[str, str, bytes], int] = {}
         self._channels: dict[str, _Channel] = {}
         self._records: dict[str, tuple[_Channel, _RecordEncoder]] = {}
-        self._packers: dict[tuple[Any, ...], _Packer] = {}
         self._closed = False
 
     # --- context manager -----------------------------------------------------------
@@ -419,12 +419,7 @@ class RunWriter:
             () if a is None else _vec(f"{topic} {k}", a, len(names))
             for k, a in (("position", position), ("velocity", velocity), ("effort", effort))
         ]
-        key = (JOINT_STATE, names, len(parts[0]), len(parts[1]), len(parts[2]))
-        packer = self._packers.get(key)
-        if packer is None:
-            packer = self._packers[key] = _joint_state_packer(
-                names, (len(parts[0]), len(parts[1]), len(parts[2]))
-            )
+        packer = _joint_state_packer(names, (len(parts[0]), len(parts[1]), len(parts[2])))
         ch = self._ros2_channel(topic, JOINT_STATE)
         self._add(ch, log_time_ns, packer.pack(int(stamp_ns), *parts))
 
@@ -447,10 +442,7 @@ class RunWriter:
         if type_name == POSE_STAMPED:  # (w, x, y, z) here, (x, y, z, w) in ROS
             w, x, y, z = parts[1]
             parts[1] = [x, y, z, w]
-        key = (type_name, frame_id)
-        packer = self._packers.get(key)
-        if packer is None:
-            packer = self._packers[key] = _vectors_packer(frame_id, sizes)
+        packer = _vectors_packer(frame_id, sizes)
         ch = self._ros2_channel(topic, type_name)
         self._add(ch, log_time_ns, packer.pack(int(stamp_ns), *parts))
 
@@ -561,9 +553,10 @@ class RunWriter:
 # --- CDR of the standard messages, fast ------------------------------------------------
 #
 # mcap_ros2's encoder walks the parsed definition field by field (about 125 µs for a
-# JointState of 7 joints here); these write the same bytes with a few struct calls, for
-# messages as the builders below make them (complete, plain values). Anything else
-# (missing fields, other types) raises, and the generic encoder takes over. CDR: a
+# JointState of 7 joints here); these write the same bytes with one struct call on a
+# layout made once (a _Packer per joint names, frame and sizes), for messages as the
+# builders below make them (complete, plain values). Anything else (missing fields,
+# other types) raises, and the generic encoder takes over. CDR: a
 # 4-byte encapsulation header (little-endian CDR), then each value aligned to its size,
 # counted from after the header; strings are a uint32 length with the NUL, the bytes
 # and the NUL; sequences a uint32 count, then the items.
@@ -572,103 +565,13 @@ _CDR_LE = b"\x00\x01\x00\x00"
 #: The double arrays of the stamped vector messages, in order.
 _VECTOR_TYPES = {POINT_STAMPED: (3,), POSE_STAMPED: (3, 4), WRENCH_STAMPED: (3, 3)}
 _U32 = struct.Struct("<I")
-_TIME = struct.Struct("<iI")
-_D3 = struct.Struct("<3d")
-_D4 = struct.Struct("<4d")
-
-
-class _Cdr:
-    __slots__ = ("n", "parts")
-
-    def __init__(self, header: Mapping[str, Any]) -> None:
-        stamp = header["stamp"]
-        self.parts = [_CDR_LE, _TIME.pack(stamp["sec"], stamp["nanosec"])]
-        self.n = 8
-        self.string(header["frame_id"])
-
-    def put(self, b: bytes) -> None:
-        self.parts.append(b)
-        self.n += len(b)
-
-    def align(self, size: int) -> None:
-        r = self.n % size
-        if r:
-            self.put(b"\0" * (size - r))
-
-    def string(self, value: str) -> None:
-        b = value.encode()
-        self.align(4)
-        self.put(_U32.pack(len(b) + 1) + b + b"\0")
-
-    def doubles(self, st: struct.Struct, *values: float) -> None:
-        self.align(8)
-        self.put(st.pack(*values))
-
-    def double_sequence(self, values: Sequence[float]) -> None:
-        self.align(4)
-        self.put(_U32.pack(len(values)))
-        if len(values):
-            self.align(8)
-            self.put(struct.pack(f"<{len(values)}d", *values))
-
-    def bytes(self) -> bytes:
-        return b"".join(self.parts)
-
-
-def _cdr_joint_state(m: Mapping[str, Any]) -> bytes:
-    c = _Cdr(m["header"])
-    names = m["name"]
-    if isinstance(names, str):  # a str is a sequence too, of one-letter names
-        raise TypeError("name is a str, not a sequence of str")
-    c.align(4)
-    c.put(_U32.pack(len(names)))
-    for name in names:
-        c.string(name)
-    for key in ("position", "velocity", "effort"):
-        c.double_sequence(m[key])
-    return c.bytes()
-
-
-def _xyz_values(v: Mapping[str, float]) -> tuple[float, float, float]:
-    return v["x"], v["y"], v["z"]
-
-
-def _cdr_pose_stamped(m: Mapping[str, Any]) -> bytes:
-    c = _Cdr(m["header"])
-    q = m["pose"]["orientation"]
-    c.doubles(_D3, *_xyz_values(m["pose"]["position"]))
-    c.doubles(_D4, q["x"], q["y"], q["z"], q["w"])
-    return c.bytes()
-
-
-def _cdr_point_stamped(m: Mapping[str, Any]) -> bytes:
-    c = _Cdr(m["header"])
-    c.doubles(_D3, *_xyz_values(m["point"]))
-    return c.bytes()
-
-
-def _cdr_wrench_stamped(m: Mapping[str, Any]) -> bytes:
-    c = _Cdr(m["header"])
-    c.doubles(_D3, *_xyz_values(m["wrench"]["force"]))
-    c.doubles(_D3, *_xyz_values(m["wrench"]["torque"]))
-    return c.bytes()
-
-
-def _cdr_compressed_image(m: Mapping[str, Any]) -> bytes:
-    c = _Cdr(m["header"])
-    c.string(m["format"])
-    data = m["data"]
-    if not isinstance(data, bytes):
-        raise TypeError("data is not bytes")
-    c.align(4)
-    c.put(_U32.pack(len(data)) + data)
-    return c.bytes()
 
 
 class _Packer:
     """One message layout whose strings and sequence lengths are fixed (a recorder's
     joint states: the same names every time), packed by one ``struct`` call: about
-    1 µs against about 15 for :class:`_Cdr`, at every controller tick.
+    1 µs against about 15 for a message laid out at each call, and 125 for
+    mcap_ros2's encoder, at every controller tick.
 
     Built by laying the message out once: :meth:`fixed` bytes and :meth:`values` slots
     of doubles, each aligned as CDR aligns it (counted from after the encapsulation
@@ -728,6 +631,10 @@ class _Packer:
     def pack(self, stamp_ns: int, *slots: Sequence[float]) -> bytes:
         """The message at ``stamp_ns`` with the slots' values, in layout order."""
         sec, nanosec = divmod(stamp_ns, _NS)
+        return self.pack_time(sec, nanosec, *slots)
+
+    def pack_time(self, sec: int, nanosec: int, *slots: Sequence[float]) -> bytes:
+        """:meth:`pack` with the stamp as ``builtin_interfaces/Time``'s two fields."""
         args: list[Any] = [_CDR_LE, sec, nanosec]
         fixed = self._fixed
         for i, values in enumerate(slots):
@@ -743,8 +650,11 @@ def _header_packer(frame_id: str) -> _Packer:
     return p
 
 
-def _joint_state_packer(names: tuple[str, ...], counts: tuple[int, int, int]) -> _Packer:
-    p = _header_packer("")
+@functools.lru_cache(maxsize=64)
+def _joint_state_packer(
+    names: tuple[str, ...], counts: tuple[int, int, int], frame_id: str = ""
+) -> _Packer:
+    p = _header_packer(frame_id)
     p.align(4)
     p.fixed(_U32.pack(len(names)))
     for name in names:
@@ -754,6 +664,7 @@ def _joint_state_packer(names: tuple[str, ...], counts: tuple[int, int, int]) ->
     return p.done()
 
 
+@functools.lru_cache(maxsize=64)
 def _vectors_packer(frame_id: str, sizes: tuple[int, ...]) -> _Packer:
     """A stamped message of fixed double arrays: PointStamped (3), PoseStamped (3, 4),
     WrenchStamped (3, 3)."""
@@ -761,6 +672,52 @@ def _vectors_packer(frame_id: str, sizes: tuple[int, ...]) -> _Packer:
     for n in sizes:
         p.values(n)
     return p.done()
+
+
+def _cdr_joint_state(m: Mapping[str, Any]) -> bytes:
+    names = m["name"]
+    if isinstance(names, str):  # a str is a sequence too, of one-letter names
+        raise TypeError("name is a str, not a sequence of str")
+    h, parts = m["header"], (m["position"], m["velocity"], m["effort"])
+    counts = (len(parts[0]), len(parts[1]), len(parts[2]))
+    packer = _joint_state_packer(tuple(names), counts, h["frame_id"])
+    return packer.pack_time(h["stamp"]["sec"], h["stamp"]["nanosec"], *parts)
+
+
+def _xyz_values(v: Mapping[str, float]) -> tuple[float, float, float]:
+    return v["x"], v["y"], v["z"]
+
+
+def _cdr_vectors(type_name: str, m: Mapping[str, Any], *parts: Sequence[float]) -> bytes:
+    h = m["header"]
+    packer = _vectors_packer(h["frame_id"], _VECTOR_TYPES[type_name])
+    return packer.pack_time(h["stamp"]["sec"], h["stamp"]["nanosec"], *parts)
+
+
+def _cdr_pose_stamped(m: Mapping[str, Any]) -> bytes:
+    q = m["pose"]["orientation"]
+    xyzw = (q["x"], q["y"], q["z"], q["w"])
+    return _cdr_vectors(POSE_STAMPED, m, _xyz_values(m["pose"]["position"]), xyzw)
+
+
+def _cdr_point_stamped(m: Mapping[str, Any]) -> bytes:
+    return _cdr_vectors(POINT_STAMPED, m, _xyz_values(m["point"]))
+
+
+def _cdr_wrench_stamped(m: Mapping[str, Any]) -> bytes:
+    w = m["wrench"]
+    return _cdr_vectors(WRENCH_STAMPED, m, _xyz_values(w["force"]), _xyz_values(w["torque"]))
+
+
+def _cdr_compressed_image(m: Mapping[str, Any]) -> bytes:
+    h, data = m["header"], m["data"]
+    if not isinstance(data, bytes):
+        raise TypeError("data is not bytes")
+    p = _header_packer(h["frame_id"])  # then the format, and the pixels' uint8 sequence
+    p.string(m["format"])
+    p.align(4)
+    p.fixed(_U32.pack(len(data)))
+    return p.done().pack_time(h["stamp"]["sec"], h["stamp"]["nanosec"]) + data
 
 
 _FAST_CDR: dict[str, Callable[[Mapping[str, Any]], bytes]] = {
