@@ -15,7 +15,6 @@ import math
 import time
 from collections.abc import Callable, Generator, Mapping
 from dataclasses import dataclass, field
-from types import GeneratorType
 from typing import Any, Protocol
 
 from jtservo.rcs import interrupt
@@ -182,10 +181,10 @@ class LockstepExecutor:
     def _next_time(self, t_end: int) -> int:
         """The earliest event after now (or ``t_end``)."""
         now = self.now_ns
-        best = t_end if t_end > now else None
+        best: float = t_end if t_end > now else math.inf
         for d in self._devices:
             t = d.next_event_ns(now)
-            if t is not None and t > now and (best is None or t < best):
+            if t is not None and now < t < best:
                 best = t
         waiting = False
         for b in self.boards:
@@ -201,13 +200,13 @@ class LockstepExecutor:
                 t = j.wait_until_ns
             else:
                 continue
-            if t is not None and t > now and (best is None or t < best):
+            if t is not None and now < t < best:
                 best = t
         if waiting and self.wake_hint is not None:
             t = self.wake_hint()
-            if t is not None and t > now and (best is None or t < best):
+            if t is not None and now < t < best:
                 best = t
-        return now if best is None else best
+        return now if best == math.inf else int(best)
 
     def _fail(self, job: _Job, exc: BaseException) -> ProcessFailedError:
         import traceback
@@ -223,7 +222,7 @@ class LockstepExecutor:
         try:
             if first:
                 res = job.process.run(job.io)
-                if res is not None and (type(res) is GeneratorType or isinstance(res, Generator)):
+                if res is not None and isinstance(res, Generator):  # (most return None)
                     job.gen = res
                     job.wait = w = next(res)
                     job.wait_until_ns = self.now_ns + to_ns(w.timeout_s)
@@ -246,8 +245,7 @@ class LockstepExecutor:
         assert job is not None
         name = job.process.name
         now_ns = self.now_ns
-        pending, job.io.pending = job.io.pending, []
-        for buf, values, t_sample in pending:
+        for buf, values, t_sample in job.io.pending:  # (cleared when its next run starts)
             seq = self.store.write(buf, values, now_ns / NS, t_sample)
             self.trace.add(now_ns, WRITE, buf, seq, t_sample)
         self.trace.add(now_ns, FINISH, name)

@@ -8,6 +8,7 @@ needs the fresh q̇ (for its damping), so Execution does that last product.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Generator, Mapping
 from typing import Any
 
@@ -494,18 +495,13 @@ class _WarmIo:
         raise RuntimeError(f"no device '{name}' in a warm-up cycle")
 
 
+@functools.cache
 def warm_up() -> None:
     """Loads the servo's compiled kernels into this OS process (from numba's cache, or
     compiled the first time): about 0.4 s, once per process, which the first Execution
     set up would otherwise spend inside the first episode (a pool worker calls it
     before its first). Once per process: later calls return at once."""
-    global _warm
-    if not _warm:
-        Execution(ServoSettings()).setup()
-        _warm = True
-
-
-_warm = False
+    Execution(ServoSettings()).setup()
 
 
 def _ready_feedback() -> LocalStore:
