@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from jtservo.experiments.timing import ready_hold
 from jtservo.rcs.network import (
@@ -32,6 +33,7 @@ from jtservo.spatial import quat_from_matrix
 from jtservo.system import SystemConfig
 from jtservo.system.deployed import DeployedSystem
 from jtservo.system.deployment import OPERATOR, Deployment
+from jtservo.system.remote import SILENT_S, NotConnectedError, RemoteOperator
 from jtservo.system.ros2 import GOAL_TOPIC, TOPICS, topic_key
 from jtservo.system.security import access_control, make_credentials
 from test_deployment import ROOT, deployment_file
@@ -224,11 +226,13 @@ def test_a_remote_operator_moves_the_arm_with_the_credentials_and_not_without(tm
     # servo node's boards stalled for more than 120 ms in 2 of 5 runs while the clients
     # below started beside them (a safe hold, and then no move): a real-time problem
     # of its own (docs/results.md), not this test's subject.
+    # 45 s: the three clients below take about 20 s here after the start, and a CI run
+    # 1.5 times slower ended a 30 s run during the last motion (the arm 13 mm short).
     config = _loaded_config(tmp_path)
     run = subprocess.Popen(
         [sys.executable, "-m", "jtservo", "run", "--realtime", "--deployment", str(path),
          "--config", str(config),
-         "--listen", listen, "--duration", "30", "--out", str(out), "--json"],
+         "--listen", listen, "--duration", "45", "--out", str(out), "--json"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     try:
@@ -285,6 +289,25 @@ def test_a_remote_operator_moves_the_arm_with_the_credentials_and_not_without(tm
         cmds = r.record_arrays("/rcs/primitive_command")
     assert len(cmds["seq"]) == 2
     assert np.allclose(np.diff(cmds["p_goal"], axis=0), [[0.0, 0.0, -0.05]], atol=1e-3)
+
+
+def test_a_remote_operator_stops_waiting_when_the_running_system_goes_silent():
+    """A remote motion outlasting the running system (its --duration ended, or the link
+    was lost) must not be reported as done from the last feedback heard: the remote's
+    wait raises once the joint feedback is older than the links' lease. (A CI run
+    exited 0 with the arm 13 mm from the goal, the system having stopped mid-motion.)"""
+    op = RemoteOperator(
+        Deployment.load("loopback"), ("tcp/127.0.0.1:9",), Credentials("operator", "x", None)
+    )
+    # As start() leaves it, without the network: the store its subscribers fill.
+    op.store = LocalStore(op.config.schemas(), op.clock.domain)  # type: ignore[assignment]
+    heard = {"q": np.zeros(7), "qd": np.zeros(7), "state": 0}
+    op.store.write("joint_feedback", heard, op.now - 0.2)
+    op.run(0.01)  # heard 0.2 s ago: waiting goes on
+    op.store.write("joint_feedback", heard, op.now - SILENT_S - 0.1)
+    with pytest.raises(NotConnectedError, match="went silent"):
+        op.run(0.01)
+    op.store = None
 
 
 def test_a_node_needs_its_own_credentials(tmp_path):

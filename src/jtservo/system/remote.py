@@ -31,6 +31,7 @@ from jtservo.rcs.config import to_ns
 from jtservo.rcs.exceptions import RcsError
 from jtservo.rcs.network import (
     ATTACHMENT,
+    LEASE_MS,
     Credentials,
     Endpoints,
     ZenohStore,
@@ -151,7 +152,21 @@ class RemoteOperator:
         raise RcsError(f"a remote operator sends Primitive commands, not a {cmd.mode} command")
 
     def run(self, duration: float) -> None:
+        """Waits ``duration`` s of this clock.
+
+        Raises:
+            NotConnectedError: the running system has gone silent (no joint feedback
+                for :data:`SILENT_S`: it stopped, or the link is lost), so whatever
+                this operator waits for will not come, and nothing it reads is fresh.
+        """
         time.sleep(max(duration, 0.0))
+        jf = self.read("joint_feedback")
+        age = self.now - jf.stamp if not jf.empty else float("inf")
+        if age > SILENT_S:
+            raise NotConnectedError(
+                f"the running system at {', '.join(self.connect)} went silent: no joint "
+                f"feedback for {age:.1f} s (it stopped, or the link is lost)"
+            )
 
     def safe_hold(self, settle_s: float = 1.0) -> None:
         """Nothing to stop here: the running system holds the arm itself."""
@@ -168,6 +183,11 @@ class RemoteOperator:
             self.store.close()
             self.store = None
 
+
+#: How long the running system's joint feedback may be silent before a remote operator
+#: takes it as gone, s: the links' liveliness lease (a 5 ms feedback arrives 200 times
+#: in it).
+SILENT_S = LEASE_MS / 1000
 
 #: The records a remote operator sends: Primitive commands, and resets of a fault latch.
 RELAYED = ("primitive_command", "reset")
