@@ -237,5 +237,5 @@ def test_video_without_imageio_ffmpeg(
 
     monkeypatch.setitem(sys.modules, "imageio_ffmpeg", None)  # import raises ImportError
     model, data = board_model
-    with pytest.raises(MissingDependencyError, match="pip install 'imageio-ffmpeg"):
+    with pytest.raises(MissingDependencyError, match=r"pip install 'jtservo\[video\]'"):
         VideoRecorder(model, data, tmp_path / "x.mp4", width=32, height=16)

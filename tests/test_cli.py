@@ -102,6 +102,9 @@ def test_a_bad_task_file_exits_2_naming_the_step_and_key(text, needles, capsys, 
         (["plot", "/no/such/run.mcap"], ["/no/such/run.mcap"]),
         (["catch", "--layout", "/no/such/pins.toml"], ["--layout"]),
         (["timing", "--config", "/no/such/config.toml"], ["config"]),
+        # A bare name that is not a packaged example: the examples are listed.
+        (["run", "free_spac"], ["task file", "free_spac", "free_space, table_contact"]),
+        (["catch", "--vision", "fast_cam"], ["--vision", "fast_cam", "fast_camera"]),
     ],
 )
 def test_a_missing_file_exits_2_naming_it(argv, needles, capsys, tmp_path):
@@ -248,6 +251,34 @@ def test_demo_quick_sets_the_paper_beside_this_run(quick_demo):
 
 
 @pytest.mark.slow
+@pytest.mark.slow
+def test_the_demo_record_has_one_clock_for_its_segments(quick_demo):
+    """Header stamps on the run's clock: each ROS 2 message stamped at its log time, in
+    every segment of the merged record (timing, contact, each catch trial, merged from
+    worker files): plots by stamp lay them end to end."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    from jtservo.figures.replay import segments
+    from jtservo.record.reader import RunReader
+
+    out, _ = quick_demo
+    path = out / "run.mcap"
+    with RunReader(path) as r:
+        segs = segments(r)
+    assert len(segs) >= 5  # timing, contact, the three catch trials, ...
+    topics = ["/joint_states", "/truth/tool", "/joint_torque_command"]
+    seen: dict[str, set[int]] = {}
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for _, channel, message, ros in reader.iter_decoded_messages(topics=topics):
+            stamp = ros.header.stamp.sec * 1_000_000_000 + ros.header.stamp.nanosec
+            assert stamp == message.log_time, (channel.topic, stamp, message.log_time)
+            k = next(i for i, sv in enumerate(segs) if sv.offset_ns <= stamp <= sv.end_ns)
+            seen.setdefault(channel.topic, set()).add(k)
+    assert all(len(ks) >= 5 for ks in seen.values()), seen
+
+
 def test_plot_draws_the_same_figures_from_the_record_alone(quick_demo, tmp_path, capsys):
     out, s = quick_demo
     again = tmp_path / "again"
@@ -320,3 +351,60 @@ def test_a_new_run_replaces_the_figures_an_earlier_one_drew(capsys, tmp_path):
     capsys.readouterr()
     assert not (tmp_path / "tracking_move.png").exists()  # the earlier run's, gone
     assert mine.read_bytes() == b"not jtservo's"  # never a file jtservo did not draw
+
+
+# -- packaging --------------------------------------------------------------------------
+
+
+def test_version_and_python_dash_m(capsys):
+    import subprocess
+    import sys
+
+    from jtservo import __version__
+
+    assert main(["--version"]) == 0
+    assert capsys.readouterr().out.strip() == f"jtservo {__version__}"
+    done = subprocess.run(
+        [sys.executable, "-m", "jtservo", "--version"], capture_output=True, text=True
+    )
+    assert (done.returncode, done.stdout.strip()) == (0, f"jtservo {__version__}")
+
+
+def test_shell_completion_completes_commands_and_options():
+    import os
+    import subprocess
+    import sys
+
+    def complete(words: str) -> list[str]:
+        env = os.environ | {
+            "_JTSERVO_COMPLETE": "complete_bash",
+            "COMP_WORDS": words,
+            "COMP_CWORD": str(len(words.split()) - 1),
+        }
+        code = "import sys; from jtservo.cli import main; sys.exit(main())"
+        done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+        return done.stdout.split()
+
+    assert complete("jtservo ti") == ["timing"]
+    assert "--strategy" in complete("jtservo catch --st")
+
+
+def test_the_packaged_examples_are_the_ones_in_configs_and_load_by_name():
+    from pathlib import Path
+
+    from jtservo.primitive.task import EXAMPLES, Task
+    from jtservo.sensory.settings import VisionSettings
+    from jtservo.settings import example_file, example_names
+
+    root = Path(__file__).resolve().parents[1]
+    for examples, folder in ((EXAMPLES, "tasks"), (VisionSettings.examples, "vision")):
+        assert examples is not None
+        names = example_names(examples)
+        assert names == sorted(p.stem for p in (root / "configs" / folder).glob("*.toml"))
+        for name in names:
+            packaged = example_file(name, examples)
+            assert packaged is not None
+            assert packaged.read_text() == (root / "configs" / folder / f"{name}.toml").read_text()
+    assert Task.load("free_space").name == Task.load(root / "configs/tasks/free_space.toml").name
+    fast = VisionSettings.load("fast_camera")
+    assert (fast.update_period_s, fast.latency_s) == (0.0167, 0.0326)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import struct
 from pathlib import Path
 from typing import Any
@@ -404,6 +405,42 @@ def test_the_fast_cdr_is_the_generic_encoders_bytes(type_name: str, msg: dict[st
     assert _FAST_CDR[type_name](msg) == generic(msg)
 
 
+@pytest.mark.parametrize(("type_name", "msg"), _ros2_examples())
+def test_the_generic_encoder_is_mcap_ros2s_bytes(type_name: str, msg: dict[str, Any]) -> None:
+    """jtservo's generic encoder (rosbags) against mcap_ros2's own, two independent
+    CDR implementations, on the same messages."""
+    from mcap_ros2._dynamic import serialize_dynamic
+
+    from jtservo.record.cdr import cdr_encoder
+
+    reference = serialize_dynamic(type_name, ROS2_MSGDEFS[type_name])[type_name]
+    plain = {k: v for k, v in msg.items() if k != "data"}  # mcap_ros2 takes lists
+    plain = json.loads(json.dumps(plain, default=lambda a: a.tolist()))
+    if "data" in msg:
+        plain["data"] = msg["data"]
+    assert cdr_encoder(type_name, ROS2_MSGDEFS[type_name])(msg) == reference(plain)
+
+
+@pytest.mark.parametrize(
+    ("msg", "where"),
+    [
+        ({"header": {"stamp": {"sec": 1.5}}}, "header.stamp.sec"),
+        ({"header": {"stamp": {"nanosec": -1}}}, "header.stamp.nanosec"),
+        ({"header": {"frame_id": 3}}, "header.frame_id"),
+        ({"pose": {"position": {"x": "1"}}}, "pose.position.x"),
+        ({"pose": {"position": {"w": 1.0}}}, "pose.position"),
+    ],
+)
+def test_the_generic_encoder_names_the_field_that_does_not_encode(
+    msg: dict[str, Any], where: str
+) -> None:
+    from jtservo.record.cdr import cdr_encoder
+
+    encode = cdr_encoder(POSE_STAMPED, ROS2_MSGDEFS[POSE_STAMPED])
+    with pytest.raises((TypeError, ValueError), match=re.escape(where)):
+        encode(msg)
+
+
 def test_incomplete_ros2_messages_take_their_defaults(tmp_path: Path) -> None:
     with RunWriter(tmp_path / "run.mcap") as w:
         w.write_ros2("/p", POSE_STAMPED, {"pose": {"position": {"x": np.float64(2.0)}}}, 0)
@@ -481,7 +518,12 @@ def test_merge_shifts_times_and_shares_channels(tmp_path: Path) -> None:
         assert _same(fb["q"][1:], _expected([_feedback(i) for i in range(3)])["q"])
         ball = r.ros2_arrays("/ball")
         assert list(ball["log_time_ns"]) == [7 * NS, 7 * NS + 10, 7 * NS + 20]
-        assert _same(ball["stamp"], np.arange(3) * 1e-9)  # payloads untouched
+        # One clock: the header stamps shifted with the log times, the rest untouched.
+        stamps = [m["header"]["stamp"] for _, m in r.messages("/ball")]
+        assert stamps == [{"sec": 7, "nanosec": i} for i in range(3)]
+        assert _same(ball["p"][:, 0], np.arange(3.0))
+        other = [m["header"]["stamp"] for _, m in r.messages("/other")]
+        assert other == [{"sec": 0, "nanosec": 0}]  # this file's own: not shifted
         assert r.metadata() == {}  # a worker's metadata stays out
 
 

@@ -45,11 +45,32 @@ app = typer.Typer(
     name="jtservo",
     help="The NIST Jacobian-transpose servo on a simulated Robotics Research K-1607.",
     no_args_is_help=True,
-    add_completion=False,
+    add_completion=True,  # --install-completion / --show-completion (bash, zsh, fish)
     pretty_exceptions_enable=False,
     rich_markup_mode="markdown",
     context_settings={"help_option_names": ["-h", "--help"]},
 )
+
+
+def _print_version(value: bool) -> None:
+    if value:
+        from jtservo import __version__
+
+        print(f"jtservo {__version__}")
+        raise typer.Exit(0)
+
+
+@app.callback()
+def _root(
+    version: Annotated[
+        bool,
+        typer.Option(
+            "--version", callback=_print_version, is_eager=True, help="print the version, exit"
+        ),
+    ] = False,
+) -> None:
+    """The NIST Jacobian-transpose servo on a simulated Robotics Research K-1607."""
+
 
 #: The argv of the command being run (kept in its record).
 _ARGV: list[str] = []
@@ -380,19 +401,24 @@ def _print_timing(s: dict[str, Any]) -> None:
 
 @app.command(
     epilog=_examples(
-        "jtservo run configs/tasks/free_space.toml",
-        "jtservo run configs/tasks/table_contact.toml --scene table",
+        "jtservo run free_space",
+        "jtservo run table_contact --scene table",
+        "jtservo run my_task.toml",
         "jtservo run --realtime --duration 10 --json",
         "jtservo run --scene board --duration 6",
         "jtservo run --realtime --scene board --duration 10",
         "jtservo run --realtime --deployment loopback --duration 10",
-        "jtservo run configs/tasks/free_space.toml --connect tcp/127.0.0.1:7470 "
+        "jtservo run free_space --connect tcp/127.0.0.1:7470 "
         "--credentials runs/run/credentials/operator.toml",
     )
 )
 def run(
     taskfile: Annotated[
-        Path | None, typer.Argument(help="a TOML task file of motions and dwells")
+        Path | None,
+        typer.Argument(
+            help="a TOML task file of motions and dwells, or a packaged one: free_space, "
+            "table_contact"
+        ),
     ] = None,
     scene: Annotated[SceneName, typer.Option(help="what is around the arm")] = SceneName.NONE,
     realtime: Annotated[bool, typer.Option(help="OS processes on the wall clock")] = False,
@@ -530,8 +556,7 @@ def _endpoints(values: list[str]) -> Iterator[str]:
 
 @app.command(
     epilog=_examples(
-        "jtservo node --deployment configs/deployments/two_hosts.toml --node world "
-        "--credentials world.toml",
+        "jtservo node --deployment my_hosts.toml --node world --credentials world.toml",
     )
 )
 def node(
@@ -995,7 +1020,10 @@ def catch(
     vision_latency_ms: Annotated[
         float | None, typer.Option(help="first exposure to ball position, ms (seed 103)")
     ] = None,
-    vision: Annotated[Path | None, typer.Option(help="a vision settings file (TOML)")] = None,
+    vision: Annotated[
+        Path | None,
+        typer.Option(help="a vision settings file (TOML), or a packaged one: fast_camera"),
+    ] = None,
     dump: Annotated[
         bool, typer.Option(help="after each catch, tip the ball into the chute and return")
     ] = False,
@@ -1057,9 +1085,27 @@ def catch(
     for opt, k in (("--plot-trial", plot_trial), ("--video", video)):
         if k is not None and not 0 <= k < trials:
             raise OptionError(f"{opt}: must be a trial index, 0 to {trials - 1}")
-    for opt, f in (("--layout", layout), ("--vision", vision), ("--catch-file", catch_file)):
+    if video is not None:
+        import importlib.util
+
+        if importlib.util.find_spec("imageio_ffmpeg") is None:  # before any trial runs
+            raise OptionError(
+                "--video: needs imageio-ffmpeg, which is not installed "
+                "(pip install 'jtservo[video]')"
+            )
+    for opt, f in (("--layout", layout), ("--catch-file", catch_file)):
         if f is not None and not f.is_file():
             raise OptionError(f"{opt}: no file {f}")
+    if vision is not None and not vision.is_file():
+        from jtservo.sensory.settings import VisionSettings
+        from jtservo.settings import example_file, example_names
+
+        examples = VisionSettings.examples or ("", "")
+        packaged = example_file(vision, examples)
+        if packaged is None:
+            names = ", ".join(example_names(examples))
+            raise OptionError(f"--vision: no file {vision}, nor a packaged one ({names})")
+        vision = packaged
     named = {
         "vision_period_s": "--vision-period-ms",
         "vision_latency_s": "--vision-latency-ms",

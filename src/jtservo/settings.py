@@ -282,11 +282,14 @@ class SettingsBase:
             class itself is flat); a field in no section is a top-level key. A field
             named ``source`` is filled with the file's name when loaded.
         packaged: (package, resource) of the packaged file :meth:`load` reads by default.
+        examples: (package, folder) of the packaged examples :meth:`load` also takes by
+            name (``fast_camera`` for ``<folder>/fast_camera.toml``).
     """
 
     error: ClassVar[type[InvalidInputError]] = InvalidInputError
     sections: ClassVar[Mapping[str, str]] = {}
     packaged: ClassVar[tuple[str, str] | None] = None
+    examples: ClassVar[tuple[str, str] | None] = None
     __dataclass_fields__: ClassVar[dict[str, Any]]  # a dataclass, to type checkers
 
     @classmethod
@@ -323,7 +326,7 @@ class SettingsBase:
             the class's ``error``: unreadable, not TOML, or a bad entry.
         """
         klass: Any = cls
-        source, table = read_toml(path, klass.packaged, klass.error)
+        source, table = read_toml(path, klass.packaged, klass.error, klass.examples)
         return klass.from_table(table, source, **overrides)
 
 
@@ -391,17 +394,53 @@ def settings(cls: type[T]) -> type[T]:
 MAX_FILE_BYTES = 1 << 20
 
 
+def example_names(examples: tuple[str, str]) -> list[str]:
+    """The names of the packaged examples in (package, folder), sorted."""
+    package, folder = examples
+    ref = resources.files(package).joinpath(folder)
+    return sorted(f.name[:-5] for f in ref.iterdir() if f.name.endswith(".toml"))
+
+
+def _example(path: str | Path, examples: tuple[str, str] | None) -> tuple[str, str] | None:
+    """(package, resource) of the packaged example ``path`` names: a bare name (no
+    folder, no suffix) that is not a file here."""
+    name = str(path)
+    if examples is None or Path(name).exists() or "/" in name or "." in name:
+        return None
+    package, folder = examples
+    if name in example_names(examples):
+        return package, f"{folder}/{name}.toml"
+    return None
+
+
+def example_file(path: str | Path, examples: tuple[str, str]) -> Path | None:
+    """The installed file of the packaged example ``path`` names, or None (see
+    :func:`read_toml`)."""
+    found = _example(path, examples)
+    if found is None:
+        return None
+    return Path(str(resources.files(found[0]).joinpath(found[1])))
+
+
 def read_toml(
     path: str | Path | None,
     packaged: tuple[str, str] | None,
     error: type[InvalidInputError] = InvalidInputError,
+    examples: tuple[str, str] | None = None,
 ) -> tuple[str, dict[str, Any]]:
-    """(the file's name for messages, its parsed table): ``path``, or the packaged file.
+    """(the file's name for messages, its parsed table): ``path``, the packaged file
+    (``path`` None), or a packaged example that ``path`` names (see ``examples``).
+
+    Args:
+        examples: (package, folder) of packaged examples: a ``path`` that is a bare name
+            and not a file here reads ``<folder>/<name>.toml`` of ``package``.
 
     Raises:
         ``error`` with field ``"<file>: (file)"``: missing, unreadable, not UTF-8, or
-            not TOML.
+            not TOML (a missing bare name lists the examples).
     """
+    if path is not None and (example := _example(path, examples)) is not None:
+        path, packaged = None, example
     if path is None:
         if packaged is None:
             raise error("(file)", "no file given", "a TOML file")
@@ -424,7 +463,10 @@ def read_toml(
                 )
             text = data.decode("utf-8")
         except FileNotFoundError:
-            raise error(f"{name}: (file)", "does not exist", "a TOML file") from None
+            allowed = "a TOML file"
+            if examples is not None:
+                allowed += f" or a packaged example: {', '.join(example_names(examples))}"
+            raise error(f"{name}: (file)", "does not exist", allowed) from None
         except (OSError, UnicodeDecodeError) as exc:
             raise error(
                 f"{name}: (file)", f"cannot read ({exc})", "a readable UTF-8 TOML file"

@@ -55,6 +55,14 @@ class SegmentView:
         exclusive; the segment's last messages are at its end)."""
         return self.offset_ns, self.end_ns + 1
 
+    def ros2(self, reader: RunReader, topic: str) -> dict[str, np.ndarray]:
+        """A standard ROS 2 channel's arrays in the segment (``RunReader.ros2_arrays``),
+        its ``stamp`` moved from the run's clock to the segment's simulated time, s: the
+        time of its ``/rcs`` records' stamps."""
+        arrays = reader.ros2_arrays(topic, *self.span())
+        arrays["stamp"] = arrays["stamp"] - self.offset_ns / 1e9
+        return arrays
+
 
 def segments(reader: RunReader) -> list[SegmentView]:
     """The record's segments in order. One that began but never ended (the run was
@@ -165,7 +173,7 @@ def _tracking(reader: RunReader, seg: SegmentView, out: Path) -> list[Path]:
     lo, hi = seg.span()
     if not _has(reader, "/truth/tool", "/rcs/primitive_status"):
         return []  # no Primitive motion in this run (float mode, a hold)
-    truth = reader.ros2_arrays("/truth/tool", lo, hi)
+    truth = seg.ros2(reader, "/truth/tool")
     t_d, p_d, R_d = _desired(reader, lo, hi)
     if len(truth["stamp"]) == 0 or not np.isfinite(p_d).any():
         return []
@@ -193,15 +201,14 @@ def _tracking(reader: RunReader, seg: SegmentView, out: Path) -> list[Path]:
 
 
 def _torques(reader: RunReader, seg: SegmentView, out: Path) -> list[Path]:
-    lo, hi = seg.span()
     if not _has(reader, "/joint_torque_command"):
         return []
-    cmd = reader.ros2_arrays("/joint_torque_command", lo, hi)
+    cmd = seg.ros2(reader, "/joint_torque_command")
     if len(cmd["stamp"]) == 0:
         return []
     tau_applied = None
     if _has(reader, "/truth/joint_states"):
-        applied = reader.ros2_arrays("/truth/joint_states", lo, hi)
+        applied = seg.ros2(reader, "/truth/joint_states")
         if len(applied["stamp"]):
             tau_applied = _held(cmd["stamp"], applied["stamp"], applied["effort"])
     fig = joint_torques(
@@ -220,7 +227,7 @@ def _contact(reader: RunReader, seg: SegmentView, out: Path) -> list[Path]:
     figs = _tracking(reader, seg, out) + _torques(reader, seg, out)
     if not _has(reader, "/ft_sensor", "/rcs/primitive_status") or "kp_z_n_per_m" not in seg.info:
         return figs
-    ft = reader.ros2_arrays("/ft_sensor", lo, hi)
+    ft = seg.ros2(reader, "/ft_sensor")
     st = reader.record_arrays("/rcs/primitive_status", lo, hi)
     if len(ft["stamp"]) == 0 or len(st["stamp"]) == 0:
         return figs
@@ -240,17 +247,16 @@ def _contact(reader: RunReader, seg: SegmentView, out: Path) -> list[Path]:
 
 
 def _catch_trial(reader: RunReader, seg: SegmentView, out: Path, first: bool) -> list[Path]:
-    lo, hi = seg.span()
     if (
         not _has(reader, "/truth/ball", "/truth/cup_mouth", "/catch/goal")
         or "board" not in seg.info
     ):
         return []
-    ball = reader.ros2_arrays("/truth/ball", lo, hi)
+    ball = seg.ros2(reader, "/truth/ball")
     if len(ball["stamp"]) < 2:
         return []  # stopped before the release
-    mouth = reader.ros2_arrays("/truth/cup_mouth", lo, hi)
-    goal = reader.ros2_arrays("/catch/goal", lo, hi)
+    mouth = seg.ros2(reader, "/truth/cup_mouth")
+    goal = seg.ros2(reader, "/catch/goal")
     paths = {
         "t": ball["stamp"],
         "ball": ball["p"],

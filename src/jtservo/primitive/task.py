@@ -60,6 +60,8 @@ Array = NDArray[np.float64]
 #: reach (about 1.6 m), so that a goal in millimetres is refused, not sent to the reach
 #: check as metres.
 POSITION_MAX_M = 5.0
+#: The packaged example task files, by name (``jtservo run free_space``).
+EXAMPLES = ("jtservo.primitive", "data/tasks")
 #: The largest joint goal, rad (``q``) and deg (``q_deg``): two turns; the joint limits
 #: (all within half a turn) are the reach check's, before anything moves.
 Q_MAX_RAD = 4.0 * math.pi
@@ -238,13 +240,14 @@ class Task:
 
     @classmethod
     def load(cls, path: str | Path) -> Task:
-        """Reads and checks a task file.
+        """Reads and checks a task file, or the packaged example it names
+        (:data:`EXAMPLES`: ``free_space``, ``table_contact``).
 
         Raises:
             TaskFileError: missing, not TOML, or a step with a bad key or value.
         """
         try:
-            source, table = read_toml(path, None, TaskFileError)
+            source, table = read_toml(path, None, TaskFileError, EXAMPLES)
         except TaskFileError as exc:
             raise TaskFileError("task file", f"{path}: {exc.problem}", exc.allowed) from None
         return cls.from_table(table, source)

@@ -22,8 +22,12 @@ Channels of a simulated system (:class:`SystemRecorder`):
 - ``/rcs/trace``: the timing trace (process starts and finishes, writes, torque
   applications), in batches.
 
-Frames: ``world`` is the K-1607 base frame. Times: a message's log time is the segment's
-offset plus the simulated time, ns; header stamps are simulated time.
+Frames: ``world`` is the K-1607 base frame. Times: one clock for the run. A message's
+log time is the segment's offset plus the simulated time, ns, and a ROS 2 header's stamp
+is on the same clock (the log time of the instant it stamps: a write, an exposure), in
+every segment, so that plots by header stamp lay the segments end to end as log time
+does. The ``/rcs`` records keep their own ``stamp`` and ``t_sample``: the writer's clock,
+the segment's simulated time.
 """
 
 from __future__ import annotations
@@ -321,14 +325,13 @@ class BufferRecorder:
     def on_write(self, name: str, rec: np.ndarray) -> None:
         """The store's tap: one write of buffer ``name``."""
         w = self.writer
-        stamp = float(rec["stamp"][0])
-        t = self.segment.log_time(stamp)
-        stamp_ns = round(stamp * NS)
+        seg = self.segment
+        t = stamp_ns = seg.log_time(float(rec["stamp"][0]))  # one clock: the stamp is t
         r = rec[0]
         if name == "camera_pair":
             assert self._pair is not None
-            w.write_image("/camera/image_a", r["image_a"], round(r["t_a"] * NS), "camera", t)
-            w.write_image("/camera/image_b", r["image_b"], round(r["t_b"] * NS), "camera", t)
+            w.write_image("/camera/image_a", r["image_a"], seg.log_time(r["t_a"]), "camera", t)
+            w.write_image("/camera/image_b", r["image_b"], seg.log_time(r["t_b"]), "camera", t)
             small = np.zeros(1, dtype=self._pair.dtype)
             for f in small.dtype.names or ():
                 small[f] = rec[f]
@@ -415,8 +418,7 @@ class SystemRecorder:
 
     def _on_tick(self, t_s: float, plant: Any) -> None:
         w = self.writer
-        t = self.segment.log_time(t_s)
-        stamp = round(t_s * NS)
+        t = stamp = self.segment.log_time(t_s)
         w.write_joint_state(
             "/truth/joint_states", stamp, JOINTS, plant.q, plant.qd, plant.commanded_torque, t
         )
@@ -430,10 +432,8 @@ class SystemRecorder:
     def write_points(self, topic: str, t_s: np.ndarray, p: np.ndarray) -> None:
         """Writes a path (N,) s, (N, 3) world m, as PointStamped messages."""
         for ti, pi in zip(t_s.tolist(), p, strict=True):
-            self.writer.write_vectors(
-                topic, POINT_STAMPED, round(ti * NS), WORLD, pi,
-                log_time_ns=self.segment.log_time(ti),
-            )  # fmt: skip
+            t = self.segment.log_time(ti)
+            self.writer.write_vectors(topic, POINT_STAMPED, t, WORLD, pi, log_time_ns=t)
 
     def finish(self) -> None:
         """Writes the timing trace and detaches from the system."""
@@ -468,9 +468,9 @@ def write_plant_log(writer: RunWriter, segment: Segment, log: Mapping[str, np.nd
     """A plant log gathered after the run (a real-time run's: t, q, tool, tau at each
     tick) as ``/truth/joint_states`` and ``/truth/tool``."""
     for t, q, p, tau in zip(log["t"], log["q"], log["tool"], log["tau"], strict=True):
-        stamp, lt = round(float(t) * NS), segment.log_time(float(t))
-        writer.write_joint_state("/truth/joint_states", stamp, JOINTS, q, None, tau, lt)
-        writer.write_vectors("/truth/tool", POINT_STAMPED, stamp, WORLD, p, log_time_ns=lt)
+        lt = segment.log_time(float(t))  # and the stamp: one clock
+        writer.write_joint_state("/truth/joint_states", lt, JOINTS, q, None, tau, lt)
+        writer.write_vectors("/truth/tool", POINT_STAMPED, lt, WORLD, p, log_time_ns=lt)
 
 
 def merge_parts(

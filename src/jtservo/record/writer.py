@@ -38,12 +38,12 @@ from mcap.exceptions import McapError
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType
 from mcap.writer import Writer as McapWriter
-from mcap_ros2._dynamic import EncoderFunction, serialize_dynamic
 from numpy.typing import ArrayLike
 
 from jtservo import __version__
 from jtservo.exceptions import InvalidInputError, ShapeError
 from jtservo.rcs.schema import RecordSchema
+from jtservo.record.cdr import Encoder, cdr_encoder
 from jtservo.record.exceptions import RecordError
 from jtservo.record.reader import RunReader
 from jtservo.record.schemas import (
@@ -58,6 +58,7 @@ from jtservo.record.schemas import (
 
 _NS = 1_000_000_000
 _U64 = 2**64
+_TIME = struct.Struct("<iI")  # builtin_interfaces/Time: int32 sec, uint32 nanosec
 #: mcap's default. Larger chunks compress better (4 MiB ones: 16 % smaller on joint
 #: feedback records), but a reader of one topic decompresses every chunk that holds it.
 _CHUNK_BYTES = 1024 * 1024
@@ -131,19 +132,6 @@ def _jsonable(x: Any) -> Any:
         return [_jsonable(v) for v in x]
     if isinstance(x, np.generic):
         return _jsonable(x.item())
-    return x
-
-
-def _plain(x: Any) -> Any:
-    """A ROS 2 message with numpy values made what the CDR encoder takes (lists, bytes)."""
-    if isinstance(x, Mapping):
-        return {k: _plain(v) for k, v in x.items()}
-    if isinstance(x, np.ndarray):
-        return x.tobytes() if x.dtype == np.uint8 else x.tolist()
-    if isinstance(x, (list, tuple)):
-        return [_plain(v) for v in x]
-    if isinstance(x, np.generic):
-        return x.item()
     return x
 
 
@@ -498,13 +486,16 @@ class RunWriter:
     def merge(
         self, other_path: str | os.PathLike[str], offset_ns: int = 0, floor_at_zero: bool = False
     ) -> dict[str, int]:
-        """Copies every message of another MCAP file into this one, payloads untouched.
+        """Copies every message of another MCAP file into this one.
 
         Each topic of the other file joins this file's channel of the same topic (which
         must have the same schema name and encodings) or a new one; log and publish times
-        are shifted by ``offset_ns``. Used to gather the trials that worker processes
-        recorded into temporary files. The other file's metadata and attachments are not
-        copied: they describe a trial, and the merging run writes its own.
+        are shifted by ``offset_ns``, and so is the header stamp of a ROS 2 message that
+        begins with a ``std_msgs/Header`` (one clock for the run: a stamp is the log time
+        it was written at, in every segment); other payloads are copied as they are. Used
+        to gather the trials that worker processes recorded into temporary files. The
+        other file's metadata and attachments are not copied: they describe a trial, and
+        the merging run writes its own.
 
         Args:
             other_path: a finished MCAP file.
@@ -523,6 +514,7 @@ class RunWriter:
         copied: dict[str, int] = {}
         with RunReader(other_path) as other:
             ids: dict[int, _Channel] = {}
+            stamped: set[int] = set()  # the other file's channels whose stamps shift
             for schema, channel, message in other._raw_messages():
                 ch = ids.get(channel.id)
                 if ch is None:
@@ -532,6 +524,11 @@ class RunWriter:
                     ch = ids[channel.id] = self._channel(
                         channel.topic, name, enc, data, channel.message_encoding, channel.metadata
                     )
+                    if offset_ns and channel.message_encoding == "cdr" and _has_header(data):
+                        stamped.add(channel.id)
+                payload = message.data
+                if channel.id in stamped:
+                    payload = _shift_stamp(payload, offset_ns, floor_at_zero)
                 t = message.log_time + offset_ns
                 p = message.publish_time + offset_ns
                 if floor_at_zero:
@@ -543,11 +540,35 @@ class RunWriter:
                     )
                 ch.count += 1
                 try:  # numbered on from this file's channel: one sequence per channel
-                    self._mcap.add_message(ch.id, t, message.data, p, ch.count & 0xFFFFFFFF)
+                    self._mcap.add_message(ch.id, t, payload, p, ch.count & 0xFFFFFFFF)
                 except McapError as exc:
                     raise RecordError(f"{self.path}: {exc}") from None
                 copied[channel.topic] = copied.get(channel.topic, 0) + 1
         return copied
+
+
+def _has_header(msgdef: bytes) -> bool:
+    """A ``ros2msg`` definition whose first field is ``std_msgs/Header header``."""
+    for line in msgdef.decode("utf-8", "replace").splitlines():
+        line = line.split("#", 1)[0].strip()
+        if line:
+            return line.split() == ["std_msgs/Header", "header"]
+    return False
+
+
+def _shift_stamp(data: bytes, offset_ns: int, floor_at_zero: bool) -> bytes:
+    """A CDR message (little-endian, its Header first) with its stamp moved by
+    ``offset_ns`` (floored at 0 with ``floor_at_zero``)."""
+    if len(data) < 12 or data[1] != 1:  # not CDR_LE: left as it is
+        return data
+    sec, nanosec = _TIME.unpack_from(data, 4)
+    ns = sec * _NS + nanosec + offset_ns
+    if floor_at_zero:
+        ns = max(ns, 0)
+    sec, nanosec = divmod(ns, _NS)
+    if not -(2**31) <= sec < 2**31:
+        raise RecordError(f"a header stamp shifted by {offset_ns} ns is out of range")
+    return data[:4] + _TIME.pack(sec, nanosec) + data[12:]
 
 
 # --- CDR of the standard messages, fast ------------------------------------------------
@@ -738,7 +759,7 @@ def ros2_time(stamp_ns: int) -> dict[str, int]:
     return {"sec": sec, "nanosec": nanosec}
 
 
-_ENCODERS: dict[tuple[str, str], EncoderFunction] = {}
+_ENCODERS: dict[tuple[str, str], Encoder] = {}
 
 
 def _msgdef(type_name: str, msgdef: str | None) -> str:
@@ -767,8 +788,8 @@ def encode_ros2(
     encoder = _ENCODERS.get((type_name, text))
     if encoder is None:
         try:
-            encoder = serialize_dynamic(type_name, text)[type_name]
-        except Exception as exc:  # the vendored rosidl parser raises many types
+            encoder = cdr_encoder(type_name, text)
+        except ValueError as exc:
             raise InvalidInputError("msgdef", f"{type_name}: {exc}", "a ros2msg text") from None
         _ENCODERS[(type_name, text)] = encoder
     fast = _FAST_CDR.get(type_name) if msgdef is None else None
@@ -778,7 +799,7 @@ def encode_ros2(
         except (KeyError, TypeError, AttributeError, ValueError, struct.error):
             pass  # defaults, coercions and errors: the generic encoder's
     try:
-        return bytes(encoder(_plain(msg)))
+        return encoder(msg)
     except (ValueError, TypeError, AttributeError, NotImplementedError, struct.error) as e:
         raise InvalidInputError(what, str(e), f"a {type_name}") from None
 

@@ -61,6 +61,7 @@ class VisionSettings(SettingsBase):
 
     error = InvalidVisionError
     packaged = ("jtservo.sensory", "data/vision.toml")
+    examples = ("jtservo.sensory", "data/vision")  # --vision fast_camera
 
     update_period_s: Annotated[float, Real(0.005, 1.0, _S)] = 0.0667
     latency_s: Annotated[float, Real(0.001, 2.0, _S)] = 0.103

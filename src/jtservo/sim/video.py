@@ -52,7 +52,7 @@ def _import_imageio_ffmpeg() -> Any:
     except ImportError as exc:
         raise MissingDependencyError(
             "VideoRecorder writes MP4 files with imageio-ffmpeg, which is not installed: "
-            "pip install 'imageio-ffmpeg>=0.5'"
+            "pip install 'jtservo[video]'"
         ) from exc
     return imageio_ffmpeg
 
