@@ -372,3 +372,49 @@ def test_hot_path_outputs_are_not_overwritten_by_the_next_call(model: ArmModel) 
     model.pose(q - 0.2)
     for now, before in zip((p, R, J, g), kept, strict=True):
         np.testing.assert_array_equal(now, before)
+
+
+# -- the URDF -------------------------------------------------------------------------
+
+
+def test_the_urdf_read_back_by_pinocchio_is_the_model():
+    """The generated URDF, parsed by Pinocchio's own URDF reader, against the
+    controller's model with the gripper: the tool's pose and every link frame, the
+    gravity torque (URDF holds no g: the data's is set) and the mass matrix, at random
+    joint angles within the limits; and the limits themselves."""
+    from jtservo.robot.urdf import urdf
+
+    spec = k1607.spec()
+    ref = k1607.nominal(with_gripper=True)
+    model = pin.buildModelFromXML(urdf(spec))
+    model.gravity = pin.Motion(np.array([0.0, 0.0, -spec.gravity, 0.0, 0.0, 0.0]))
+    data = model.createData()
+    assert [model.names[i] for i in range(1, model.njoints)] == [f"joint{i}" for i in range(1, 8)]
+    assert np.array_equal(model.lowerPositionLimit, spec.limits.lower)
+    assert np.array_equal(model.upperPositionLimit, spec.limits.upper)
+    assert np.array_equal(model.effortLimit, spec.limits.torque)
+    assert np.array_equal(model.velocityLimit, spec.limits.velocity)
+    tool = model.getFrameId("tool")
+    rng = np.random.default_rng(7)
+    for _ in range(50):
+        q = rng.uniform(spec.limits.lower, spec.limits.upper)
+        pin.framesForwardKinematics(model, data, q)
+        p, R = ref.pose(q)
+        assert np.abs(data.oMf[tool].translation - p).max() < 1e-9
+        assert np.abs(data.oMf[tool].rotation - R).max() < 1e-9
+        for j in range(1, 8):  # each link frame: the controller model's joint frames
+            pin.forwardKinematics(ref.model, ref.data, q)
+            assert np.abs(data.oMi[j].homogeneous - ref.data.oMi[j].homogeneous).max() < 1e-9
+        assert np.abs(pin.computeGeneralizedGravity(model, data, q) - ref.gravity(q)).max() < 1e-9
+        assert np.abs(pin.crba(model, data, q) - ref.mass_matrix(q)).max() < 1e-9
+
+
+def test_the_urdf_without_the_gripper_is_the_bare_arm():
+    from jtservo.robot.urdf import urdf
+
+    spec = k1607.spec()
+    model = pin.buildModelFromXML(urdf(spec, with_gripper=False))
+    model.gravity = pin.Motion(np.array([0.0, 0.0, -spec.gravity, 0.0, 0.0, 0.0]))
+    q = spec.ready_q
+    bare = k1607.nominal().gravity(q)
+    assert np.abs(pin.computeGeneralizedGravity(model, model.createData(), q) - bare).max() < 1e-9

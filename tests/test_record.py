@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import re
 import struct
 from pathlib import Path
@@ -101,13 +102,9 @@ def _image(i: int) -> np.ndarray:
 
 
 def _expected(recs: list[np.ndarray]) -> np.ndarray:
-    """What the file gives back: the records, with ±inf read as NaN (JSON null)."""
-    out = np.concatenate(recs)
-    for name in out.dtype.names or ():
-        if out.dtype[name].base.kind == "f":
-            col = out[name]
-            col[np.isinf(col)] = math.nan
-    return out
+    """What the file gives back: the records as they were (CDR is their bytes: NaN, ±inf
+    and the sign of zero kept)."""
+    return np.concatenate(recs)
 
 
 def _same(a: np.ndarray, b: np.ndarray) -> bool:
@@ -226,24 +223,55 @@ def _check(value: Any, schema: dict[str, Any], where: str = "$") -> None:
             _check(v, props.get(k, {}), f"{where}.{k}")
 
 
-def test_written_records_validate_against_their_schema(run_file: Any) -> None:
+def test_record_messages_decode_with_two_independent_ros2_decoders(run_file: Any) -> None:
+    """Each record message, decoded by mcap_ros2 and by rosbags from the file's own
+    definition: the record written, field for field (lowercase names, flat arrays)."""
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    path, written = run_file
+    decoded: dict[str, list[Any]] = {}
+    stores: dict[str, Any] = {}
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for schema, channel, message, ros in reader.iter_decoded_messages():
+            if not channel.topic.startswith("/rcs/"):
+                continue
+            assert schema is not None and schema.encoding == "ros2msg"
+            assert schema.name.startswith("jtservo_msgs/msg/")
+            if schema.name not in stores:
+                stores[schema.name] = get_typestore(Stores.EMPTY)
+                stores[schema.name].register(get_types_from_msg(schema.data.decode(), schema.name))
+            other = stores[schema.name].deserialize_cdr(message.data, schema.name)
+            decoded.setdefault(channel.topic, []).append((ros, other))
+    assert set(decoded) == {"/rcs/joint_feedback", "/rcs/servo_command", "/rcs/mixed"}
+    for topic, pairs in decoded.items():
+        for rec, (ros, other) in zip(written[topic], pairs, strict=True):
+            for name in rec.dtype.names or ():
+                want = rec[name][0].ravel() if rec[name][0].shape else rec[name][0]
+                key = name.lower()
+                for got in (getattr(ros, key), getattr(other, key)):
+                    if isinstance(got, bytes):  # mcap_ros2's uint8[]
+                        got = np.frombuffer(got, dtype=np.uint8)
+                    assert _same(np.asarray(got), np.asarray(want)), (topic, name)
+
+
+def test_json_messages_validate_against_their_schema(run_file: Any) -> None:
+    """A JSON channel's strings are strict JSON (no NaN) and follow the JSON Schema in
+    the channel's metadata."""
+    import jsonschema
+
     path, _ = run_file
     with open(path, "rb") as f:
-        reader = make_reader(f)
-        for schema, channel, message in reader.iter_messages(log_time_order=False):
-            if channel.message_encoding != "json" or not channel.topic.startswith("/rcs/"):
-                continue
-            assert schema is not None and schema.encoding == "jsonschema"
-            js = json.loads(schema.data)
-            payload = json.loads(message.data)  # strict JSON: Python reads NaN too, so
-            assert "NaN" not in message.data.decode()  # ... check there is none
-            assert "Infinity" not in message.data.decode()
-            try:
-                import jsonschema
-            except ImportError:
-                _check(payload, js)
-            else:
-                jsonschema.validate(payload, js)
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        n = 0
+        for schema, channel, _, ros in reader.iter_decoded_messages(topics=["/run/segment"]):
+            assert schema is not None and schema.name == "std_msgs/msg/String"
+            assert channel.metadata["content_type"] == "application/json"
+            js = json.loads(channel.metadata["json_schema"])
+            payload = json.loads(ros.data, parse_constant=lambda c: pytest.fail(c))
+            jsonschema.validate(payload, js)
+            n += 1
+    assert n == 4
 
 
 # --- round trip ---------------------------------------------------------------------
@@ -256,12 +284,17 @@ def test_every_channel_is_listed_with_its_schema_and_count(run_file: Any) -> Non
     assert set(topics) == set(written)
     for topic, info in topics.items():
         assert info.count == len(written[topic]), topic
-    for name in ("/rcs/joint_feedback", "/rcs/servo_command", "/rcs/mixed", "/run/segment"):
+    for name in topics:  # every channel ROS 2 CDR (the ros2 profile)
         assert (topics[name].schema_encoding, topics[name].message_encoding) == (
-            "jsonschema",
-            "json",
-        )
-    assert topics["/rcs/servo_command"].schema_name == "servo_command"
+            "ros2msg",
+            "cdr",
+        ), name
+    assert topics["/rcs/servo_command"].schema_name == "jtservo_msgs/msg/ServoCommand"
+    assert topics["/rcs/mixed"].schema_name == "jtservo_msgs/msg/Mixed"
+    assert topics["/run/segment"].schema_name == "std_msgs/msg/String"
+    assert topics["/run/segment"].is_json and not topics["/rcs/mixed"].is_json
+    with open(path, "rb") as f:
+        assert make_reader(f).get_header().profile == "ros2"
     for name, type_name in (
         ("/joint_states", JOINT_STATE),
         ("/tool_pose", POSE_STAMPED),
@@ -291,10 +324,10 @@ def test_records_read_back_exactly(run_file: Any) -> None:
                 assert _same(arrays[name], want[name].astype(kind)), (topic, name)
         fb = r.record_arrays("/rcs/joint_feedback")
         assert math.isnan(fb["qd"][1, 3]) and fb["qd"].shape == (4, 7)
-        # the decoded messages: dicts, NaN for null, floats where the schema says number
+        # the decoded messages: the JSON form, dicts of the record's own names and shapes
         (t, first), *_ = r.messages("/rcs/servo_command")
         assert t == 0 and first["Kp"][0][0] == 1000.0 and isinstance(first["Kp"][0][1], float)
-        assert math.isnan(first["t_sample"]) and math.isnan(first["v_desired"][2])
+        assert math.isnan(first["t_sample"]) and first["v_desired"][2] == math.inf
         assert math.copysign(1.0, first["elbow"][1]) == -1.0  # -0.0 keeps its sign
         assert isinstance(first["mode"], int) and first["mode"] == 0
 
@@ -468,17 +501,45 @@ _F64 = st.floats(allow_nan=True, allow_infinity=True, width=64)
     )
 )
 def test_the_encoder_is_exact_for_any_values(values: list[tuple[list[float], int]]) -> None:
-    # field names with "inf", "nan" and "-0" in them: only values are rewritten
-    schema = RecordSchema("p", (Field("x_inf_nan-0", (2, 2)), Field("k", (), "i8")))
-    encode = _RecordEncoder(schema)  # one encoder: its per-field cache sees a sequence
+    """Any floats (NaN, ±inf, -0.0, subnormals) and int64s: the CDR bytes are rosbags'
+    serialization of the same message, and the reader gives the record back bit for
+    bit."""
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    from jtservo.record.schemas import record_msgdef, record_type_name
+
+    schema = RecordSchema("p_q", (Field("x", (2, 2)), Field("k", (), "i8"), Field("f", (), "u1")))
+    name = record_type_name(schema)
+    store = get_typestore(Stores.EMPTY)
+    store.register(get_types_from_msg(record_msgdef(schema), name))
+    Msg = store.types[name]
+    encode = _RecordEncoder(schema)
+    recs = []
     for seq, (x, k) in enumerate(values):
-        rec = _record(schema, seq, x[0], **{"x_inf_nan-0": np.reshape(x, (2, 2)), "k": k})
-        payload = json.loads(encode(rec), parse_constant=lambda c: pytest.fail(c))
-        assert payload["k"] == k and payload["seq"] == seq
-        got = [math.nan if v is None else float(v) for row in payload["x_inf_nan-0"] for v in row]
-        want = [v if math.isfinite(v) else math.nan for v in x]
-        packed = struct.pack("<4d", *got)
-        assert packed == struct.pack("<4d", *want) or _same(np.array(got), np.array(want))
+        rec = _record(schema, seq, x[0], x=np.reshape(x, (2, 2)), k=k, f=seq % 256)
+        msg = Msg(
+            seq=np.uint64(seq), stamp=x[0], t_sample=math.nan, clock=np.uint64(0),
+            x=np.array(x), k=k, f=seq % 256,
+        )  # fmt: skip
+        assert encode(rec) == bytes(store.serialize_cdr(msg, name, little_endian=True))
+        recs.append(rec)
+    with RunWriter(_tmp_mcap()) as w:
+        for i, rec in enumerate(recs):
+            w.write_record("/p", schema, rec, i)
+        path = w.path
+    with RunReader(path) as r:
+        got = r.record_arrays("/p")
+    want = np.concatenate(recs)
+    assert np.array_equal(got["x"].view(np.uint64), want["x"].view(np.uint64))  # every bit
+    assert np.array_equal(got["k"], want["k"])
+
+
+def _tmp_mcap() -> Path:
+    import tempfile
+
+    fd, name = tempfile.mkstemp(suffix=".mcap")
+    os.close(fd)
+    return Path(name)
 
 
 # --- merging ------------------------------------------------------------------------
@@ -533,7 +594,7 @@ def test_merge_refuses_a_topic_with_another_schema(tmp_path: Path) -> None:
         w.write_ros2("/x", POINT_STAMPED, point_stamped(0, "world", [0, 0, 0]), 0)
     with RunWriter(tmp_path / "parent.mcap") as w:
         w.write_record("/x", MIXED, _mixed(0), 0)
-        with pytest.raises(RecordError, match="topic '/x' has schema 'mixed'"):
+        with pytest.raises(RecordError, match="topic '/x' has schema 'jtservo_msgs/msg/Mixed'"):
             w.merge(worker, 0)
 
 

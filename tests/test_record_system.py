@@ -42,7 +42,9 @@ def hold_record(tmp_path_factory):
     return RunReader(path), writes, last, system
 
 
-def test_every_buffer_written_is_a_json_channel_with_its_count(hold_record):
+def test_every_buffer_written_is_a_record_channel_with_its_count(hold_record):
+    from jtservo.record.schemas import record_type_name
+
     reader, writes, _, system = hold_record
     topics = reader.topics()
     assert len(writes) >= 12  # the Servo Level's buffers and the link's
@@ -50,9 +52,9 @@ def test_every_buffer_written_is_a_json_channel_with_its_count(hold_record):
         info = topics[f"/rcs/{name}"]
         assert info.count == n, name
         assert (info.schema_name, info.schema_encoding, info.message_encoding) == (
-            name,
-            "jsonschema",
-            "json",
+            record_type_name(system.store.schemas[name]),
+            "ros2msg",
+            "cdr",
         )
     never = set(system.store.schemas) - set(writes)
     assert not any(f"/rcs/{n}" in topics for n in never)

@@ -47,7 +47,7 @@ _INT_RANGE = {
 }
 # `type name default` (not a constant: no '=' before the default).
 _DEFAULT = re.compile(
-    r"^\s*([A-Za-z][\w/]*(?:<=\d+)?(?:\[[^\]]*\])?)\s+([a-z]\w*)\s+([^=#].*?)\s*$"
+    r"^\s*([A-Za-z][\w/]*(?:<=\d+)?(?:\[[^\]]*\])?)\s+([a-z]\w*)\s+([^=#\s].*?)\s*$"
 )
 
 
@@ -65,11 +65,14 @@ def _defaults(type_name: str, text: str) -> dict[tuple[str, str], Any]:
         if line.startswith("MSG: "):
             current = _full_name(line[5:].strip())
             continue
-        line = line.split("#", 1)[0] if '"' not in line and "'" not in line else line
         m = _DEFAULT.match(line)
         if m is None:
             continue
         literal = m.group(3).strip()
+        if literal[:1] not in "\"'":  # a comment after a number or a list
+            literal = literal.split("#", 1)[0].strip()
+        elif (end := literal.find(literal[0], 1)) > 0:  # a quoted string, then a comment
+            literal = literal[: end + 1]
         value: Any
         if literal in ("true", "True"):
             value = True

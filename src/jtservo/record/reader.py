@@ -1,9 +1,11 @@
 """Reading a run's record back: topics, decoded messages, and stacked arrays.
 
 :class:`RunReader` opens any MCAP file but knows the channels :class:`~jtservo.record.
-writer.RunWriter` writes: JSON records (``null`` read back as NaN where the schema says
-number), and the ROS 2 messages of :mod:`jtservo.record.schemas` in CDR (decoded with
-``mcap_ros2``). Reading a topic seeks to the chunks that hold it and decodes its
+writer.RunWriter` writes: records as their ``jtservo_msgs`` messages (decoded into the
+record's own field names and shapes, exactly), JSON in ``std_msgs/String`` (parsed), the
+ROS 2 messages of :mod:`jtservo.record.schemas` in CDR (decoded with ``mcap_ros2``), and
+the JSON records of earlier versions (``null`` read back as NaN where the schema says
+number). Reading a topic seeks to the chunks that hold it and decodes its
 messages only.
 
 Time windows are half-open, ``start_ns <= log_time < end_ns``, on the run's clock, ns.
@@ -15,10 +17,11 @@ import io
 import json
 import math
 import os
+import re
 import struct
 from collections import OrderedDict
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import IO, Any
 
 import numpy as np
@@ -38,6 +41,7 @@ from jtservo.record.schemas import (
     JOINT_STATE,
     POINT_STAMPED,
     POSE_STAMPED,
+    RECORD_FIELD_MARK,
     ROS2_MSGDEFS,
     WRENCH_STAMPED,
 )
@@ -66,6 +70,7 @@ class TopicInfo:
         schema_encoding: ``jsonschema``, ``ros2msg``, …
         message_encoding: ``json``, ``cdr``, …
         count: its messages.
+        metadata: the channel's metadata (a JSON channel's ``content_type`` and schema).
     """
 
     topic: str
@@ -73,6 +78,53 @@ class TopicInfo:
     schema_encoding: str
     message_encoding: str
     count: int
+    metadata: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def is_json(self) -> bool:
+        """JSON in ``std_msgs/String`` (:meth:`RunWriter.write_json`)."""
+        return self.metadata.get("content_type") == "application/json"
+
+
+# One field line of a record's definition: "float64[9] r  # jtservo: R (3, 3): ...".
+_RECORD_LINE = re.compile(
+    r"^(float64|int64|uint64|uint8)(?:\[(\d+)\])?\s+\w+\s+#\s*"
+    + re.escape(RECORD_FIELD_MARK)
+    + r"\s*(\w+)\s*\(([\d,\s]*)\)"
+)
+_RECORD_BASES = {"float64": "<f8", "int64": "<i8", "uint64": "<u8", "uint8": "u1"}
+
+
+def record_layout(msgdef: bytes | str) -> np.dtype[Any] | None:
+    """The record dtype a ``jtservo_msgs`` record definition describes (its fields'
+    own names and shapes, aligned as the record and CDR align them), or None if the
+    text is not a record's."""
+    text = msgdef.decode("utf-8", "replace") if isinstance(msgdef, bytes) else msgdef
+    spec: list[tuple[str, str, tuple[int, ...]]] = []
+    for line in text.splitlines():
+        m = _RECORD_LINE.match(line.strip())
+        if m is None:
+            if line.strip() and not line.lstrip().startswith("#"):
+                return None  # a field that is not a record's
+            continue
+        base, count, name, shape_text = m.groups()
+        shape = tuple(int(x) for x in shape_text.replace(",", " ").split())
+        if math.prod(shape) != (int(count) if count else 1) or (count and not shape):
+            return None
+        spec.append((name, _RECORD_BASES[base], shape))
+    if [n for n, _, _ in spec[:3]] != ["seq", "stamp", "t_sample"]:
+        return None
+    return np.dtype(spec, align=True)
+
+
+def _cdr_records(payloads: list[bytes], dtype: np.dtype[Any]) -> np.ndarray:
+    """Record messages' CDR (each the record's bytes after the 4-byte encapsulation
+    header) as one (N,) structured array of ``dtype``."""
+    size = dtype.itemsize
+    body = b"".join(p[4:].ljust(size, b"\x00") for p in payloads)
+    if len(body) != size * len(payloads):
+        raise ValueError("a record message longer than its record")
+    return np.frombuffer(body, dtype=dtype)
 
 
 def _is_number(schema: Any) -> bool:
@@ -139,6 +191,22 @@ def decode_ros2(type_name: str, data: bytes, what: str = "message") -> dict[str,
     if not isinstance(msg, dict):
         raise InvalidInputError(what, "not a message", f"a {type_name}")
     return msg
+
+
+def _cdr_string_value(data: bytes) -> bytes:
+    """The UTF-8 bytes of a ``std_msgs/String``'s CDR (little-endian)."""
+    if len(data) < 8 or data[1] != 1:
+        raise ValueError("not a little-endian CDR string")
+    (n,) = struct.unpack_from("<I", data, 4)
+    if n < 1 or 8 + n > len(data):
+        raise ValueError("a string longer than its message")
+    return data[8 : 8 + n - 1]
+
+
+def _record_dict(rec: np.void) -> dict[str, Any]:
+    """One record as the JSON form had it: its fields by their own names, arrays as
+    nested lists in their shapes, floats as floats (NaN and ±inf as they are)."""
+    return {name: rec[name].tolist() for name in rec.dtype.names or ()}
 
 
 def _decode_png(data: bytes) -> np.ndarray:
@@ -371,6 +439,7 @@ class RunReader:
                 schema_encoding=schema.encoding if schema is not None else "",
                 message_encoding=ch.message_encoding,
                 count=counts.get(cid, 0),
+                metadata=dict(ch.metadata),
             )
             prev = out.get(ch.topic)
             if prev is not None:  # two channels on one topic (not written here): add up
@@ -421,6 +490,12 @@ class RunReader:
             if schema is not None and schema.encoding == SchemaEncoding.JSONSchema:
                 js = json.loads(schema.data)
             return lambda data: _numbers(orjson.loads(data), js)
+        if info.message_encoding == MessageEncoding.CDR and info.is_json:
+            js = json.loads(info.metadata.get("json_schema", "null"))
+            return lambda data: _numbers(orjson.loads(_cdr_string_value(data)), js)
+        layout = None if schema is None else record_layout(schema.data)
+        if info.message_encoding == MessageEncoding.CDR and layout is not None:
+            return lambda data: _record_dict(_cdr_records([data], layout)[0])
         if info.message_encoding == MessageEncoding.CDR and schema is not None:
             try:
                 decode = self._ros2.decoder_for(MessageEncoding.CDR, schema)
@@ -501,6 +576,9 @@ class RunReader:
         """
         schema = self.schema(topic)
         info = self._info(topic)
+        layout = None if schema is None else record_layout(schema.data)
+        if info.message_encoding == MessageEncoding.CDR and layout is not None:
+            return self._cdr_record_arrays(topic, layout, start_ns, end_ns)
         props: Any = None
         if schema is not None and schema.encoding == SchemaEncoding.JSONSchema:
             props = json.loads(schema.data).get("properties")
@@ -536,6 +614,26 @@ class RunReader:
                     f"{self.path}: '{topic}'.{name}: shape {arr.shape[1:]}, schema {shape}"
                 )
             out[name] = arr
+        return out
+
+    def _cdr_record_arrays(
+        self, topic: str, layout: np.dtype[Any], start_ns: int | None, end_ns: int | None
+    ) -> dict[str, np.ndarray]:
+        times: list[int] = []
+        payloads: list[bytes] = []
+        for _, _, message in self._raw_messages([topic], start_ns, end_ns, log_time_order=True):
+            times.append(message.log_time)
+            payloads.append(message.data)
+        try:
+            recs = _cdr_records(payloads, layout)
+        except ValueError as exc:
+            raise RecordError(f"{self.path}: '{topic}': not its records ({exc})") from None
+        out: dict[str, np.ndarray] = {"log_time_ns": np.array(times, dtype=np.int64)}
+        for name in layout.names or ():
+            col = recs[name]
+            # As the JSON records read: floats float64, integers (u1, i8, u8) int64.
+            kind = np.float64 if col.dtype.base.kind == "f" else np.int64
+            out[name] = col.astype(kind)
         return out
 
     def ros2_arrays(

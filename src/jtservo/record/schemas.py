@@ -1,11 +1,13 @@
-"""What a run record's channels are declared with: JSON Schemas generated from the typed
-common-memory records, and the ROS 2 message definitions of the standard messages.
+"""What a run record's channels are declared with: ROS 2 message definitions, for the
+standard messages and generated from the typed common-memory records.
 
-A record channel carries each written record, header included, as one JSON object whose
-keys are the record's fields; arrays are nested lists in C order (row-major), so a
-(7, 7) field is a list of 7 rows. JSON has no NaN or infinity: non-finite floats are
-written as ``null``, which is why every float allows ``null`` in the schema (reading
-back turns ``null`` into NaN, so ±inf come back as NaN too).
+A record channel carries each written record, header included, as a
+``jtservo_msgs/msg/<Record>`` message (:func:`record_msgdef`): its fields in the
+record's layout, arrays flat in C order (row-major) with their shapes in the
+definition's comments. Its CDR is the record's own bytes, so it is exact (NaN and ±inf
+included). Records of earlier versions were JSON objects with the JSON Schema of
+:func:`json_schema` (nested lists, ``null`` for non-finite floats); the reader still
+reads them.
 
 The ROS 2 definitions are the ``.msg`` texts of ROS 2 Humble in the ``ros2msg`` schema
 encoding of MCAP: the message's own definition, then one section per dependency, each
@@ -15,6 +17,8 @@ writes, and what Foxglove and ``mcap_ros2`` parse.
 
 from __future__ import annotations
 
+import functools
+import math
 from typing import Any
 
 from jtservo.rcs.schema import RecordSchema
@@ -243,3 +247,89 @@ POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
 POINT_STAMPED = "geometry_msgs/msg/PointStamped"
 WRENCH_STAMPED = "geometry_msgs/msg/WrenchStamped"
 COMPRESSED_IMAGE = "sensor_msgs/msg/CompressedImage"
+
+
+# --- common-memory records as ROS 2 messages --------------------------------------------
+
+#: The package of jtservo's own ROS 2 message types (the records, the trace).
+PACKAGE = "jtservo_msgs"
+_ROS2_SCALARS = {"f8": "float64", "i8": "int64", "u1": "uint8"}
+_HEADER_TYPES = {"seq": "uint64", "stamp": "float64", "t_sample": "float64", "clock": "uint64"}
+_HEADER_DOCS = {n: p["description"] for n, p in _HEADER_PROPERTIES.items()}
+_HEADER_DOCS["t_sample"] = "when the joint feedback it derives from was sampled, s (NaN: none)"
+#: The marker of a field line's comment in a record's definition: the record's own
+#: field name and shape (ROS 2 field names are lowercase, and arrays flat).
+RECORD_FIELD_MARK = "jtservo:"
+
+
+def record_type_name(schema: RecordSchema) -> str:
+    """The ROS 2 type of a record: ``jtservo_msgs/msg/<CamelCase of its name>``."""
+    return f"{PACKAGE}/msg/" + "".join(w[:1].upper() + w[1:] for w in schema.name.split("_"))
+
+
+def ros2_field_name(name: str) -> str:
+    """A record field's name as a ROS 2 field name (lowercase: ``R`` → ``r``,
+    ``J_elbow`` → ``j_elbow``)."""
+    return name.lower()
+
+
+def record_msgdef(schema: RecordSchema) -> str:
+    """The ``.msg`` definition of a record (:func:`record_type_name`): the header and
+    the fields in the record's layout order, scalars as they are, an array of any shape
+    as a fixed-size flat array in row-major order (numpy's). Each field's comment starts
+    with :data:`RECORD_FIELD_MARK`, the record's own name and its shape, so a reader
+    gets the arrays back as they were (``float64[9] r  # jtservo: R (3, 3) ...``).
+
+    Its CDR (little-endian) is the record's own bytes, header included: the record's
+    layout is aligned as CDR aligns (8-byte values at multiples of 8 from the start).
+    """
+    lines = [f"# jtservo common-memory record '{schema.name}': {schema.doc}".rstrip(": ")]
+    lines.append("# (the fields in the record's layout; arrays flat, row-major)")
+    for name, kind in _HEADER_TYPES.items():
+        lines.append(f"{kind} {name}  # {RECORD_FIELD_MARK} {name} (): {_HEADER_DOCS[name]}")
+    names = [ros2_field_name(f.name) for f in schema.fields]
+    if len(set(names) | set(_HEADER_TYPES)) != len(names) + len(_HEADER_TYPES):
+        raise ValueError(f"record {schema.name}: fields that differ only in case: {names}")
+    for f, ros_name in zip(schema.fields, names, strict=True):
+        n = math.prod(f.shape)
+        kind = _ROS2_SCALARS[f.dtype] + (f"[{n}]" if f.shape else "")
+        shape = ", ".join(map(str, f.shape)) + ("," if len(f.shape) == 1 else "")
+        doc = f": {f.doc}" if f.doc else ""
+        lines.append(f"{kind} {ros_name}  # {RECORD_FIELD_MARK} {f.name} ({shape}){doc}")
+    return "\n".join(lines) + "\n"
+
+
+#: A batch of timing-trace events (jtservo.rcs.trace.Trace.events), in order.
+TRACE_BATCH = f"{PACKAGE}/msg/TraceBatch"
+_TRACE_MSGDEF = (
+    "# A batch of jtservo timing-trace events (jtservo.rcs.trace), in order.\n"
+    "int64[] t_ns  # the event's time, simulated (or the run's) ns\n"
+    "string[] kind  # start, finish, write or apply\n"
+    "string[] name  # the process (start, finish) or the record (write, apply)\n"
+    "int64[] seq  # the record's write count (write, apply); 0 otherwise\n"
+    "int64[] t_sample_ns  # the feedback sample it derives from, ns; -1: none\n"
+)
+#: ``std_msgs/String``: the run's segments and summary carry JSON in it.
+STRING = "std_msgs/msg/String"
+TF_MESSAGE = "tf2_msgs/msg/TFMessage"
+MARKER_ARRAY = "visualization_msgs/msg/MarkerArray"
+CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
+#: Standard types whose definitions come from rosbags' ROS 2 Humble type store.
+_HUMBLE = (STRING, TF_MESSAGE, MARKER_ARRAY, CAMERA_INFO)
+
+
+@functools.cache
+def ros2_msgdef(type_name: str) -> str | None:
+    """The full ``ros2msg`` definition of a type jtservo writes (None: not one):
+    :data:`ROS2_MSGDEFS`, jtservo's trace batch, or String, TFMessage, MarkerArray and
+    CameraInfo as rosbags' ROS 2 Humble store defines them."""
+    if type_name in ROS2_MSGDEFS:
+        return ROS2_MSGDEFS[type_name]
+    if type_name == TRACE_BATCH:
+        return _TRACE_MSGDEF
+    if type_name in _HUMBLE:
+        from rosbags.typesys import Stores, get_typestore
+
+        text, _ = get_typestore(Stores.ROS2_HUMBLE).generate_msgdef(type_name, ros_version=2)
+        return str(text)
+    return None

@@ -7,8 +7,8 @@ measured); :mod:`jtservo.figures.replay` draws every figure from these and the c
 
 Channels of a simulated system (:class:`SystemRecorder`):
 
-- ``/rcs/<buffer>``: every common-memory write, lossless, as JSON with a schema generated
-  from the buffer's typed schema (the camera pair without its images);
+- ``/rcs/<buffer>``: every common-memory write, exact, as a ``jtservo_msgs`` message
+  generated from the buffer's typed schema (the camera pair without its images);
 - standard ROS 2 views, so Foxglove and the ROS 2 bag tools show them:
   ``/joint_states`` (sensor_msgs/JointState, from ``joint_feedback``),
   ``/joint_torque_command`` (JointState effort, from ``torque``), ``/tool_pose`` and
@@ -20,7 +20,8 @@ Channels of a simulated system (:class:`SystemRecorder`):
   sensor in the scene, ``/ft_sensor`` (geometry_msgs/WrenchStamped, the sensor's frame,
   averaged over the tick);
 - ``/rcs/trace``: the timing trace (process starts and finishes, writes, torque
-  applications), in batches.
+  applications), in batches (``jtservo_msgs/msg/TraceBatch``);
+- ``/run/segment`` and ``/run/result``: JSON in ``std_msgs/String`` (see the writer).
 
 Frames: ``world`` is the K-1607 base frame. Times: one clock for the run. A message's
 log time is the segment's offset plus the simulated time, ns, and a ROS 2 header's stamp
@@ -54,8 +55,9 @@ from jtservo.primitive.buffers import REASONS, STATES
 from jtservo.rcs import interrupt
 from jtservo.rcs.schema import RecordSchema
 from jtservo.rcs.trace import Trace
+from jtservo.record.bag import write_bag_metadata
 from jtservo.record.exceptions import RecordError
-from jtservo.record.schemas import POINT_STAMPED, POSE_STAMPED, WRENCH_STAMPED
+from jtservo.record.schemas import POINT_STAMPED, POSE_STAMPED, TRACE_BATCH, WRENCH_STAMPED
 from jtservo.record.writer import RunWriter
 from jtservo.robot import k1607
 from jtservo.servo.buffers import FAULTS, MODES
@@ -83,20 +85,6 @@ _SEGMENT_SCHEMA: dict[str, Any] = {
         "result": {"type": "object", "description": "what it measured (end)"},
     },
     "required": ["event", "name", "kind", "offset_ns"],
-}
-_TRACE_SCHEMA: dict[str, Any] = {
-    "$schema": "https://json-schema.org/draft/2020-12/schema",
-    "title": "jtservo trace batch",
-    "description": "timing-trace events in order (jtservo.rcs.trace.Trace.events)",
-    "type": "object",
-    "properties": {
-        "t_ns": {"type": "array", "items": {"type": "integer"}, "description": "sim ns"},
-        "kind": {"type": "array", "items": {"enum": ["start", "finish", "write", "apply"]}},
-        "name": {"type": "array", "items": {"type": "string"}},
-        "seq": {"type": "array", "items": {"type": "integer"}},
-        "t_sample_ns": {"type": "array", "items": {"type": "integer"}, "description": "−1: none"},
-    },
-    "required": ["t_ns", "kind", "name", "seq", "t_sample_ns"],
 }
 _RESULT_SCHEMA: dict[str, Any] = {
     "$schema": "https://json-schema.org/draft/2020-12/schema",
@@ -289,6 +277,7 @@ class RunRecord:
                 self.writer.close()
                 self.partial.replace(self.path)
                 self.closed = True
+                write_bag_metadata(self.path)  # the folder is a rosbag2 bag
 
     def discard(self) -> None:
         """Drops the record (a run refused before it ran), keeping any earlier one."""
@@ -461,7 +450,7 @@ def write_trace(writer: RunWriter, segment: Segment, trace: Trace) -> None:
             "t_sample_ns": [e[4] for e in chunk],
         }
         t = segment.log_time(chunk[-1][0] / NS)
-        writer.write_json("/rcs/trace", "jtservo/TraceBatch", _TRACE_SCHEMA, payload, t)
+        writer.write_ros2("/rcs/trace", TRACE_BATCH, payload, t)
 
 
 def write_plant_log(writer: RunWriter, segment: Segment, log: Mapping[str, np.ndarray]) -> None:

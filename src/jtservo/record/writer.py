@@ -1,16 +1,18 @@
-"""Writing one run's record: an MCAP file that Foxglove and ROS 2 bag tools open.
+"""Writing one run's record: an MCAP file that Foxglove, ``ros2 bag`` and rosbags open.
 
-A :class:`RunWriter` holds three kinds of channel:
+Every channel is ROS 2 CDR with its ``ros2msg`` definition (the file's profile is
+``ros2``), of three kinds:
 
 - record channels (:meth:`RunWriter.write_record`): a common-memory record, header
-  included, as JSON with the JSON Schema generated from its typed schema. Floats are
-  written in their shortest exact form, so they read back exactly, except the
-  non-finite ones, which JSON cannot hold: NaN and ±inf are written as ``null`` and
-  read as NaN.
-- ROS 2 channels (:meth:`RunWriter.write_ros2` and :meth:`RunWriter.write_image`): CDR
-  with the ``ros2msg`` definitions of :mod:`jtservo.record.schemas`, so that the arm's
-  joint states, poses and wrenches show in Foxglove's 3D and plot panels as they are.
-- free JSON channels (:meth:`RunWriter.write_json`), for anything else.
+  included, as a ``jtservo_msgs/msg/<Record>`` message generated from its typed schema
+  (:func:`~jtservo.record.schemas.record_msgdef`); its CDR is the record's own bytes, so
+  it is exact, NaN and ±inf included.
+- ROS 2 channels (:meth:`RunWriter.write_ros2` and :meth:`RunWriter.write_image`): the
+  standard messages of :mod:`jtservo.record.schemas`, so that the arm's joint states,
+  poses and wrenches show in Foxglove's 3D and plot panels as they are.
+- JSON channels (:meth:`RunWriter.write_json`): a ``std_msgs/String`` carrying a JSON
+  text, its JSON Schema in the channel's metadata, for what no message structure fits
+  (a segment's settings and results, the run's summary); the reader returns the JSON.
 
 Times: ``log_time_ns`` is the run's clock in integer nanoseconds (the simulated time in
 a lockstep run); it is also the message's publish time. Stamps inside ROS 2 messages are
@@ -33,7 +35,6 @@ from dataclasses import dataclass
 from typing import IO, Any
 
 import numpy as np
-import orjson
 from mcap.exceptions import McapError
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType
@@ -43,17 +44,24 @@ from numpy.typing import ArrayLike
 from jtservo import __version__
 from jtservo.exceptions import InvalidInputError, ShapeError
 from jtservo.rcs.schema import RecordSchema
+from jtservo.record.bag import QOS_VOLATILE
 from jtservo.record.cdr import Encoder, cdr_encoder
 from jtservo.record.exceptions import RecordError
 from jtservo.record.reader import RunReader
 from jtservo.record.schemas import (
+    CAMERA_INFO,
     COMPRESSED_IMAGE,
     JOINT_STATE,
+    MARKER_ARRAY,
     POINT_STAMPED,
     POSE_STAMPED,
     ROS2_MSGDEFS,
+    STRING,
+    TF_MESSAGE,
     WRENCH_STAMPED,
-    json_schema,
+    record_msgdef,
+    record_type_name,
+    ros2_msgdef,
 )
 
 _NS = 1_000_000_000
@@ -77,47 +85,32 @@ class _Channel:
     count: int = 0
 
 
-class _RecordEncoder:
-    """Encodes one record schema's values as JSON text, fast: one orjson call on views
-    of the record's bytes (its floats formatted in Rust: about 0.05 µs a float, against
-    0.7 for Python's ``%``, which made the JSON records a fifth of a recorded catch
-    trial's time).
+#: The CDR encapsulation header: plain CDR, little-endian, no options.
+CDR_LE = b"\x00\x01\x00\x00"
 
-    Floats are written in their shortest form that reads back to the same float
-    (orjson's), so the record is lossless; integral floats keep their point (1.0), -0.0
-    its sign; NaN and ±inf, which JSON cannot hold, are written as ``null``.
-    """
+
+class _RecordEncoder:
+    """Encodes one record schema's records as their ROS 2 message's CDR: the
+    encapsulation header, then the record's own bytes up to its last field (the layout
+    is aligned as CDR aligns, and CDR has no padding at the end). One bytes copy: about
+    1 µs a record, exact."""
 
     def __init__(self, schema: RecordSchema) -> None:
         dtype = schema.dtype
-        assert dtype.fields is not None and dtype.itemsize % 8 == 0
+        assert dtype.fields is not None
         self.schema = schema
         self.dtype = dtype
-        # (name, view, start, stop, shape): the field is views[view][start:stop] of the
-        # record's bytes seen as items of one of its element types (the layout is
-        # aligned: a field of 8-byte items starts at a multiple of 8).
-        self._bases: list[np.dtype[Any]] = []
-        self._fields: list[tuple[str, int, int, int, tuple[int, ...]]] = []
-        for name in dtype.names or ():
-            sub, offset = dtype.fields[name][:2]
-            if sub.base not in self._bases:
-                self._bases.append(sub.base)
-            start = offset // sub.base.itemsize
-            stop = start + math.prod(sub.shape)
-            self._fields.append((name, self._bases.index(sub.base), start, stop, sub.shape))
+        self.end = max(off + sub.itemsize for sub, off, *_ in dtype.fields.values())
 
     def __call__(self, rec: np.ndarray) -> bytes:
-        views = [rec.view(b) for b in self._bases]
-        doc: dict[str, Any] = {}
-        for name, view, start, stop, shape in self._fields:
-            v = views[view]
-            if not shape:
-                doc[name] = v[start]
-            elif len(shape) == 1:
-                doc[name] = v[start:stop]
-            else:
-                doc[name] = v[start:stop].reshape(shape)
-        return orjson.dumps(doc, option=orjson.OPT_SERIALIZE_NUMPY)
+        return CDR_LE + rec.tobytes()[: self.end]
+
+
+def _cdr_string(text: str) -> bytes:
+    """A ``std_msgs/String``'s CDR: its one string (uint32 length with the NUL, the
+    UTF-8 bytes, the NUL)."""
+    data = text.encode()
+    return CDR_LE + _U32.pack(len(data) + 1) + data + b"\x00"
 
 
 def _jsonable(x: Any) -> Any:
@@ -161,12 +154,13 @@ class RunWriter:
         self._mcap = McapWriter(
             self._stream, chunk_size=chunk_bytes, compression=CompressionType.ZSTD
         )
-        # Profile "": the file mixes JSON and CDR channels, and the "ros2" profile
-        # requires every channel to be CDR.
-        self._mcap.start(profile="", library=f"jtservo/{__version__} {LIBRARY_IDENTIFIER}")
+        # Profile "ros2": every channel is CDR with a ros2msg schema (rosbag2's MCAP
+        # storage and rosbags require it).
+        self._mcap.start(profile="ros2", library=f"jtservo/{__version__} {LIBRARY_IDENTIFIER}")
         self._schemas: dict[tuple[str, str, bytes], int] = {}
         self._channels: dict[str, _Channel] = {}
         self._records: dict[str, tuple[_Channel, _RecordEncoder]] = {}
+        self._json_topics: dict[str, str] = {}  # topic -> the schema name it was given
         self._closed = False
 
     # --- context manager -----------------------------------------------------------
@@ -230,7 +224,10 @@ class RunWriter:
             return ch
         self._check_open()
         sid = self._schema_id(schema_name, schema_encoding, schema_data) if schema_name else 0
-        cid = self._mcap.register_channel(topic, message_encoding, sid, dict(metadata or {}))
+        # Every channel offers its QoS, as rosbag2's MCAP storage writes it (and reads it:
+        # the bag's metadata.yaml must say the same).
+        meta = {"offered_qos_profiles": QOS_VOLATILE, **(metadata or {})}
+        cid = self._mcap.register_channel(topic, message_encoding, sid, meta)
         ch = self._channels[topic] = _Channel(cid, schema_name, schema_encoding, message_encoding)
         return ch
 
@@ -252,12 +249,15 @@ class RunWriter:
         payload: Mapping[str, Any],
         log_time_ns: int,
     ) -> None:
-        """Writes a JSON message (schema encoding ``jsonschema``).
+        """Writes a JSON text as a ``std_msgs/String`` message; the channel's metadata
+        holds ``content_type: application/json``, the JSON Schema of the payload
+        (``json_schema``) and its name (``json_schema_name``), and the reader returns the
+        parsed JSON (:meth:`~jtservo.record.reader.RunReader.messages`).
 
         Args:
             topic: the channel's topic.
-            schema_name: the schema's name; the schema is stored once per topic (later
-                calls on the topic only check the name).
+            schema_name: the JSON Schema's name; it is stored once per topic (later calls
+                on the topic only check the name).
             schema: the JSON Schema of the payload.
             payload: the message; numpy scalars and arrays are converted, and NaN and
                 ±inf written as ``null``, at any depth.
@@ -267,12 +267,24 @@ class RunWriter:
             RecordError: the topic already has another schema, or the writer is closed.
             InvalidInputError: ``log_time_ns`` out of range, or the payload is not JSON.
         """
-        ch = self._channels.get(topic)
-        if ch is None or ch.schema_name != schema_name:
-            data = json.dumps(_jsonable(schema), allow_nan=False).encode()
+        known = self._json_topics.get(topic)
+        if known is None:
+            meta = {
+                "content_type": "application/json",
+                "json_schema_name": schema_name,
+                "json_schema": json.dumps(_jsonable(schema), allow_nan=False),
+            }
+            text_def = ros2_msgdef(STRING) or ""
             ch = self._channel(
-                topic, schema_name, SchemaEncoding.JSONSchema, data, MessageEncoding.JSON
+                topic, STRING, SchemaEncoding.ROS2, text_def.encode(), MessageEncoding.CDR, meta
             )
+            self._json_topics[topic] = schema_name
+        elif known != schema_name:
+            raise RecordError(
+                f"{self.path}: topic '{topic}' has JSON schema '{known}', not '{schema_name}'"
+            )
+        else:
+            ch = self._channels[topic]
         try:
             # Plain values (the trace's batches of ints and strings) go straight to the C
             # encoder; numpy values and non-finite floats take the conversion first.
@@ -282,16 +294,16 @@ class RunWriter:
                 text = json.dumps(_jsonable(payload), allow_nan=False, separators=(",", ":"))
             except (TypeError, ValueError) as exc:
                 raise InvalidInputError(f"{topic} payload", str(exc), "JSON values") from None
-        self._add(ch, log_time_ns, text.encode())
+        self._add(ch, log_time_ns, _cdr_string(text))
 
     def declare_record(self, topic: str, record_schema: RecordSchema) -> None:
         """Registers a record channel before (or without) any message, so that a reader
         finds the topic and its fields even if nothing is ever written on it."""
         if topic in self._records:
             return
-        data = json.dumps(json_schema(record_schema)).encode()
+        text = record_msgdef(record_schema).encode()
         ch = self._channel(
-            topic, record_schema.name, SchemaEncoding.JSONSchema, data, MessageEncoding.JSON
+            topic, record_type_name(record_schema), SchemaEncoding.ROS2, text, MessageEncoding.CDR
         )
         self._records[topic] = (ch, _RecordEncoder(record_schema))
 
@@ -317,10 +329,8 @@ class RunWriter:
     def write_record(
         self, topic: str, record_schema: RecordSchema, rec: np.ndarray, log_time_ns: int
     ) -> None:
-        """Writes one common-memory record, header included, as JSON.
-
-        The payload has the keys of :func:`~jtservo.record.schemas.json_schema`; floats
-        are exact (17 significant digits), NaN and ±inf are ``null`` (read back as NaN).
+        """Writes one common-memory record, header included, as its ROS 2 message
+        (:func:`~jtservo.record.schemas.record_msgdef`): its own bytes, exact.
 
         Args:
             topic: the channel's topic (usually the buffer's name).
@@ -763,9 +773,10 @@ _ENCODERS: dict[tuple[str, str], Encoder] = {}
 
 
 def _msgdef(type_name: str, msgdef: str | None) -> str:
-    text = msgdef if msgdef is not None else ROS2_MSGDEFS.get(type_name)
+    text = msgdef if msgdef is not None else ros2_msgdef(type_name)
     if text is None:
-        raise InvalidInputError("type_name", f"'{type_name}'", f"one of {sorted(ROS2_MSGDEFS)}")
+        known = sorted([*ROS2_MSGDEFS, STRING, TF_MESSAGE, MARKER_ARRAY, CAMERA_INFO])
+        raise InvalidInputError("type_name", f"'{type_name}'", f"one of {known}")
     return text
 
 
