@@ -279,6 +279,74 @@ def test_the_demo_record_has_one_clock_for_its_segments(quick_demo):
     assert all(len(ks) >= 5 for ks in seen.values()), seen
 
 
+@pytest.mark.slow
+def test_the_demo_record_is_a_ros2_bag_that_rosbags_reads_in_full(quick_demo):
+    """rosbags' AnyReader (an independent ROS 2 bag reader) opens the run folder as a
+    rosbag2 bag (its metadata.yaml) and the MCAP file alone, and deserialises every
+    message; the 3D view's channels are there, the robot description first."""
+    from rosbags.highlevel import AnyReader
+
+    out, _ = quick_demo
+    counts: dict[str, int] = {}
+    for source in (out, out / "run.mcap"):
+        seen: dict[str, int] = {}
+        first = None
+        with AnyReader([source]) as reader:
+            for conn, t, raw in reader.messages():
+                msg = reader.deserialize(raw, conn.msgtype)
+                seen[conn.topic] = seen.get(conn.topic, 0) + 1
+                if first is None:
+                    first = (conn.topic, t, msg)
+        assert first is not None and first[0] == "/robot_description" and first[1] == 0
+        assert "<robot" in first[2].data
+        counts = counts or seen
+        assert seen == counts  # the bag and the file: the same messages
+    assert sum(counts.values()) > 40_000
+    for topic in ("/tf_static", "/tf", "/scene", "/scene/moving", "/markers"):
+        assert counts.get(topic, 0) >= 1, topic
+    assert counts["/camera/camera_info"] == 3  # one per catch trial (three in --quick)
+    meta = (out / "metadata.yaml").read_text()
+    assert "storage_identifier: mcap" in meta and "relative_file_paths:\n  - run.mcap" in meta
+
+
+@pytest.mark.slow
+def test_the_demo_records_frames_compose_to_the_tool(quick_demo):
+    """/tf (base -> link1 -> ... -> link7) and /tf_static (link7 -> tool) composed at an
+    instant give the tool pose of the arm's joint angles recorded on /truth/joint_states
+    at that instant (/truth/tool is the site MuJoCo computed before the step's
+    integration, a step behind)."""
+    from jtservo.record.reader import RunReader
+    from jtservo.robot import k1607
+    from jtservo.spatial import quat_to_matrix
+
+    def pose(tr):
+        q = tr["transform"]["rotation"]
+        p = tr["transform"]["translation"]
+        T = np.eye(4)
+        T[:3, :3] = quat_to_matrix([q["w"], q["x"], q["y"], q["z"]])
+        T[:3, 3] = [p["x"], p["y"], p["z"]]
+        return T
+
+    out, _ = quick_demo
+    with RunReader(out / "run.mcap") as r:
+        statics = {
+            tr["child_frame_id"]: tr for _, m in r.messages("/tf_static") for tr in m["transforms"]
+        }
+        truth = {t: m["position"] for t, m in r.messages("/truth/joint_states")}
+        checked = 0
+        for t, m in list(r.messages("/tf"))[::50]:
+            T = np.eye(4)
+            chain = [tr["child_frame_id"] for tr in m["transforms"]]
+            assert chain == [f"link{i}" for i in range(1, 8)]
+            for tr in m["transforms"]:
+                T = T @ pose(tr)
+            T = T @ pose(statics["tool"])
+            p, R = k1607.nominal().pose(np.asarray(truth[t]))
+            assert np.abs(T[:3, 3] - p).max() < 1e-9 and np.abs(T[:3, :3] - R).max() < 1e-9
+            checked += 1
+    assert checked >= 10
+
+
 def test_plot_draws_the_same_figures_from_the_record_alone(quick_demo, tmp_path, capsys):
     out, s = quick_demo
     again = tmp_path / "again"

@@ -46,6 +46,7 @@ from jtservo.record.system import (
     parts_folder,
     recording,
     write_plant_log,
+    write_scene,
     write_trace,
 )
 from jtservo.record.writer import RunWriter
@@ -307,8 +308,10 @@ def _run_realtime(
         episode.close()
         if record is not None and parts is not None:
             summary = {} if result is None else summary_of(result)
+            # The work cell as the plant's process built it, for the record's 3D view.
+            model = Plant(setup.arm, setup.config.rcs.step_s, setup.scene).model
             record_realtime(
-                record, system, episode.name, episode.kind, episode.info(), parts, summary
+                record, system, episode.name, episode.kind, episode.info(), parts, summary, model
             )
     if episode.interrupted:
         raise KeyboardInterrupt
@@ -332,17 +335,21 @@ def record_realtime(
     info: dict[str, Any],
     parts: Path,
     result: dict[str, Any],
+    scene_model: Any = None,
 ) -> None:
     """A real-time run, after its stop (whatever ended it), as a segment of ``record``:
-    the merged trace, the plant's log and every OS process's common-memory writes. A run
-    that never started leaves none; a process killed before it closed its file is named
-    in the segment's end (``lost_processes``)."""
+    the merged trace, the plant's log and every OS process's common-memory writes, and
+    with ``scene_model`` (the plant's MuJoCo model) the segment's fixed frames and scene.
+    A run that never started leaves none; a process killed before it closed its file is
+    named in the segment's end (``lost_processes``)."""
     results = getattr(system, "results", {}) or {}
     if not results:  # it never ran
         shutil.rmtree(parts, ignore_errors=True)
         return
     trace = system.trace
     seg = record.begin(name, kind, {**info, "realtime": True})
+    if scene_model is not None:
+        write_scene(record.writer, seg, scene_model)
     write_trace(record.writer, seg, trace)
     if "plant" in results:  # (a dead plant took its log with it)
         write_plant_log(record.writer, seg, system.plant_log())

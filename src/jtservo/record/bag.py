@@ -112,7 +112,7 @@ def write_bag_metadata(mcap_path: str | os.PathLike[str]) -> Path:
     partial = path.with_name(f".{METADATA}.{os.getpid()}.partial")
     yaml = YAML()
     yaml.default_flow_style = False
-    with open(partial, "w", encoding="utf-8") as f:
-        yaml.dump(info, f)
+    with open(partial, "w", encoding="utf-8") as out_file:
+        yaml.dump(info, out_file)
     partial.replace(out)
     return out

@@ -576,9 +576,9 @@ class RunReader:
         """
         schema = self.schema(topic)
         info = self._info(topic)
-        layout = None if schema is None else record_layout(schema.data)
-        if info.message_encoding == MessageEncoding.CDR and layout is not None:
-            return self._cdr_record_arrays(topic, layout, start_ns, end_ns)
+        cdr = None if schema is None else record_layout(schema.data)
+        if info.message_encoding == MessageEncoding.CDR and cdr is not None:
+            return self._cdr_record_arrays(topic, cdr, start_ns, end_ns)
         props: Any = None
         if schema is not None and schema.encoding == SchemaEncoding.JSONSchema:
             props = json.loads(schema.data).get("properties")

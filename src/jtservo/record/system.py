@@ -46,6 +46,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+import mujoco
 import numpy as np
 from mcap.reader import make_reader
 
@@ -55,15 +56,27 @@ from jtservo.primitive.buffers import REASONS, STATES
 from jtservo.rcs import interrupt
 from jtservo.rcs.schema import RecordSchema
 from jtservo.rcs.trace import Trace
+from jtservo.record import scene3d
 from jtservo.record.bag import write_bag_metadata
 from jtservo.record.exceptions import RecordError
-from jtservo.record.schemas import POINT_STAMPED, POSE_STAMPED, TRACE_BATCH, WRENCH_STAMPED
+from jtservo.record.schemas import (
+    CAMERA_INFO,
+    MARKER_ARRAY,
+    POINT_STAMPED,
+    POSE_STAMPED,
+    STRING,
+    TF_MESSAGE,
+    TRACE_BATCH,
+    WRENCH_STAMPED,
+)
 from jtservo.record.writer import RunWriter
 from jtservo.robot import k1607
+from jtservo.robot.urdf import urdf
 from jtservo.servo.buffers import FAULTS, MODES
 from jtservo.servo.command import Mode
 from jtservo.sim.controller import ControllerState
 from jtservo.spatial import quat_from_matrix
+from jtservo.workcell.geometry import workcell
 
 NS = 1_000_000_000
 #: The gap between two segments on the file's clock, ns.
@@ -182,6 +195,11 @@ class RunRecord:
             },
         )
 
+        # The arm for a 3D view, latched: the record's first message (scene3d).
+        self.writer.write_ros2(
+            "/robot_description", STRING, {"data": urdf(k1607.spec())}, 0, latched=True
+        )
+
     def add_config(self, name: str, config: Mapping[str, Any]) -> None:
         """Keeps a config (its parsed table, or any JSON-ready mapping) as an attachment."""
         data = json.dumps(json_safe(dict(config)), indent=1).encode()
@@ -295,14 +313,23 @@ class BufferRecorder:
         writer: the file.
         segment: where on the file's clock (``Segment.log_time``).
         schemas: the store's record schemas, by name.
+        camera_fovy_deg: the board camera's vertical field of view, deg: the first image
+            pair also writes its ``/camera/camera_info`` (None: none).
     """
 
     def __init__(
-        self, writer: RunWriter, segment: Segment, schemas: Mapping[str, RecordSchema]
+        self,
+        writer: RunWriter,
+        segment: Segment,
+        schemas: Mapping[str, RecordSchema],
+        camera_fovy_deg: float | None = None,
     ) -> None:
         self.writer = writer
         self.segment = segment
         self._schemas = dict(schemas)
+        self._fovy = camera_fovy_deg  # the board camera's, for its CameraInfo
+        self._camera_info = False
+        self._next_goal_ns = 0
         self._pair = (
             _without_images(self._schemas["camera_pair"])
             if "camera_pair" in self._schemas
@@ -321,6 +348,11 @@ class BufferRecorder:
             assert self._pair is not None
             w.write_image("/camera/image_a", r["image_a"], seg.log_time(r["t_a"]), "camera", t)
             w.write_image("/camera/image_b", r["image_b"], seg.log_time(r["t_b"]), "camera", t)
+            if not self._camera_info and self._fovy is not None:
+                h, wd = r["image_a"].shape[:2]
+                info = scene3d.camera_info(t, wd, h, self._fovy)
+                w.write_ros2("/camera/camera_info", CAMERA_INFO, info, t, latched=True)
+                self._camera_info = True
             small = np.zeros(1, dtype=self._pair.dtype)
             for f in small.dtype.names or ():
                 small[f] = rec[f]
@@ -338,8 +370,20 @@ class BufferRecorder:
         elif name == "excmd" and int(r["mode"]) in self._cartesian_codes:
             goal = (r["p_desired"], _quat(r["R_desired"]))
             w.write_vectors("/goal_pose", POSE_STAMPED, stamp_ns, WORLD, *goal, log_time_ns=t)
+            if t >= self._next_goal_ns:
+                self._next_goal_ns = t + round(scene3d.MARKER_PERIOD_S * NS)
+                marker = scene3d.point_marker(t, "goal", r["p_desired"], 0.02, _GOAL_RGB)
+                w.write_ros2("/markers", MARKER_ARRAY, marker, t)
         elif name == "ball_state" and int(r["valid"]):
             w.write_vectors("/ball", POINT_STAMPED, stamp_ns, WORLD, r["p_world"], log_time_ns=t)
+            d = 2.0 * BALL_RADIUS_M
+            marker = scene3d.point_marker(t, "ball_estimate", r["p_world"], d, _ESTIMATE_RGB)
+            w.write_ros2("/markers", MARKER_ARRAY, marker, t)
+
+
+_GOAL_RGB = (0.1, 0.8, 0.2)
+_ESTIMATE_RGB = (1.0, 0.5, 0.0)
+BALL_RADIUS_M = workcell().ball.radius_m
 
 
 #: Writes a real-time process keeps before it encodes them as they come (see below).
@@ -395,9 +439,17 @@ class SystemRecorder:
         self.writer = writer
         self.segment = segment
         self.system = system
-        self.buffers = BufferRecorder(writer, segment, system.store.schemas)
+        plant = system.plant
+        model = plant.model
+        cam = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, "board_camera")
+        fovy = float(model.cam_fovy[cam]) if cam >= 0 else None
+        self.buffers = BufferRecorder(writer, segment, system.store.schemas, fovy)
         self._on_write = self.buffers.on_write
-        self._ft = system.plant.has_sensor("ft_force")
+        self._ft = plant.has_sensor("ft_force")
+        self._spec = k1607.spec()
+        write_scene(writer, segment, model)
+        self._moving = scene3d.scene_geoms(model)[1]
+        self._next_tf_ns = self._next_marker_ns = 0
         system.store.taps.append(self._on_write)
         if truth:
             system.recorders.append(self._on_tick)
@@ -417,6 +469,14 @@ class SystemRecorder:
         if self._ft:
             f, m = plant.sensor_mean("ft_force"), plant.sensor_mean("ft_torque")
             w.write_vectors("/ft_sensor", WRENCH_STAMPED, stamp, "ft_sensor", f, m, log_time_ns=t)
+        if t >= self._next_tf_ns:  # the arm's frames, 50 Hz
+            self._next_tf_ns = t + round(scene3d.TF_PERIOD_S * NS)
+            tf = scene3d.tf_message(scene3d.link_transforms(self._spec, plant.q, t))
+            w.write_ros2("/tf", TF_MESSAGE, tf, t)
+        if self._moving and t >= self._next_marker_ns:  # the ball, the cup
+            self._next_marker_ns = t + round(scene3d.MARKER_PERIOD_S * NS)
+            markers = scene3d.geom_markers(plant.model, plant.data, self._moving, t)
+            w.write_ros2("/scene/moving", MARKER_ARRAY, markers, t)
 
     def write_points(self, topic: str, t_s: np.ndarray, p: np.ndarray) -> None:
         """Writes a path (N,) s, (N, 3) world m, as PointStamped messages."""
@@ -453,13 +513,32 @@ def write_trace(writer: RunWriter, segment: Segment, trace: Trace) -> None:
         writer.write_ros2("/rcs/trace", TRACE_BATCH, payload, t)
 
 
+def write_scene(writer: RunWriter, segment: Segment, model: Any) -> None:
+    """A segment's fixed frames (``/tf_static``) and fixed objects (``/scene``), latched,
+    at its start, from the simulated work cell's MuJoCo model (:mod:`scene3d`)."""
+    t = segment.log_time(0.0)
+    tf = scene3d.tf_message(scene3d.static_transforms(k1607.spec(), model, t))
+    writer.write_ros2("/tf_static", TF_MESSAGE, tf, t, latched=True)
+    fixed = scene3d.scene_geoms(model)[0]
+    if fixed:
+        data = mujoco.MjData(model)
+        mujoco.mj_kinematics(model, data)
+        markers = scene3d.geom_markers(model, data, fixed, t)
+        writer.write_ros2("/scene", MARKER_ARRAY, markers, t, latched=True)
+
+
 def write_plant_log(writer: RunWriter, segment: Segment, log: Mapping[str, np.ndarray]) -> None:
     """A plant log gathered after the run (a real-time run's: t, q, tool, tau at each
-    tick) as ``/truth/joint_states`` and ``/truth/tool``."""
+    tick) as ``/truth/joint_states`` and ``/truth/tool``, and the arm's frames on ``/tf``."""
+    spec, next_tf = k1607.spec(), 0
     for t, q, p, tau in zip(log["t"], log["q"], log["tool"], log["tau"], strict=True):
         lt = segment.log_time(float(t))  # and the stamp: one clock
         writer.write_joint_state("/truth/joint_states", lt, JOINTS, q, None, tau, lt)
         writer.write_vectors("/truth/tool", POINT_STAMPED, lt, WORLD, p, log_time_ns=lt)
+        if lt >= next_tf:  # the arm's frames, as a lockstep run records them
+            next_tf = lt + round(scene3d.TF_PERIOD_S * NS)
+            tf = scene3d.tf_message(scene3d.link_transforms(spec, q, lt))
+            writer.write_ros2("/tf", TF_MESSAGE, tf, lt)
 
 
 def merge_parts(

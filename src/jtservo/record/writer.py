@@ -44,7 +44,7 @@ from numpy.typing import ArrayLike
 from jtservo import __version__
 from jtservo.exceptions import InvalidInputError, ShapeError
 from jtservo.rcs.schema import RecordSchema
-from jtservo.record.bag import QOS_VOLATILE
+from jtservo.record.bag import QOS_LATCHED, QOS_VOLATILE
 from jtservo.record.cdr import Encoder, cdr_encoder
 from jtservo.record.exceptions import RecordError
 from jtservo.record.reader import RunReader
@@ -363,6 +363,7 @@ class RunWriter:
         msg: Mapping[str, Any],
         log_time_ns: int,
         msgdef: str | None = None,
+        latched: bool = False,
     ) -> None:
         """Writes a ROS 2 message in CDR (schema encoding ``ros2msg``).
 
@@ -374,6 +375,8 @@ class RunWriter:
             log_time_ns: the run's clock, ns.
             msgdef: the full ``ros2msg`` definition; by default the one in
                 :data:`~jtservo.record.schemas.ROS2_MSGDEFS`.
+            latched: the topic is offered transient-local (``/tf_static``, a robot
+                description), when its channel is made.
 
         Raises:
             InvalidInputError: an unknown type without ``msgdef``, or a message that does
@@ -383,8 +386,9 @@ class RunWriter:
         text = _msgdef(type_name, msgdef)
         ch = self._channels.get(topic)
         if ch is None or ch.schema_name != type_name:
+            meta = {"offered_qos_profiles": QOS_LATCHED} if latched else None
             ch = self._channel(
-                topic, type_name, SchemaEncoding.ROS2, text.encode(), MessageEncoding.CDR
+                topic, type_name, SchemaEncoding.ROS2, text.encode(), MessageEncoding.CDR, meta
             )
         data = encode_ros2(type_name, msg, msgdef, f"{topic} message")
         self._add(ch, log_time_ns, data)
