@@ -347,6 +347,36 @@ def test_the_demo_records_frames_compose_to_the_tool(quick_demo):
     assert checked >= 10
 
 
+@pytest.mark.slow
+def test_the_shipped_foxglove_layout_is_the_generated_one_and_fits_the_record(
+    quick_demo, tmp_path, capsys
+):
+    """The layout file is what scripts/foxglove_layout.py makes with the foxglove-sdk;
+    `jtservo layout` writes it; every topic it shows is in a demo record."""
+    import re
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from jtservo.record.reader import RunReader
+
+    root = Path(__file__).resolve().parents[1]
+    done = subprocess.run(
+        [sys.executable, str(root / "scripts/foxglove_layout.py"), "--check"],
+        capture_output=True,
+        text=True,
+    )
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert main(["layout", "--out", str(tmp_path / "layout.json")]) == 0
+    text = (tmp_path / "layout.json").read_text()
+    assert json.loads(text)["content"]["type"] == "split"
+    shown = set(re.findall(r'"(/[a-z_/]+)', text))
+    assert {"/robot_description", "/scene", "/camera/image_a", "/ft_sensor"} <= shown
+    out, _ = quick_demo
+    with RunReader(out / "run.mcap") as r:
+        assert shown <= set(r.topics()), shown - set(r.topics())
+
+
 def test_plot_draws_the_same_figures_from_the_record_alone(quick_demo, tmp_path, capsys):
     out, s = quick_demo
     again = tmp_path / "again"

@@ -1302,6 +1302,32 @@ def plot(
         )
 
 
+# -- layout -------------------------------------------------------------------------------
+
+
+@app.command(
+    epilog=_examples(
+        "jtservo layout --out jtservo_layout.json   # then in Foxglove: Import from file",
+    )
+)
+def layout(
+    out: Annotated[Path, typer.Option(help="the layout file to write")] = Path(
+        "jtservo_layout.json"
+    ),
+) -> None:
+    """Writes the Foxglove layout for a run record: the arm and its work cell in 3D, the
+    board camera, the contact force and the joint torques (open run.mcap in Foxglove,
+    then import this layout)."""
+    from importlib import resources
+
+    if out.is_dir():
+        raise OptionError(f"--out: {out} is a folder, not a file name")
+    text = resources.files("jtservo.record").joinpath("data/foxglove_layout.json").read_text()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(text, encoding="utf-8")
+    print(f"jtservo layout: wrote {out} (Foxglove: Layouts > Import from file)")
+
+
 # -- bench --------------------------------------------------------------------------------
 
 
