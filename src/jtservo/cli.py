@@ -76,6 +76,29 @@ def _root(
 _ARGV: list[str] = []
 
 JsonOpt = Annotated[bool, typer.Option("--json", help="print JSON only (no progress)")]
+ViewerOpt = Annotated[
+    bool,
+    typer.Option("--viewer", help="show the arm live in MuJoCo's viewer, paced to real time"),
+]
+
+
+def _live(viewer: bool, remote: bool = False) -> None:
+    """``--viewer``: every episode shows its arm (checked before anything runs);
+    ``remote``: the arm is a running system's, elsewhere (``--connect``)."""
+    if not viewer:
+        return
+    import os
+
+    if remote:
+        raise OptionError(
+            "--viewer: not with --connect (the arm is the running system's: start that "
+            "one with --viewer)"
+        )
+    if not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY"):
+        raise OptionError("--viewer: no display (DISPLAY is not set; on a headless host: Xvfb)")
+    from jtservo.experiments.runner import show_live
+
+    show_live()
 
 
 # -- shared pieces ---------------------------------------------------------------------
@@ -274,6 +297,7 @@ def demo(
     workers: Annotated[int | None, typer.Option(help="parallel catch trials")] = None,
     out: Annotated[Path, typer.Option(help="run folder: figures and run.mcap")] = Path("runs/demo"),
     as_json: JsonOpt = False,
+    viewer: ViewerOpt = False,
 ) -> None:
     """The main job: the paper's two demonstrations beside the paper's numbers.
 
@@ -282,6 +306,7 @@ def demo(
     (Table 1, Figure 3), the table contact (Figures 4 and 5) and a series of ball catches
     (§4.2). Prints the comparison table; writes the figures and one MCAP record.
     """
+    _live(viewer)
     from jtservo.experiments.demo import DemoSettings, run_demo
 
     base = DemoSettings.quick() if quick else DemoSettings()
@@ -295,7 +320,7 @@ def demo(
         catches=base.catches if catches is None else catches,
         seed=seed,
         timing_s=base.timing_s,
-        workers=workers,
+        workers=1 if viewer else workers,  # the viewer shows this process's arm
     )
     out = _out_dir(out)
     wall0 = time.perf_counter()
@@ -347,6 +372,7 @@ def timing(
     ),
     no_figures: Annotated[bool, typer.Option(help="record only, no PNG figures")] = False,
     as_json: JsonOpt = False,
+    viewer: ViewerOpt = False,
 ) -> None:
     """The Servo processes' execution times and around-the-loop time (Table 1, Figure 3).
 
@@ -354,6 +380,7 @@ def timing(
     process's execution time and the around-the-loop time measured from the trace
     (feedback sample to the torque computed from it reaching the plant).
     """
+    _live(viewer)
     from jtservo.experiments.timing import lockstep_timing
     from jtservo.system import SystemConfig
 
@@ -446,6 +473,7 @@ def run(
     ] = None,
     out: Annotated[Path, typer.Option(help="run folder: figures and run.mcap")] = Path("runs/run"),
     as_json: JsonOpt = False,
+    viewer: ViewerOpt = False,
 ) -> None:
     """Runs a task file of Primitive motions, or holds the ready pose, through the processes.
 
@@ -458,6 +486,7 @@ def run(
     default is 'loopback', three nodes on this machine), and the report adds the
     transport, the nodes and each link's latency.
     """
+    _live(viewer, connect is not None)
     from jtservo.experiments.timing import lockstep_timing, realtime_hold
     from jtservo.system import SystemConfig
     from jtservo.system.deployment import Deployment
@@ -734,6 +763,7 @@ def move(
     ] = "loopback",
     out: Annotated[Path, typer.Option(help="run folder: figures and run.mcap")] = Path("runs/move"),
     as_json: JsonOpt = False,
+    viewer: ViewerOpt = False,
 ) -> None:
     """One Cartesian or joint move from the ready pose, through every process.
 
@@ -743,6 +773,7 @@ def move(
     --deployment D --listen ENDPOINT`) from the arm's pose there, waits for the motion
     to end, and leaves the record to the running system.
     """
+    _live(viewer, connect is not None)  # remote: the arm is on the running system
     from jtservo.experiments.task import run_task
     from jtservo.primitive.task import Task
 
@@ -917,6 +948,7 @@ def contact(
         "runs/contact"
     ),
     as_json: JsonOpt = False,
+    viewer: ViewerOpt = False,
 ) -> None:
     """The table-contact experiment of seed Figures 4 and 5 (and the slide).
 
@@ -924,6 +956,7 @@ def contact(
     with the seed's 'table' gains, to a goal 0.137 m past the surface, dwells and moves
     back up; reports the steady force against Kp_z·d, the impact and the contact delay.
     """
+    _live(viewer)
     from dataclasses import replace
 
     from jtservo.experiments.contact import MAX_SLIDE_M, ContactSettings, run_contact
@@ -1051,6 +1084,7 @@ def catch(
         "runs/catch"
     ),
     as_json: JsonOpt = False,
+    viewer: ViewerOpt = False,
 ) -> None:
     """Catch the rolling ping-pong ball (seed §4.2): trials and the catch rate.
 
@@ -1062,6 +1096,7 @@ def catch(
     the trials run one by one on the wall clock, judged in the plant's process; the
     vision's latency is then the host's, not the modelled one.
     """
+    _live(viewer)
     from dataclasses import replace
 
     from jtservo.experiments.catch import CatchSettings, run_catch, run_catch_realtime, run_trial
@@ -1147,7 +1182,7 @@ def catch(
                     replace(base, strategy=name),
                     trials,
                     seed,
-                    workers,
+                    1 if viewer else workers,  # the viewer shows this process's arm
                     pr.stage(f"{name}, trials"),
                     record=rec,
                 )
@@ -1212,6 +1247,7 @@ def teach(
         Path, typer.Option(help="run folder: board_pose.toml, figures, run.mcap")
     ] = Path("runs/teach"),
     as_json: JsonOpt = False,
+    viewer: ViewerOpt = False,
 ) -> None:
     """Teach the catching board's pose in float mode, recording three points (seed §4.2).
 
@@ -1220,6 +1256,7 @@ def teach(
     read from common memory and recorded. Writes the fitted pose to board_pose.toml in
     the run folder (use it with `jtservo catch` by copying it over the packaged one).
     """
+    _live(viewer)
     from jtservo.experiments.teach import teach_board
     from jtservo.sim.board import BoardScene
 

@@ -54,6 +54,7 @@ from jtservo.robot.spec import ArmSpec
 from jtservo.servo.processes import warm_up
 from jtservo.sim.board import BallRolls
 from jtservo.sim.plant import Plant, Scene
+from jtservo.sim.viewer import ArmViewer
 from jtservo.system import (
     LockstepSystem,
     RealtimeSystem,
@@ -189,6 +190,17 @@ def _drive(episode: Episode, system: System, progress: Progress | None) -> None:
             progress(*done)
 
 
+_live_view = False
+
+
+def show_live(on: bool = True) -> None:
+    """Every episode of this process from now on shows its arm in MuJoCo's viewer
+    (``--viewer``; :class:`~jtservo.sim.viewer.ArmViewer`): a lockstep one paced to real
+    time, a real-time one from its plant's process."""
+    global _live_view
+    _live_view = on
+
+
 def lockstep_system(setup: Setup) -> LockstepSystem:
     """The lockstep system an episode's setup asks for (the plant built, reset to the
     start pose; a board scene's camera built by the system)."""
@@ -230,6 +242,9 @@ def run_episode(
     if realtime:
         return _run_realtime(episode, record, progress, start_method, deployment, listen)
     system = lockstep_system(episode.setup())
+    viewer = ArmViewer(system.plant.model, system.plant.data) if _live_view else None
+    if viewer is not None:
+        system.recorders.append(viewer)
     file_recorder = None
     if record_file is not None:
         seg = Segment(episode.name, episode.kind, 0)
@@ -247,6 +262,8 @@ def run_episode(
     finally:
         episode.close()
         system.close()
+        if viewer is not None:
+            viewer.close()
         if file_recorder is not None:
             try:
                 file_recorder.finish()
@@ -278,6 +295,7 @@ def _run_realtime(
         "start_q": setup.start_q,
         "rolls": setup.rolls,
         "referee": setup.referee,
+        "viewer": _live_view,  # shown from the plant's process
     }
     if deployment is None:
         system = RealtimeSystem(setup.config, **common)

@@ -101,6 +101,8 @@ class DeployedSystem:
         start_timeout_s: how long nodes may take to appear and to set up.
         credentials_dir: where the run's credentials are (made there if missing: a file
             per node, one for the operator); None: a private temporary folder.
+        viewer: show the arm in MuJoCo's viewer, from the plant's process (on the
+            servo node's host).
 
     Raises:
         ConfigError: the deployment cannot run the config, or the config runs the
@@ -122,11 +124,12 @@ class DeployedSystem:
         node_log_dir: str | Path | None = None,
         start_timeout_s: float = 120.0,
         credentials_dir: str | Path | None = None,
+        viewer: bool = False,
     ) -> None:
         deployment.check(config)
         self.config = config
         self.deployment = deployment
-        plant = PlantSpec.of(config, arm, scene, start_q, rolls, referee)
+        plant = PlantSpec.of(config, arm, scene, start_q, rolls, referee, viewer)
         self.spec = RunSpec(config, plant, record_dir is not None, start_method, start_timeout_s)
         self.record_dir = None if record_dir is None else Path(record_dir)
         self.listen = tuple(listen)

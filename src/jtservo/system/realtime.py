@@ -46,6 +46,7 @@ from jtservo.sim.link import SerialLink
 from jtservo.sim.plant import Plant, Scene
 from jtservo.sim.plant_log import PlantLog
 from jtservo.sim.scenes import FT_FORCE, FT_TORQUE
+from jtservo.sim.viewer import ArmViewer
 from jtservo.system import registry
 from jtservo.system.config import SystemConfig
 from jtservo.system.registry import LevelSettings
@@ -112,6 +113,8 @@ class PlantSpec:
             common memory (the scene must have the board).
         rolls: when to release the ball from the top of the board, or None.
         referee: evaluation run in the plant's process every tick, or None.
+        viewer: show the arm in MuJoCo's viewer from the plant's process (``--viewer``;
+            it needs a display there).
     """
 
     arm: ArmSpec
@@ -121,6 +124,7 @@ class PlantSpec:
     vision: VisionSettings | None = None
     rolls: BallRolls | None = None
     referee: Referee | None = None
+    viewer: bool = False
 
     def board(self) -> BoardScene | None:
         """The board of the scene, if it has one."""
@@ -135,6 +139,7 @@ class PlantSpec:
         start_q: tuple[float, ...] | None,
         rolls: BallRolls | None,
         referee: Referee | None = None,
+        viewer: bool = False,
     ) -> PlantSpec:
         """The plant a system config runs (the nominal K-1607 if ``arm`` is None).
 
@@ -142,7 +147,7 @@ class PlantSpec:
             ConfigError: the config runs the vision but the scene has no board.
         """
         arm = arm if arm is not None else k1607.spec()
-        plant = cls(arm, config.rcs.step_s, scene, start_q, config.vision, rolls, referee)
+        plant = cls(arm, config.rcs.step_s, scene, start_q, config.vision, rolls, referee, viewer)
         if config.vision is not None and plant.board() is None:
             raise ConfigError("scene", "the config runs the vision", "a scene with the board")
         return plant
@@ -200,6 +205,9 @@ def plant_main(
             if board is not None and spec.rolls is not None
             else None
         )
+        # The live view, unpaced: the wall clock paces the plant already. It opens before
+        # the start, so a missing display fails the run before the arm moves.
+        view = ArmViewer(plant.model, plant.data, paced=False) if spec.viewer else None
         granted = harden(hardening or Hardening())
         clock = await_start(control, store, "plant", start_timeout_s, granted)
         lateness: list[int] = []
@@ -224,6 +232,8 @@ def plant_main(
                     spec.referee.tick(t_tick / NS, plant, store)
                 plant.step(controller.substeps)
                 k += 1
+                if view is not None:
+                    view(t_tick / NS, plant)
                 if ft:
                     store.write(
                         "ft_sensor",
@@ -235,6 +245,8 @@ def plant_main(
                         (t_tick + tick) / NS,
                     )
         relax(granted)
+        if view is not None:
+            view.close()
         ctl = {
             "state": controller.state.name,
             "hold_reason": controller.hold_reason,
@@ -298,6 +310,7 @@ class RealtimeSystem:
         rolls: when the ball is released from the top of the board (with the board).
         referee: evaluation in the plant's process every tick (a real-time catch trial's
             judge), or None.
+        viewer: show the arm in MuJoCo's viewer, from the plant's process.
 
     Raises:
         ConfigError: the config runs the vision but the scene has no board.
@@ -313,10 +326,11 @@ class RealtimeSystem:
         start_q: tuple[float, ...] | None = None,
         rolls: BallRolls | None = None,
         referee: Referee | None = None,
+        viewer: bool = False,
     ):
         self.config = config
         self.record_dir = None if record_dir is None else str(record_dir)
-        plant = PlantSpec.of(config, arm, scene, start_q, rolls, referee)
+        plant = PlantSpec.of(config, arm, scene, start_q, rolls, referee, viewer)
         plant_args = (plant, config.servo, self.record_dir, config.hardening("plant"))
         extra = {"plant": (plant_main, plant_args)}
         self.executor = RealtimeExecutor.on_shared_memory(
