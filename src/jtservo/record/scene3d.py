@@ -13,9 +13,10 @@ description, its frames, the scene around it and the board camera's intrinsics.
   ``link7`` at the simulated arm's joint angles (what ``robot_state_publisher`` would
   publish from ``/truth/joint_states``).
 - ``/scene`` (``visualization_msgs/MarkerArray``, latched, at each segment's start): every
-  fixed object of the MuJoCo scene (board, rails, pins, table, sensor plate, chute,
-  tripod) as cubes, cylinders and spheres in its own colour; ``/scene/moving`` the
-  objects that move (the ball, the cup on the gripper) at :data:`MARKER_PERIOD_S`.
+  object of the MuJoCo scene (board, rails, pins, table, sensor plate, chute, tripod) as
+  cubes, cylinders and spheres in its own colour, and the cup in the gripper's frame
+  (frame-locked: it moves with ``/tf``); ``/scene/moving`` the free objects (the ball)
+  at :data:`MARKER_PERIOD_S`.
 - ``/markers``: the Ball World Model's estimate (an orange sphere, at each valid
   estimate) and the servo's Cartesian goal (a green sphere, at :data:`MARKER_PERIOD_S`).
 - ``/camera/camera_info`` (``sensor_msgs/CameraInfo``) with the first image pair: the
@@ -75,17 +76,24 @@ def transform(t_ns: int, parent: str, child: str, R: Array, p: Array) -> dict[st
     }
 
 
-def link_transforms(spec: ArmSpec, q: Array, t_ns: int) -> list[dict[str, Any]]:
-    """``base`` → ``link1`` → … → ``link7`` at joint angles ``q`` (7,) rad: each link in
-    its parent, the joint's placement then its rotation about z."""
-    out = []
-    parent = "base"
-    for i in range(NJ):
-        R0, p = spec.joint_placement(i)
-        c, s = math.cos(float(q[i])), math.sin(float(q[i]))
-        Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-        out.append(transform(t_ns, parent, f"link{i + 1}", R0 @ Rz, p))
-        parent = f"link{i + 1}"
+#: The arm's link chain on ``/tf``: (parent, child) frames.
+LINK_FRAMES = tuple(("base" if i == 0 else f"link{i}", f"link{i + 1}") for i in range(NJ))
+
+
+def link_poses(spec: ArmSpec, q: Array) -> Array:
+    """Each link's pose in its parent (:data:`LINK_FRAMES`) at joint angles ``q`` (7,)
+    rad, (7, 7): translation m, then the rotation's quaternion (x, y, z, w). Link i is
+    joint i's placement (a rotation α about x, the offset) then q_i about z, so its
+    quaternion is (cos α/2, sin α/2, 0, 0) ⊗ (cos q/2, 0, 0, sin q/2)."""
+    half_a = 0.5 * np.asarray(spec.alpha, dtype=float)
+    half_q = 0.5 * np.asarray(q, dtype=float)
+    ca, sa, cq, sq = np.cos(half_a), np.sin(half_a), np.cos(half_q), np.sin(half_q)
+    out = np.empty((NJ, 7))
+    out[:, :3] = [spec.joint_placement(i)[1] for i in range(NJ)]
+    out[:, 3] = sa * cq  # x
+    out[:, 4] = -sa * sq  # y
+    out[:, 5] = ca * sq  # z
+    out[:, 6] = ca * cq  # w
     return out
 
 
@@ -127,11 +135,13 @@ def _body_name(model: mujoco.MjModel, body: int) -> str:
     return mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, body) or f"body{body}"
 
 
-def scene_geoms(model: mujoco.MjModel) -> tuple[list[int], list[int]]:
-    """(the fixed geoms, the moving ones) of the scene: every geom MuJoCo draws but the
-    arm's own (:data:`ARM_BODIES`, drawn from the URDF) and the floor plane."""
+def scene_geoms(model: mujoco.MjModel) -> tuple[list[int], list[int], list[int]]:
+    """(the fixed geoms, the ones fixed to the arm, the free ones) of the scene: every
+    geom MuJoCo draws but the arm's own (:data:`ARM_BODIES`, drawn from the URDF) and the
+    floor plane. The cup is fixed to the arm: its markers ride on the arm's frames."""
     fixed: list[int] = []
-    moving: list[int] = []
+    on_arm: list[int] = []
+    free: list[int] = []
     for g in range(model.ngeom):
         body = int(model.geom_bodyid[g])
         kind = int(model.geom_type[g])
@@ -139,8 +149,14 @@ def scene_geoms(model: mujoco.MjModel) -> tuple[list[int], list[int]]:
             continue
         if model.geom_rgba[g][3] == 0.0:  # invisible (a collision helper)
             continue
-        (fixed if int(model.body_weldid[body]) == 0 else moving).append(g)
-    return fixed, moving
+        root = int(model.body_weldid[body])
+        if root == 0:
+            fixed.append(g)
+        elif _body_name(model, root) in ARM_BODIES:
+            on_arm.append(g)
+        else:
+            free.append(g)
+    return fixed, on_arm, free
 
 
 def _box(size: Array) -> tuple[int, Array]:
@@ -184,16 +200,32 @@ def _marker(
 
 
 def geom_markers(
-    model: mujoco.MjModel, data: mujoco.MjData, geoms: Iterable[int], t_ns: int
+    model: mujoco.MjModel,
+    data: mujoco.MjData,
+    geoms: Iterable[int],
+    t_ns: int,
+    on_arm: bool = False,
 ) -> dict[str, Any]:
     """A ``visualization_msgs/MarkerArray`` of MuJoCo geoms at their poses in ``data``
-    (its kinematics computed), each in the namespace of its body, id the geom's."""
+    (its kinematics computed), each in the namespace of its body, id the geom's; with
+    ``on_arm``, each in the frame of the arm body it is fixed to (``gripper``, a
+    ``/tf_static`` frame), frame-locked, so that it moves with the arm's ``/tf``."""
     markers = []
     for g in geoms:
         kind, scale = _SHAPES[int(model.geom_type[g])](model.geom_size[g])
-        R = data.geom_xmat[g].reshape(3, 3)
-        ns = _body_name(model, int(model.geom_bodyid[g]))
-        markers.append(_marker(t_ns, ns, g, kind, data.geom_xpos[g], R, scale, model.geom_rgba[g]))
+        R, p = data.geom_xmat[g].reshape(3, 3), data.geom_xpos[g]
+        body = int(model.geom_bodyid[g])
+        ns = _body_name(model, body)
+        frame = "world"
+        if on_arm:
+            root = int(model.body_weldid[body])
+            R_root = data.xmat[root].reshape(3, 3)
+            R, p = R_root.T @ R, R_root.T @ (p - data.xpos[root])
+            frame = _body_name(model, root)
+        m = _marker(t_ns, ns, g, kind, p, R, scale, model.geom_rgba[g])
+        m["header"]["frame_id"] = frame
+        m["frame_locked"] = on_arm
+        markers.append(m)
     return {"markers": markers}
 
 

@@ -448,7 +448,7 @@ class SystemRecorder:
         self._ft = plant.has_sensor("ft_force")
         self._spec = k1607.spec()
         write_scene(writer, segment, model)
-        self._moving = scene3d.scene_geoms(model)[1]
+        self._moving = scene3d.scene_geoms(model)[2]
         self._next_tf_ns = self._next_marker_ns = 0
         system.store.taps.append(self._on_write)
         if truth:
@@ -471,8 +471,8 @@ class SystemRecorder:
             w.write_vectors("/ft_sensor", WRENCH_STAMPED, stamp, "ft_sensor", f, m, log_time_ns=t)
         if t >= self._next_tf_ns:  # the arm's frames, 50 Hz
             self._next_tf_ns = t + round(scene3d.TF_PERIOD_S * NS)
-            tf = scene3d.tf_message(scene3d.link_transforms(self._spec, plant.q, t))
-            w.write_ros2("/tf", TF_MESSAGE, tf, t)
+            poses = scene3d.link_poses(self._spec, plant.q)
+            w.write_tf("/tf", t, scene3d.LINK_FRAMES, poses, t)
         if self._moving and t >= self._next_marker_ns:  # the ball, the cup
             self._next_marker_ns = t + round(scene3d.MARKER_PERIOD_S * NS)
             markers = scene3d.geom_markers(plant.model, plant.data, self._moving, t)
@@ -519,11 +519,12 @@ def write_scene(writer: RunWriter, segment: Segment, model: Any) -> None:
     t = segment.log_time(0.0)
     tf = scene3d.tf_message(scene3d.static_transforms(k1607.spec(), model, t))
     writer.write_ros2("/tf_static", TF_MESSAGE, tf, t, latched=True)
-    fixed = scene3d.scene_geoms(model)[0]
-    if fixed:
+    fixed, on_arm, _ = scene3d.scene_geoms(model)
+    if fixed or on_arm:
         data = mujoco.MjData(model)
         mujoco.mj_kinematics(model, data)
         markers = scene3d.geom_markers(model, data, fixed, t)
+        markers["markers"] += scene3d.geom_markers(model, data, on_arm, t, True)["markers"]
         writer.write_ros2("/scene", MARKER_ARRAY, markers, t, latched=True)
 
 
@@ -537,8 +538,8 @@ def write_plant_log(writer: RunWriter, segment: Segment, log: Mapping[str, np.nd
         writer.write_vectors("/truth/tool", POINT_STAMPED, lt, WORLD, p, log_time_ns=lt)
         if lt >= next_tf:  # the arm's frames, as a lockstep run records them
             next_tf = lt + round(scene3d.TF_PERIOD_S * NS)
-            tf = scene3d.tf_message(scene3d.link_transforms(spec, q, lt))
-            writer.write_ros2("/tf", TF_MESSAGE, tf, lt)
+            poses = scene3d.link_poses(spec, q)
+            writer.write_tf("/tf", lt, scene3d.LINK_FRAMES, poses, lt)
 
 
 def merge_parts(

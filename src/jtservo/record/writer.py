@@ -448,6 +448,27 @@ class RunWriter:
         ch = self._ros2_channel(topic, type_name)
         self._add(ch, log_time_ns, packer.pack(int(stamp_ns), *parts))
 
+    def write_tf(
+        self,
+        topic: str,
+        stamp_ns: int,
+        frames: tuple[tuple[str, str], ...],
+        poses: np.ndarray,
+        log_time_ns: int,
+        latched: bool = False,
+    ) -> None:
+        """Writes a ``tf2_msgs/TFMessage`` as :meth:`write_ros2` would, fast (one struct
+        call): transforms (parent, child) in ``frames``, all stamped ``stamp_ns``, their
+        poses (n, 7) as translation (x, y, z) m then rotation (x, y, z, w)."""
+        ch = self._channels.get(topic)
+        if ch is None or ch.schema_name != TF_MESSAGE:
+            meta = {"offered_qos_profiles": QOS_LATCHED} if latched else None
+            text = (ros2_msgdef(TF_MESSAGE) or "").encode()
+            ch = self._channel(
+                topic, TF_MESSAGE, SchemaEncoding.ROS2, text, MessageEncoding.CDR, meta
+            )
+        self._add(ch, log_time_ns, tf_cdr(stamp_ns, frames, poses))
+
     def write_image(
         self,
         topic: str,
@@ -677,6 +698,37 @@ class _Packer:
             args.extend(values)
         args.append(fixed[-1])
         return self._struct.pack(*args)
+
+
+@functools.lru_cache(maxsize=64)
+def _tf_struct(frames: tuple[tuple[str, str], ...]) -> struct.Struct:
+    """A TFMessage of these (parent, child) frames laid out once: per transform its
+    stamp (int32, uint32), the two strings and 7 doubles, aligned as CDR aligns."""
+    fmt, n = ["<4sI"], 4  # the encapsulation header, the sequence's count
+    for parent, child in frames:
+        for text in (parent, child):  # (the stamp before the parent: header first)
+            if text is parent:
+                pad = -n % 4
+                fmt.append(f"{pad}xiI")
+                n += pad + 8
+            b = text.encode()
+            pad = -n % 4
+            fmt.append(f"{pad}xI{len(b) + 1}s")
+            n += pad + 4 + len(b) + 1
+        pad = -n % 8
+        fmt.append(f"{pad}x7d")
+        n += pad + 56
+    return struct.Struct("".join(fmt))
+
+
+def tf_cdr(stamp_ns: int, frames: tuple[tuple[str, str], ...], poses: np.ndarray) -> bytes:
+    """A ``tf2_msgs/TFMessage``'s CDR (see :meth:`RunWriter.write_tf`)."""
+    sec, nanosec = divmod(int(stamp_ns), _NS)
+    args: list[Any] = [_CDR_LE, len(frames)]
+    for (parent, child), pose in zip(frames, np.asarray(poses, dtype=float).tolist(), strict=True):
+        pb, cb = parent.encode(), child.encode()
+        args += [sec, nanosec, len(pb) + 1, pb, len(cb) + 1, cb, *pose]
+    return _tf_struct(frames).pack(*args)
 
 
 def _header_packer(frame_id: str) -> _Packer:
