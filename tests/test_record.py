@@ -713,3 +713,38 @@ def test_a_fast_message_of_the_wrong_shape_is_refused(tmp_path):
             w.write_joint_state("/js", 0, ("a", "b"), np.zeros(3), None, None, 0)
         with pytest.raises(ShapeError):
             w.write_vectors("/p", POSE_STAMPED, 0, "world", np.zeros(3), log_time_ns=0)
+
+
+@given(
+    st.lists(
+        st.tuples(
+            st.text(st.characters(codec="utf-8", exclude_characters="\x00"), max_size=9),
+            st.text(st.characters(codec="utf-8", exclude_characters="\x00"), max_size=9),
+        ),
+        min_size=0,
+        max_size=8,
+    ),
+    st.integers(0, 2**62),
+)
+@settings(max_examples=60, deadline=None)
+def test_the_fast_tf_is_the_generic_encoders_bytes(frames: list[tuple[str, str]], t: int) -> None:
+    from jtservo.record.schemas import TF_MESSAGE
+    from jtservo.record.writer import encode_ros2, tf_cdr
+
+    poses = np.random.default_rng(len(frames)).normal(size=(len(frames), 7))
+    sec, nanosec = divmod(t, NS)
+    msg = {
+        "transforms": [
+            {
+                "header": {"stamp": {"sec": sec % 2**31, "nanosec": nanosec}, "frame_id": a},
+                "child_frame_id": b,
+                "transform": {
+                    "translation": dict(zip("xyz", q[:3], strict=True)),
+                    "rotation": dict(zip("xyzw", q[3:], strict=True)),
+                },
+            }
+            for (a, b), q in zip(frames, poses, strict=True)
+        ]
+    }
+    fast = tf_cdr((sec % 2**31) * NS + nanosec, tuple(frames), poses)
+    assert fast == encode_ros2(TF_MESSAGE, msg)

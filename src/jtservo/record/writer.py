@@ -706,11 +706,10 @@ def _tf_struct(frames: tuple[tuple[str, str], ...]) -> struct.Struct:
     stamp (int32, uint32), the two strings and 7 doubles, aligned as CDR aligns."""
     fmt, n = ["<4sI"], 4  # the encapsulation header, the sequence's count
     for parent, child in frames:
-        for text in (parent, child):  # (the stamp before the parent: header first)
-            if text is parent:
-                pad = -n % 4
-                fmt.append(f"{pad}xiI")
-                n += pad + 8
+        pad = -n % 4  # the header: its stamp, then the parent's name; then the child's
+        fmt.append(f"{pad}xiI")
+        n += pad + 8
+        for text in (parent, child):
             b = text.encode()
             pad = -n % 4
             fmt.append(f"{pad}xI{len(b) + 1}s")
