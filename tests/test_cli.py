@@ -305,8 +305,27 @@ def test_the_demo_record_is_a_ros2_bag_that_rosbags_reads_in_full(quick_demo):
     for topic in ("/tf_static", "/tf", "/scene", "/scene/moving", "/markers"):
         assert counts.get(topic, 0) >= 1, topic
     assert counts["/camera/camera_info"] == 3  # one per catch trial (three in --quick)
-    meta = (out / "metadata.yaml").read_text()
-    assert "storage_identifier: mcap" in meta and "relative_file_paths:\n  - run.mcap" in meta
+    # The keys rosbag2's own metadata reader takes from a version 5 file (rosbag2_storage
+    # yaml.hpp), with the counts and span of the record.
+    from ruamel.yaml import YAML
+
+    info = YAML(typ="safe").load((out / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert info["version"] == 5 and info["storage_identifier"] == "mcap"
+    assert info["relative_file_paths"] == ["run.mcap"]
+    assert (info["compression_format"], info["compression_mode"]) == ("", "")
+    assert info["message_count"] == sum(counts.values())
+    assert isinstance(info["duration"]["nanoseconds"], int)
+    assert isinstance(info["starting_time"]["nanoseconds_since_epoch"], int)
+    (file,) = info["files"]
+    assert file["path"] == "run.mcap" and file["message_count"] == info["message_count"]
+    by_topic = {t["topic_metadata"]["name"]: t for t in info["topics_with_message_count"]}
+    assert {k: v["message_count"] for k, v in by_topic.items() if v["message_count"]} == counts
+    for t in by_topic.values():
+        meta = t["topic_metadata"]
+        assert meta["serialization_format"] == "cdr" and "/msg/" in meta["type"]
+        assert "durability:" in meta["offered_qos_profiles"]
+    latched = by_topic["/tf_static"]["topic_metadata"]["offered_qos_profiles"]
+    assert "durability: 1" in latched  # transient local
 
 
 @pytest.mark.slow

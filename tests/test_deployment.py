@@ -21,6 +21,7 @@ from jtservo.experiments.timing import ready_hold
 from jtservo.primitive.motion import Motion
 from jtservo.primitive.runner import Operator
 from jtservo.rcs.exceptions import ConfigError
+from jtservo.record.reader import RunReader
 from jtservo.record.system import RunRecord
 from jtservo.servo.buffers import FAULTS
 from jtservo.spatial import quat_from_matrix
@@ -356,12 +357,8 @@ def test_a_vision_node_killed_during_a_catch_holds_the_arm(tmp_path):
     # 160 torques at 200 Hz when idle, 98 once under a full test suite's load)
     assert counts["/rcs/torque"] > 50 and counts["/rcs/primitive_status"] > 10
     assert "/rcs/ball_state" not in counts  # the vision's own writes died with its node
-    with (tmp_path / "run.mcap").open("rb") as f:
-        ends = [
-            json.loads(m.data)
-            for _, _, m in make_reader(f).iter_messages(topics=["/run/segment"])
-            if json.loads(m.data)["event"] == "end"
-        ]
+    with RunReader(tmp_path / "run.mcap") as r:
+        ends = [m for _, m in r.messages("/run/segment") if m["event"] == "end"]
     (end,) = ends
     assert [x["node"] for x in end["result"]["lost_nodes"]] == ["vision"]
     assert end["result"]["nodes"]["vision"] == ["vision", "world_model"]
