@@ -396,6 +396,39 @@ def test_the_shipped_foxglove_layout_is_the_generated_one_and_fits_the_record(
         assert shown <= set(r.topics()), shown - set(r.topics())
 
 
+@pytest.mark.slow
+def test_the_ros2_package_defines_every_record_type_of_a_record(quick_demo, tmp_path):
+    """`jtservo ros2-msgs` writes jtservo_msgs: a .msg per record type, the very text the
+    demo's record carries for each /rcs channel, with rosidl's names (lowercase fields,
+    CamelCase types), parsed by rosbags' ROS 2 grammar; package.xml and CMakeLists.txt
+    name them all."""
+    import re
+    import xml.etree.ElementTree as ET
+
+    from rosbags.typesys import get_types_from_msg
+
+    from jtservo.record.reader import RunReader
+
+    assert main(["ros2-msgs", "--out", str(tmp_path)]) == 0
+    pkg = tmp_path / "jtservo_msgs"
+    msgs = {p.stem: p.read_text() for p in (pkg / "msg").glob("*.msg")}
+    field = re.compile(r"^(?!.*__)(?!.*_$)[a-z][a-z0-9_]*$")
+    for name, text in msgs.items():
+        assert re.fullmatch(r"[A-Z][A-Za-z0-9]*", name), name
+        (fields,) = [f for _, f in get_types_from_msg(text, f"jtservo_msgs/msg/{name}").values()]
+        assert all(field.match(f) for f, _ in fields), (name, [f for f, _ in fields])
+    cmake = (pkg / "CMakeLists.txt").read_text()
+    assert all(f'"msg/{n}.msg"' in cmake for n in msgs)
+    assert ET.parse(pkg / "package.xml").getroot().findtext("name") == "jtservo_msgs"
+    out, _ = quick_demo
+    with RunReader(out / "run.mcap") as r:
+        for topic, info in r.topics().items():
+            if info.schema_name.startswith("jtservo_msgs/msg/"):
+                schema = r.schema(topic)
+                assert schema is not None
+                assert schema.data.decode() == msgs[info.schema_name.split("/")[-1]], topic
+
+
 def test_plot_draws_the_same_figures_from_the_record_alone(quick_demo, tmp_path, capsys):
     out, s = quick_demo
     again = tmp_path / "again"

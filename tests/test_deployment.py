@@ -238,7 +238,10 @@ def test_a_primitive_node_killed_during_a_move_leaves_the_arm_holding_its_last_g
         with pytest.raises(NodeLostError, match="primitive"):
             system.run(3.0)
         excmd = system.read("excmd")["p_desired"].copy()
-        time.sleep(1.0)  # the servo node runs on until the stop
+        # The servo node runs on until the stop: 2 s, for the arm to come to rest on the
+        # last goal from the motion's speed (after 1 s, a full suite's run found it still
+        # moving 3.2 mm in the last 200 ticks).
+        time.sleep(2.0)
     finally:
         system.stop()
     assert system.final["execution_fault"] == "none"

@@ -356,10 +356,12 @@ def test_the_1khz_preset_runs_holds_and_reports_its_hardening(capsys):
     # CI run held on a 20 ms stale Excmd at 2.7 s), and this test is about the preset
     # running and reporting its hardening; its latencies are the benchmark's
     # (benchmarks/realtime_loop.py, docs/results.md), measured on an idle machine.
+    # (2026-12-23: 0.12 s kinematics ages held on a stale Jacobian in 3 of 5 runs here,
+    # at this commit and at the one before, on a VM whose host took its time: 0.5 s.)
     table = _preset_table()
-    table["interface"] = {**table["interface"], "watchdog_s": 0.1}
-    ages = dict.fromkeys(("max_feedback_age_s", "max_excmd_age_s"), 0.1)
-    table["execution"] = {**table["execution"], **ages, "max_kinematics_age_s": 0.12}
+    table["interface"] = {**table["interface"], "watchdog_s": 0.4}
+    ages = dict.fromkeys(("max_feedback_age_s", "max_excmd_age_s", "max_kinematics_age_s"), 0.5)
+    table["execution"] = {**table["execution"], **ages}
     config = SystemConfig.from_table(table)
     goal, cmd = ready_hold()
     system = RealtimeSystem(config, real_arm())

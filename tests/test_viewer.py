@@ -96,7 +96,7 @@ def _shots(display: str, run: subprocess.Popen[str]) -> tuple[int, np.ndarray]:
 def test_the_viewer_shows_a_real_time_run_from_the_plants_process(display, tmp_path):
     env = os.environ | {"DISPLAY": display, "MUJOCO_GL": "glfw"}
     run = subprocess.Popen(
-        [sys.executable, "-m", "jtservo", "run", "--realtime", "--duration", "1.5", "--viewer",
+        [sys.executable, "-m", "jtservo", "run", "--realtime", "--duration", "3", "--viewer",
          "--json", "--out", str(tmp_path / "out")],
         env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip

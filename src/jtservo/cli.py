@@ -1365,6 +1365,37 @@ def layout(
     print(f"jtservo layout: wrote {out} (Foxglove: Layouts > Import from file)")
 
 
+# -- ros2-msgs ----------------------------------------------------------------------------
+
+
+@app.command(
+    name="ros2-msgs",
+    epilog=_examples(
+        "jtservo ros2-msgs --out ~/ros2_ws/src   # then: colcon build --packages-select "
+        "jtservo_msgs",
+    ),
+)
+def ros2_msgs(
+    out: Annotated[Path, typer.Option(help="the folder the package goes in")] = Path("."),
+) -> None:
+    """Writes the jtservo_msgs ROS 2 package (the record types of run records as .msg
+    files), so that `ros2 bag play` of a run folder publishes the /rcs records too."""
+    from jtservo.experiments.catch import CatchSettings
+    from jtservo.record.ros2_package import write_ros2_package
+    from jtservo.record.system import recorded_schemas
+    from jtservo.system import SystemConfig
+    from jtservo.system.config import PRESETS
+
+    if out.exists() and not out.is_dir():
+        raise OptionError(f"--out: {out} is a file, not a folder")
+    configs = [SystemConfig.load(p) for p in PRESETS]
+    configs.append(CatchSettings().system_config())  # with the vision's records
+    schemas = {s.name: s for c in configs for s in recorded_schemas(c.schemas())}
+    root = write_ros2_package(schemas.values(), out)
+    n = len(list((root / "msg").glob("*.msg")))
+    print(f"jtservo ros2-msgs: wrote {root} ({n} messages; colcon build it in a ROS 2 workspace)")
+
+
 # -- bench --------------------------------------------------------------------------------
 
 

@@ -40,7 +40,7 @@ import secrets
 import shutil
 import tempfile
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterable, Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -595,6 +595,12 @@ def recording(
     finally:
         rec.finish()
         record.end(seg, {**rec.result, "processors": dict(system.trace.processor)})
+
+
+def recorded_schemas(schemas: Iterable[RecordSchema]) -> list[RecordSchema]:
+    """The record layouts as a :class:`BufferRecorder` writes them (the camera pair
+    without its images, which go on their own channels)."""
+    return [_without_images(s) if s.name == "camera_pair" else s for s in schemas]
 
 
 def _without_images(schema: RecordSchema) -> RecordSchema:
