@@ -748,3 +748,16 @@ def test_the_fast_tf_is_the_generic_encoders_bytes(frames: list[tuple[str, str]]
     }
     fast = tf_cdr((sec % 2**31) * NS + nanosec, tuple(frames), poses)
     assert fast == encode_ros2(TF_MESSAGE, msg)
+
+
+def test_a_record_message_of_the_wrong_length_is_an_error_not_zeros(tmp_path: Path) -> None:
+    path = tmp_path / "run.mcap"
+    with RunWriter(path) as w:
+        w.write_record("/rcs/joint_feedback", JOINT_FEEDBACK, _feedback(0), 0)
+        ch, encode = w._records["/rcs/joint_feedback"]
+        w._add(ch, 1, encode(_feedback(1))[:-8])  # one float short
+    with RunReader(path) as r:
+        with pytest.raises(RecordError, match="not its records"):
+            r.record_arrays("/rcs/joint_feedback")
+        with pytest.raises(RecordError, match="not a record's CDR"):
+            list(r.messages("/rcs/joint_feedback"))

@@ -121,9 +121,11 @@ def _cdr_records(payloads: list[bytes], dtype: np.dtype[Any]) -> np.ndarray:
     """Record messages' CDR (each the record's bytes after the 4-byte encapsulation
     header) as one (N,) structured array of ``dtype``."""
     size = dtype.itemsize
+    assert dtype.fields is not None
+    end = 4 + max(off + sub.itemsize for sub, off, *_ in dtype.fields.values())
+    if any(len(p) != end or p[:4] != b"\x00\x01\x00\x00" for p in payloads):
+        raise ValueError(f"a message that is not a record's CDR ({end} bytes, little-endian)")
     body = b"".join(p[4:].ljust(size, b"\x00") for p in payloads)
-    if len(body) != size * len(payloads):
-        raise ValueError("a record message longer than its record")
     return np.frombuffer(body, dtype=dtype)
 
 
