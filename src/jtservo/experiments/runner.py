@@ -326,14 +326,29 @@ def _run_realtime(
         episode.close()
         if record is not None and parts is not None:
             summary = {} if result is None else summary_of(result)
-            # The work cell as the plant's process built it, for the record's 3D view.
-            model = Plant(setup.arm, setup.config.rcs.step_s, setup.scene).model
             record_realtime(
-                record, system, episode.name, episode.kind, episode.info(), parts, summary, model
+                record,
+                system,
+                episode.name,
+                episode.kind,
+                episode.info(),
+                parts,
+                summary,
+                _scene_model(setup),
             )
     if episode.interrupted:
         raise KeyboardInterrupt
     return result
+
+
+def _scene_model(setup: Setup) -> Any:
+    """The work cell's MuJoCo model as the plant's process built it, for the record's 3D
+    view; None if it cannot be built here (the record is kept without it, and whatever
+    ended the run is what is raised)."""
+    try:
+        return Plant(setup.arm, setup.config.rcs.step_s, setup.scene).model
+    except Exception:
+        return None
 
 
 def _ticks(system: RealtimeSystem | DeployedSystem) -> int:

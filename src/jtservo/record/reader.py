@@ -37,6 +37,7 @@ from mcap_ros2.decoder import DecoderFactory
 from jtservo.exceptions import InvalidInputError
 from jtservo.record.exceptions import RecordError
 from jtservo.record.schemas import (
+    CDR_LE,
     COMPRESSED_IMAGE,
     JOINT_STATE,
     POINT_STAMPED,
@@ -123,7 +124,7 @@ def _cdr_records(payloads: list[bytes], dtype: np.dtype[Any]) -> np.ndarray:
     size = dtype.itemsize
     assert dtype.fields is not None
     end = 4 + max(off + sub.itemsize for sub, off, *_ in dtype.fields.values())
-    if any(len(p) != end or p[:4] != b"\x00\x01\x00\x00" for p in payloads):
+    if any(len(p) != end or p[:4] != CDR_LE for p in payloads):
         raise ValueError(f"a message that is not a record's CDR ({end} bytes, little-endian)")
     body = b"".join(p[4:].ljust(size, b"\x00") for p in payloads)
     return np.frombuffer(body, dtype=dtype)

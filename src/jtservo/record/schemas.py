@@ -251,6 +251,8 @@ COMPRESSED_IMAGE = "sensor_msgs/msg/CompressedImage"
 
 # --- common-memory records as ROS 2 messages --------------------------------------------
 
+#: The CDR encapsulation header of every message written: plain CDR, little-endian.
+CDR_LE = b"\x00\x01\x00\x00"
 #: The package of jtservo's own ROS 2 message types (the records, the trace).
 PACKAGE = "jtservo_msgs"
 _ROS2_SCALARS = {"f8": "float64", "i8": "int64", "u1": "uint8"}

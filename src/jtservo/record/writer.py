@@ -50,6 +50,7 @@ from jtservo.record.exceptions import RecordError
 from jtservo.record.reader import RunReader
 from jtservo.record.schemas import (
     CAMERA_INFO,
+    CDR_LE,
     COMPRESSED_IMAGE,
     JOINT_STATE,
     MARKER_ARRAY,
@@ -83,10 +84,6 @@ class _Channel:
     schema_encoding: str
     message_encoding: str
     count: int = 0
-
-
-#: The CDR encapsulation header: plain CDR, little-endian, no options.
-CDR_LE = b"\x00\x01\x00\x00"
 
 
 class _RecordEncoder:
@@ -617,7 +614,6 @@ def _shift_stamp(data: bytes, offset_ns: int, floor_at_zero: bool) -> bytes:
 # counted from after the header; strings are a uint32 length with the NUL, the bytes
 # and the NUL; sequences a uint32 count, then the items.
 
-_CDR_LE = b"\x00\x01\x00\x00"
 #: The double arrays of the stamped vector messages, in order.
 _VECTOR_TYPES = {POINT_STAMPED: (3,), POSE_STAMPED: (3, 4), WRENCH_STAMPED: (3, 3)}
 _U32 = struct.Struct("<I")
@@ -691,7 +687,7 @@ class _Packer:
 
     def pack_time(self, sec: int, nanosec: int, *slots: Sequence[float]) -> bytes:
         """:meth:`pack` with the stamp as ``builtin_interfaces/Time``'s two fields."""
-        args: list[Any] = [_CDR_LE, sec, nanosec]
+        args: list[Any] = [CDR_LE, sec, nanosec]
         fixed = self._fixed
         for i, values in enumerate(slots):
             args.append(fixed[i])
@@ -723,7 +719,7 @@ def _tf_struct(frames: tuple[tuple[str, str], ...]) -> struct.Struct:
 def tf_cdr(stamp_ns: int, frames: tuple[tuple[str, str], ...], poses: np.ndarray) -> bytes:
     """A ``tf2_msgs/TFMessage``'s CDR (see :meth:`RunWriter.write_tf`)."""
     sec, nanosec = divmod(int(stamp_ns), _NS)
-    args: list[Any] = [_CDR_LE, len(frames)]
+    args: list[Any] = [CDR_LE, len(frames)]
     for (parent, child), pose in zip(frames, np.asarray(poses, dtype=float).tolist(), strict=True):
         pb, cb = parent.encode(), child.encode()
         args += [sec, nanosec, len(pb) + 1, pb, len(cb) + 1, cb, *pose]
