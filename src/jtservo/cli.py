@@ -87,17 +87,18 @@ def _live(viewer: bool, remote: bool = False) -> None:
     ``remote``: the arm is a running system's, elsewhere (``--connect``)."""
     if not viewer:
         return
-    import os
-
     if remote:
         raise OptionError(
             "--viewer: not with --connect (the arm is the running system's: start that "
             "one with --viewer)"
         )
-    if not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY"):
-        raise OptionError("--viewer: no display (DISPLAY is not set; on a headless host: Xvfb)")
     from jtservo.experiments.runner import show_live
+    from jtservo.sim.viewer import ViewerUnavailableError, check_display
 
+    try:
+        check_display()
+    except ViewerUnavailableError as exc:
+        raise OptionError(str(exc)) from None
     show_live()
 
 

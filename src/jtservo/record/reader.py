@@ -17,7 +17,6 @@ import io
 import json
 import math
 import os
-import re
 import struct
 from collections import OrderedDict
 from collections.abc import Callable, Iterator
@@ -42,9 +41,9 @@ from jtservo.record.schemas import (
     JOINT_STATE,
     POINT_STAMPED,
     POSE_STAMPED,
-    RECORD_FIELD_MARK,
     ROS2_MSGDEFS,
     WRENCH_STAMPED,
+    record_layout,
 )
 
 _MAGIC = b"\x89MCAP0\r\n"
@@ -85,37 +84,6 @@ class TopicInfo:
     def is_json(self) -> bool:
         """JSON in ``std_msgs/String`` (:meth:`RunWriter.write_json`)."""
         return self.metadata.get("content_type") == "application/json"
-
-
-# One field line of a record's definition: "float64[9] r  # jtservo: R (3, 3): ...".
-_RECORD_LINE = re.compile(
-    r"^(float64|int64|uint64|uint8)(?:\[(\d+)\])?\s+\w+\s+#\s*"
-    + re.escape(RECORD_FIELD_MARK)
-    + r"\s*(\w+)\s*\(([\d,\s]*)\)"
-)
-_RECORD_BASES = {"float64": "<f8", "int64": "<i8", "uint64": "<u8", "uint8": "u1"}
-
-
-def record_layout(msgdef: bytes | str) -> np.dtype[Any] | None:
-    """The record dtype a ``jtservo_msgs`` record definition describes (its fields'
-    own names and shapes, aligned as the record and CDR align them), or None if the
-    text is not a record's."""
-    text = msgdef.decode("utf-8", "replace") if isinstance(msgdef, bytes) else msgdef
-    spec: list[tuple[str, str, tuple[int, ...]]] = []
-    for line in text.splitlines():
-        m = _RECORD_LINE.match(line.strip())
-        if m is None:
-            if line.strip() and not line.lstrip().startswith("#"):
-                return None  # a field that is not a record's
-            continue
-        base, count, name, shape_text = m.groups()
-        shape = tuple(int(x) for x in shape_text.replace(",", " ").split())
-        if math.prod(shape) != (int(count) if count else 1) or (count and not shape):
-            return None
-        spec.append((name, _RECORD_BASES[base], shape))
-    if [n for n, _, _ in spec[:3]] != ["seq", "stamp", "t_sample"]:
-        return None
-    return np.dtype(spec, align=True)
 
 
 def _cdr_records(payloads: list[bytes], dtype: np.dtype[Any]) -> np.ndarray:

@@ -28,7 +28,6 @@ Quaternions here are ROS's (x, y, z, w).
 
 from __future__ import annotations
 
-import math
 from collections.abc import Iterable, Sequence
 from typing import Any
 
@@ -36,7 +35,11 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
+from jtservo.record.writer import header, pose_stamped
 from jtservo.robot.spec import NJ, ArmSpec
+from jtservo.sensory.pinhole import PinholeCamera
+from jtservo.sim.board import BOARD_BODY, BOARD_CAMERA
+from jtservo.sim.scenes import FT_SITE
 from jtservo.spatial import quat_from_matrix
 
 Array = NDArray[np.float64]
@@ -53,26 +56,18 @@ _OPTICAL = np.diag([1.0, -1.0, -1.0])
 _CUBE, _SPHERE, _CYLINDER, _ADD = 1, 2, 3, 0
 
 
-def _stamp(t_ns: int) -> dict[str, int]:
-    sec, nanosec = divmod(int(t_ns), 1_000_000_000)
-    return {"sec": sec, "nanosec": nanosec}
-
-
-def _xyzw(R: Array) -> dict[str, float]:
-    w, x, y, z = quat_from_matrix(R)
-    return {"x": float(x), "y": float(y), "z": float(z), "w": float(w)}
-
-
 def _xyz(p: Array) -> dict[str, float]:
     return {"x": float(p[0]), "y": float(p[1]), "z": float(p[2])}
 
 
 def transform(t_ns: int, parent: str, child: str, R: Array, p: Array) -> dict[str, Any]:
     """A ``geometry_msgs/TransformStamped``: ``child``'s pose in ``parent``."""
+    stamped = pose_stamped(t_ns, parent, p, quat_from_matrix(R))
+    pose = stamped["pose"]
     return {
-        "header": {"stamp": _stamp(t_ns), "frame_id": parent},
+        "header": stamped["header"],
         "child_frame_id": child,
-        "transform": {"translation": _xyz(p), "rotation": _xyzw(R)},
+        "transform": {"translation": pose["position"], "rotation": pose["orientation"]},
     }
 
 
@@ -111,15 +106,15 @@ def static_transforms(
         return out
     data = mujoco.MjData(model)
     mujoco.mj_kinematics(model, data)  # fixed bodies' poses do not depend on q
-    board = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "board")
+    board = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, BOARD_BODY)
     if board >= 0:
         R = data.xmat[board].reshape(3, 3)
         out.append(transform(t_ns, "world", "board", R, data.xpos[board]))
-    cam = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, "board_camera")
+    cam = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, BOARD_CAMERA)
     if cam >= 0:
         R = data.cam_xmat[cam].reshape(3, 3) @ _OPTICAL
         out.append(transform(t_ns, "world", "camera", R, data.cam_xpos[cam]))
-    site = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "ft_sensor")
+    site = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, FT_SITE)
     if site >= 0:
         R = data.site_xmat[site].reshape(3, 3)
         out.append(transform(t_ns, "world", "ft_sensor", R, data.site_xpos[site]))
@@ -184,18 +179,26 @@ _SHAPES = {
 
 
 def _marker(
-    t_ns: int, ns: str, mid: int, kind: int, p: Array, R: Array, scale: Array, rgba: Any
+    t_ns: int,
+    ns: str,
+    mid: int,
+    kind: int,
+    p: Array,
+    R: Array,
+    scale: Array,
+    rgba: Any,
+    frame: str = "world",
+    frame_locked: bool = False,
 ) -> dict[str, Any]:
     return {
-        "header": {"stamp": _stamp(t_ns), "frame_id": "world"},
+        **pose_stamped(t_ns, frame, p, quat_from_matrix(R)),  # its header and pose
         "ns": ns,
         "id": int(mid),
         "type": kind,
         "action": _ADD,
-        "pose": {"position": _xyz(p), "orientation": _xyzw(R)},
         "scale": _xyz(scale),
         "color": {"r": float(rgba[0]), "g": float(rgba[1]), "b": float(rgba[2]), "a": 1.0},
-        "frame_locked": False,
+        "frame_locked": frame_locked,
     }
 
 
@@ -222,10 +225,8 @@ def geom_markers(
             R_root = data.xmat[root].reshape(3, 3)
             R, p = R_root.T @ R, R_root.T @ (p - data.xpos[root])
             frame = _body_name(model, root)
-        m = _marker(t_ns, ns, g, kind, p, R, scale, model.geom_rgba[g])
-        m["header"]["frame_id"] = frame
-        m["frame_locked"] = on_arm
-        markers.append(m)
+        rgba = model.geom_rgba[g]
+        markers.append(_marker(t_ns, ns, g, kind, p, R, scale, rgba, frame, on_arm))
     return {"markers": markers}
 
 
@@ -241,10 +242,12 @@ def camera_info(
     """A ``sensor_msgs/CameraInfo`` of a pinhole of vertical field of view ``fovy_deg``
     (square pixels, the principal point at the image centre, no distortion: the model of
     :mod:`jtservo.sensory.pinhole`)."""
-    f = 0.5 * height / math.tan(math.radians(0.5 * fovy_deg))
-    cx, cy = 0.5 * width, 0.5 * height
+    # Its intrinsics only (the pose is /tf_static's).
+    pinhole = PinholeCamera(int(width), int(height), float(fovy_deg), np.zeros(3), np.eye(3))
+    f = pinhole.focal_px
+    cx, cy = pinhole.principal_point
     return {
-        "header": {"stamp": _stamp(t_ns), "frame_id": frame},
+        "header": header(t_ns, frame),
         "height": int(height),
         "width": int(width),
         "distortion_model": "plumb_bob",

@@ -19,7 +19,10 @@ from __future__ import annotations
 
 import functools
 import math
+import re
 from typing import Any
+
+import numpy as np
 
 from jtservo.rcs.schema import RecordSchema
 
@@ -299,6 +302,37 @@ def record_msgdef(schema: RecordSchema) -> str:
         doc = f": {f.doc}" if f.doc else ""
         lines.append(f"{kind} {ros_name}  # {RECORD_FIELD_MARK} {f.name} ({shape}){doc}")
     return "\n".join(lines) + "\n"
+
+
+# One field line of a record's definition: "float64[9] r  # jtservo: R (3, 3): ...".
+_RECORD_LINE = re.compile(
+    r"^(float64|int64|uint64|uint8)(?:\[(\d+)\])?\s+\w+\s+#\s*"
+    + re.escape(RECORD_FIELD_MARK)
+    + r"\s*(\w+)\s*\(([\d,\s]*)\)"
+)
+_RECORD_BASES = {"float64": "<f8", "int64": "<i8", "uint64": "<u8", "uint8": "u1"}
+
+
+def record_layout(msgdef: bytes | str) -> np.dtype[Any] | None:
+    """The record dtype a ``jtservo_msgs`` record definition describes (its fields'
+    own names and shapes, aligned as the record and CDR align them), or None if the
+    text is not a record's."""
+    text = msgdef.decode("utf-8", "replace") if isinstance(msgdef, bytes) else msgdef
+    spec: list[tuple[str, str, tuple[int, ...]]] = []
+    for line in text.splitlines():
+        m = _RECORD_LINE.match(line.strip())
+        if m is None:
+            if line.strip() and not line.lstrip().startswith("#"):
+                return None  # a field that is not a record's
+            continue
+        base, count, name, shape_text = m.groups()
+        shape = tuple(int(x) for x in shape_text.replace(",", " ").split())
+        if math.prod(shape) != (int(count) if count else 1) or (count and not shape):
+            return None
+        spec.append((name, _RECORD_BASES[base], shape))
+    if [n for n, _, _ in spec[:3]] != ["seq", "stamp", "t_sample"]:
+        return None
+    return np.dtype(spec, align=True)
 
 
 #: A batch of timing-trace events (jtservo.rcs.trace.Trace.events), in order.

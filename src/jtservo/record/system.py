@@ -74,6 +74,7 @@ from jtservo.robot import k1607
 from jtservo.robot.urdf import urdf
 from jtservo.servo.buffers import FAULTS, MODES
 from jtservo.servo.command import Mode
+from jtservo.sim.board import BOARD_CAMERA
 from jtservo.sim.controller import ControllerState
 from jtservo.spatial import quat_from_matrix
 from jtservo.workcell.geometry import workcell
@@ -441,7 +442,7 @@ class SystemRecorder:
         self.system = system
         plant = system.plant
         model = plant.model
-        cam = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, "board_camera")
+        cam = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, BOARD_CAMERA)
         fovy = float(model.cam_fovy[cam]) if cam >= 0 else None
         self.buffers = BufferRecorder(writer, segment, system.store.schemas, fovy)
         self._on_write = self.buffers.on_write

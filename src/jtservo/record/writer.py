@@ -271,10 +271,7 @@ class RunWriter:
                 "json_schema_name": schema_name,
                 "json_schema": json.dumps(_jsonable(schema), allow_nan=False),
             }
-            text_def = ros2_msgdef(STRING) or ""
-            ch = self._channel(
-                topic, STRING, SchemaEncoding.ROS2, text_def.encode(), MessageEncoding.CDR, meta
-            )
+            ch = self._ros2_channel(topic, STRING, metadata=meta)
             self._json_topics[topic] = schema_name
         elif known != schema_name:
             raise RecordError(
@@ -380,25 +377,32 @@ class RunWriter:
                 not encode as the type.
             RecordError: the topic already has another type, or the writer is closed.
         """
-        text = _msgdef(type_name, msgdef)
-        ch = self._channels.get(topic)
-        if ch is None or ch.schema_name != type_name:
-            meta = {"offered_qos_profiles": QOS_LATCHED} if latched else None
-            ch = self._channel(
-                topic, type_name, SchemaEncoding.ROS2, text.encode(), MessageEncoding.CDR, meta
-            )
+        ch = self._ros2_channel(topic, type_name, _msgdef(type_name, msgdef), latched)
         data = encode_ros2(type_name, msg, msgdef, f"{topic} message")
         self._add(ch, log_time_ns, data)
 
     # The recorders' messages, at every write and every tick: the bytes of
     # :meth:`write_ros2` with the builders below, packed by one struct call each.
 
-    def _ros2_channel(self, topic: str, type_name: str) -> _Channel:
+    def _ros2_channel(
+        self,
+        topic: str,
+        type_name: str,
+        text: str | None = None,
+        latched: bool = False,
+        metadata: Mapping[str, str] | None = None,
+    ) -> _Channel:
+        """The topic's ROS 2 channel, made with the type's definition (``text``, default
+        the packaged one) if new; ``latched`` offers it transient-local."""
         ch = self._channels.get(topic)
         if ch is None or ch.schema_name != type_name:
-            text = ROS2_MSGDEFS[type_name]
+            meta = {
+                **(metadata or {}),
+                **({"offered_qos_profiles": QOS_LATCHED} if latched else {}),
+            }
+            data = (text if text is not None else _msgdef(type_name, None)).encode()
             ch = self._channel(
-                topic, type_name, SchemaEncoding.ROS2, text.encode(), MessageEncoding.CDR
+                topic, type_name, SchemaEncoding.ROS2, data, MessageEncoding.CDR, meta or None
             )
         return ch
 
@@ -457,13 +461,7 @@ class RunWriter:
         """Writes a ``tf2_msgs/TFMessage`` as :meth:`write_ros2` would, fast (one struct
         call): transforms (parent, child) in ``frames``, all stamped ``stamp_ns``, their
         poses (n, 7) as translation (x, y, z) m then rotation (x, y, z, w)."""
-        ch = self._channels.get(topic)
-        if ch is None or ch.schema_name != TF_MESSAGE:
-            meta = {"offered_qos_profiles": QOS_LATCHED} if latched else None
-            text = (ros2_msgdef(TF_MESSAGE) or "").encode()
-            ch = self._channel(
-                topic, TF_MESSAGE, SchemaEncoding.ROS2, text, MessageEncoding.CDR, meta
-            )
+        ch = self._ros2_channel(topic, TF_MESSAGE, latched=latched)
         self._add(ch, log_time_ns, tf_cdr(stamp_ns, frames, poses))
 
     def write_image(

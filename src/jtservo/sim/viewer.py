@@ -29,6 +29,15 @@ class ViewerUnavailableError(SimulationError):
     """MuJoCo's viewer cannot open here (no display, or no GLFW)."""
 
 
+def check_display() -> None:
+    """Raises :class:`ViewerUnavailableError` where no display is set (before a run
+    starts, so that a ``--viewer`` run without one moves nothing)."""
+    if not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY"):
+        raise ViewerUnavailableError(
+            "--viewer: no display (DISPLAY is not set; on a headless host: Xvfb)"
+        )
+
+
 class ArmViewer:
     """A plant's live view (see the module); call it after each controller tick as
     ``viewer(t_s, plant)`` (a :class:`~jtservo.system.LockstepSystem` recorder).
@@ -44,8 +53,7 @@ class ArmViewer:
 
     def __init__(self, model: Any, data: Any, paced: bool = True) -> None:
         self.paced = paced
-        if not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY"):
-            raise ViewerUnavailableError("--viewer: no display (DISPLAY is not set)")
+        check_display()
         try:
             import mujoco.viewer
 
