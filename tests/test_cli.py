@@ -234,7 +234,7 @@ def test_demo_quick_sets_the_paper_beside_this_run(quick_demo):
     assert rows["around-the-loop time (ms)"]["this_run"] == 15.0
     assert abs(rows["steady contact force (N)"]["this_run"] - 41.1) < 0.05 * 41.1
     assert rows["around the loop, 1 ms period (ms)"]["this_run"] <= 2.0
-    assert "/3" in rows["catch rate"]["this_run"]
+    assert "/3" in rows["catch rate (estimate)"]["this_run"]
     assert s["catch"]["requested"] == 3
     assert rows["vision update / latency (ms)"]["this_run"] == "66.7 / 103"
     names = {f.split("/")[-1] for f in s["figures"]}
@@ -243,7 +243,7 @@ def test_demo_quick_sets_the_paper_beside_this_run(quick_demo):
         "fig5_contact_forces.png",
         "tracking_contact.png",
         "torques_contact.png",
-        "catch_paths_catch_gain-schedule_000.png",
+        "catch_paths_catch_estimate_000.png",
         "catch_outcomes.png",
     ):
         assert want in names

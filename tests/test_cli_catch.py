@@ -24,7 +24,7 @@ def test_catch_json_holds_the_report(capsys, tmp_path) -> None:
         "real_time_factor",
     ):
         assert key in out
-    assert out["strategy"] == "gain-schedule"
+    assert out["strategy"] == "estimate"
     assert out["vision_period_ms"] == pytest.approx(66.7)
     assert out["vision_latency_ms"] == pytest.approx(103.0)
     assert set(out["misses"]) == {"late", "overshoot", "bounced out", "other"}
@@ -61,3 +61,17 @@ def test_catch_bad_layout_file_exits_2(capsys, tmp_path) -> None:
     assert code == EXIT_BAD_INPUT
     err = capsys.readouterr().err
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.slow
+def test_catch_dump_reports_the_balls_back_in_play(capsys, tmp_path) -> None:
+    code = main(
+        ["catch", "--trials", "1", "--workers", "1", "--dump", "--json", "--out", str(tmp_path)]
+    )
+    assert code == 0
+    out = json.loads(capsys.readouterr().out)
+    assert isinstance(out["back_in_play"], int)
+    assert out["back_in_play"] == sum(bool(r["dumped"]) for r in out["results"])
+    assert out["back_in_play"] <= out["caught"]
+    if out["caught"]:  # a miss has nothing to dump
+        assert 0 <= out["back_before_ball"] <= out["back_in_play"]

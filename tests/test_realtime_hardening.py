@@ -357,10 +357,14 @@ def test_the_1khz_preset_runs_holds_and_reports_its_hardening(capsys):
     # running and reporting its hardening; its latencies are the benchmark's
     # (benchmarks/realtime_loop.py, docs/results.md), measured on an idle machine.
     # (2026-12-23: 0.12 s kinematics ages held on a stale Jacobian in 3 of 5 runs here,
-    # at this commit and at the one before, on a VM whose host took its time: 0.5 s.)
+    # at this commit and at the one before, on a VM whose host took its time: 0.5 s;
+    # a CI run then held on a stale gravity term at 2.7 s, whose 50 ms limit is the
+    # models' age: that one too.)
     table = _preset_table()
     table["interface"] = {**table["interface"], "watchdog_s": 0.4}
-    ages = dict.fromkeys(("max_feedback_age_s", "max_excmd_age_s", "max_kinematics_age_s"), 0.5)
+    ages = dict.fromkeys(
+        ("max_feedback_age_s", "max_excmd_age_s", "max_kinematics_age_s", "max_model_age_s"), 0.5
+    )
     table["execution"] = {**table["execution"], **ages}
     config = SystemConfig.from_table(table)
     goal, cmd = ready_hold()

@@ -1037,11 +1037,10 @@ def catch(
     trials: Annotated[int, typer.Option(help="number of trials, 1 to 10000")] = 20,
     seed: Annotated[int, typer.Option(help="seed of the layouts and releases")] = 0,
     strategy: Annotated[
-        Strategy, typer.Option(help="the catch strategy (gain-schedule: the seed's)")
-    ] = Strategy.GAIN_SCHEDULE,
-    compare: Annotated[
-        bool, typer.Option(help="run all three strategies on the same trials")
-    ] = False,
+        Strategy,
+        typer.Option(help="the catch strategy (gain-schedule: the seed's; estimate: beyond it)"),
+    ] = Strategy.ESTIMATE,
+    compare: Annotated[bool, typer.Option(help="run every strategy on the same trials")] = False,
     camera: Annotated[
         Camera | None,
         typer.Option(
@@ -1222,10 +1221,10 @@ def _print_catch(s: dict[str, Any]) -> None:
             f"{rate:>7s}   {100 * lo:5.1f}–{100 * hi:5.1f} %   {miss}"
         )
     for r in reports:
-        if "dumped" in r:
+        if "back_in_play" in r:
             print(
-                f"  {r['strategy']}: after {r['caught']} catches, {r['dumped']} balls back in "
-                f"play through the chute, the arm back first {r['back_before_ball']} times"
+                f"  {r['strategy']}: after {r['caught']} catches, {r['back_in_play']} balls "
+                f"back in play through the chute, the arm back first {r['back_before_ball']} times"
             )
         if r.get("no_exit"):
             print(f"  ({r['strategy']}: {r['no_exit']} balls stuck on the board, not counted)")

@@ -95,7 +95,7 @@ class CatchSettings(SettingsBase):
     """
 
     error = InvalidMotionError
-    strategy: Annotated[Strategy, Allowed(", ".join(Strategy))] = Strategy.GAIN_SCHEDULE
+    strategy: Annotated[Strategy, Allowed(", ".join(Strategy))] = Strategy.ESTIMATE
     config: Text = "seed"
     camera: Annotated[Camera | None, Allowed(" or ".join(Camera))] = None
     vision_period_s: Annotated[float | None, Real(0.005, 1.0, "s")] = None
@@ -176,9 +176,11 @@ class TrialResult(Result):
 class CatchReport(Result):
     """A series of trials of one strategy: the catch rate with its Wilson 95 % interval,
     the misses by cause, the vision's timing, the real-time factor and every trial's
-    result (non-finite values are None in the summary)."""
+    result (non-finite values are None in the summary). With ``dump``: ``back_in_play``
+    counts the caught balls that went back onto the board through the chute,
+    ``back_before_ball`` those with the arm back at the start first."""
 
-    optional: ClassVar[frozenset[str]] = frozenset({"dumped", "back_before_ball"})
+    optional: ClassVar[frozenset[str]] = frozenset({"dumped", "back_in_play", "back_before_ball"})
     strategy: str
     trials: int
     requested: int
@@ -207,6 +209,7 @@ class CatchReport(Result):
     cup_inner_diameter_m: float
     results: tuple[TrialResult, ...]
     dumped: int | None = None
+    back_in_play: int | None = None
     back_before_ball: int | None = None
 
     def summary(self) -> dict[str, Any]:
@@ -760,5 +763,6 @@ def summarize(
         cup_inner_diameter_m=CUP_INNER_DIAMETER,
         results=tuple(results),
         dumped=sum(bool(r.dumped) for r in dumps) if dumps else None,
+        back_in_play=sum(bool(r.dumped) for r in dumps) if settings.dump else None,
         back_before_ball=sum(bool(r.back_before_ball) for r in dumps) if dumps else None,
     )

@@ -153,8 +153,8 @@ def comparison(
             "this_run": round(contact["impact_speed_m_s"], 3),
         },
         {
-            "quantity": "catch rate",
-            "paper": "about 80 %",
+            "quantity": f"catch rate ({catch['strategy']})",
+            "paper": "about 80 % (gain-schedule)",
             "this_run": f"{_pct(catch['catch_rate'])} ({catch['caught']}/{catch['trials']}; "
             f"95 % CI {_pct(lo)}–{_pct(hi)})",
         },

@@ -14,6 +14,13 @@ estimate into a Servo command every cycle:
 * ``replan`` (the seed's future work, its ref. [27]): a quintic from the current
   reference state to the predicted catch state (where and when the ball will cross the
   cup's rim plane), replanned every cycle, at constant maximum gains.
+* ``estimate`` (beyond the seed; the default): a state estimator for the ball
+  (:mod:`.ball_estimator`: the known roll down the slope fitted to the samples since the
+  last deflection) predicts where the ball will cross the rim plane, and that crossing
+  is the goal, updated with every vision sample until the ball is there; sent directly
+  to Servo at constant gains near the largest stable at the seed's 15 ms loop, with no
+  velocity feedforward (the crossing point does not move with the ball: sending the
+  ball's velocity across as ẋ_d carried the cup past its goal).
 
 In every strategy the orientation is the nominal one plus a pivot about the board normal,
 proportional (up to a limit) to the lateral error; and the cup waits where the ball's
@@ -32,6 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from jtservo.primitive.ball_estimator import BallEstimator
 from jtservo.primitive.catch_plan import CatchPlan
 from jtservo.primitive.codes import Strategy
 from jtservo.primitive.exceptions import PlanningFileError
@@ -49,6 +57,8 @@ ROLLING_FACTOR = 1.0 / (1.0 + 2.0 / 3.0)
 #: from the work cell's data (the simulator builds the same board).
 TOP_V = workcell().release_v_m
 BALL_RADIUS = workcell().ball.radius_m
+#: The ball centre's largest |u| on the board: the side rails' faces less its radius, m.
+U_WALL = 0.5 * workcell().board.size_m - BALL_RADIUS
 
 # --------------------------------------------------------------------------- helpers
 
@@ -186,6 +196,10 @@ class CatchController:
         self._coef: tuple[Array, float, float] | None = None
         self.p_fb_prev: tuple[float, Array] | None = None
         self._last_accel: Array | None = None
+        self.estimator = BallEstimator(
+            ROLLING_FACTOR * GRAVITY * math.sin(self.tilt), plan.gate_m, int(plan.window), U_WALL
+        )
+        self._track_count = 0
 
     @property
     def passed_t(self) -> float | None:
@@ -271,7 +285,9 @@ class CatchController:
         v_ff = np.zeros(3)
         if ball is not None and ball.t < self.t0:
             ball = None  # seen before this catch began: not this roll
-        if ball is not None and ball.count >= 1 and self.match is None:
+        if self.strategy == "estimate":
+            Kp, Kv, phase = self._estimated_goal(now, ball)
+        elif ball is not None and ball.count >= 1 and self.match is None:
             p_est, vel, speed = self._estimate(ball)
             if math.isfinite(speed):
                 self.speed = speed
@@ -304,14 +320,14 @@ class CatchController:
                 # match fraction, the cup moves with the ball through it).
                 self.match = (now, g_cross, v_h, tf)
                 self.t_catch = t_catch
-        if self.match is not None:
+        if self.match is not None and self.strategy != "estimate":
             t_m, g_cross, v_h, tf = self.match
             tau = now - t_m
             self.mouth_goal = g_cross + v_h * (min(tau, plan.time_s) - tf)
             moving = tau < plan.time_s
             v_ff = v_h if moving else np.zeros(3)
             Kp, Kv, phase = Kp_max, Kv_max, "at the edge"
-        if self.strategy != "gain-schedule":
+        if self.strategy in ("accel-limit", "replan"):
             Kp, Kv = Kp_max, Kv_max
         goal = self.tool_goal(self.mouth_goal)
         mouth_now = p_fb + R_fb @ self.mouth
@@ -323,6 +339,8 @@ class CatchController:
         v_d = v_ff
         if self.strategy == "gain-schedule":
             p_d = p_fb + self._cap(goal - p_fb, Kp[:3, :3], plan.force_max_n)
+        elif self.strategy == "estimate":
+            p_d = p_fb + self._cap(goal - p_fb, Kp[:3, :3], plan.estimate_force_max_n)
         elif self.strategy == "accel-limit":
             p_d = self._accel_limited(now if t_fb is None else t_fb, goal, p_fb)
         else:  # replan: to the final goal at the predicted catch time, once frozen
@@ -337,6 +355,41 @@ class CatchController:
         return CatchCommand(
             p_d, R_d, np.concatenate((v_d, np.zeros(3))), Kp, Kv, self.mouth_goal.copy(), phase
         )
+
+    def _estimated_goal(self, now: float, ball: BallObservation | None) -> tuple[Array, Array, str]:
+        """The ``estimate`` strategy: the mouth goal at the estimator's predicted crossing
+        of the rim plane, updated with every sample until the ball is there (or lost
+        near the edge); its gains; the phase."""
+        plan = self.plan
+        Kp, Kv = np.diag(plan.estimate_Kp), np.diag(plan.estimate_Kv)
+        if self.match is not None:
+            return Kp, Kv, "at the edge"
+        if ball is None or ball.count < 1:
+            return Kp, Kv, "waiting"
+        est = self.estimator
+        if ball.count < self._track_count:
+            est.reset()  # the world model started a new track
+        self._track_count = ball.count
+        if ball.dt > 0.0 and ball.count >= 2:
+            est.add(ball.t - ball.dt, float(ball.p_prev[0]), float(ball.p_prev[1]))
+        est.add(ball.t, float(ball.p[0]), float(ball.p[1]))
+        pred = est.predict_edge(plan.horizon_s)
+        if pred is None or len(est.samples) < 2:
+            # One sample: its place across, at the waiting distance out.
+            self.mouth_goal = self.mouth_at(float(ball.p[0]), self.plan.back_m)
+            return Kp, Kv, "tracking"
+        self.speed = pred.speed
+        tf = flight_time(pred.speed, self.tilt, plan.drop_m)
+        # Across, the ball keeps its speed in flight (no pins off the board).
+        self.mouth_goal = self.mouth_at(pred.u + pred.du * tf, self.out_distance(pred.speed))
+        self.t_catch = pred.t + tf
+        lost = ball.count >= 2 and not ball.seen and float(ball.p[1]) < 0.08
+        if est.reaches_edge(ball.t + plan.horizon_s) or lost:
+            # The ball is at the edge one horizon after its newest sample (or left the
+            # camera's view near it): the goal is final, as the seed's P_est's is.
+            self.match = (now, self.mouth_goal.copy(), np.zeros(3), tf)
+            return Kp, Kv, "at the edge"
+        return Kp, Kv, "tracking"
 
     def _accel_limited(self, now: float, goal: Array, p_fb: Array) -> Array:
         """The seed's first approach: the error scaled to what the acceleration and

@@ -30,6 +30,14 @@ SECTIONS: dict[str, tuple[str, ...]] = {
     "match": ("fraction", "time_s"),
     "accel_limit": ("accel_max", "speed_max"),
     "replan": ("min_time_s",),
+    "estimate": (
+        "estimate_Kp",
+        "estimate_Kv",
+        "estimate_force_max_n",
+        "horizon_s",
+        "gate_m",
+        "window",
+    ),
     "end": ("done_after_s",),
 }
 _GAIN = Annotated[tuple[float, ...], Vector(6, 0.0, 1e5)]
@@ -72,6 +80,12 @@ class CatchPlan(SettingsBase):
     accel_max: Annotated[float, Real(0.01, 100.0, "m/s²")] = 4.0
     speed_max: Annotated[float, Real(0.01, 10.0, "m/s")] = 1.0
     min_time_s: Annotated[float, Real(0.005, 2.0, "s")] = 0.08
+    estimate_Kp: _GAIN = (12000.0, 12000.0, 12000.0, 700.0, 700.0, 700.0)
+    estimate_Kv: _GAIN = (400.0, 400.0, 400.0, 30.0, 30.0, 30.0)
+    estimate_force_max_n: Annotated[float, Real(1.0, 5000.0, "N")] = 1000.0
+    horizon_s: Annotated[float, Real(0.0, 1.0, "s")] = 0.0667
+    gate_m: Annotated[float, Real(0.001, 0.2, "m")] = 0.008
+    window: Annotated[float, Real(2.0, 50.0, "samples")] = 6.0
     done_after_s: Annotated[float, Real(0.05, 10.0, "s")] = 0.6
     source: str = dataclasses.field(default="", compare=False)
 
@@ -79,8 +93,9 @@ class CatchPlan(SettingsBase):
         for lo, hi in (("Kp_min", "Kp_max"), ("Kv_min", "Kv_max")):
             if any(a > b for a, b in zip(getattr(self, lo), getattr(self, hi), strict=True)):
                 raise PlanningFileError(lo, "above the maximum", f"≤ gains.{hi}")
-        if min(self.Kp_min) <= 0.0:
-            raise PlanningFileError("Kp_min", "not positive", "> 0 (definite)")
+        for name in ("Kp_min", "estimate_Kp"):
+            if min(getattr(self, name)) <= 0.0:
+                raise PlanningFileError(name, "not positive", "> 0 (definite)")
 
     # -- common memory: Primitive Planning sends the plan to Execution (seed §4.2) -----
     def record(self) -> dict[str, Any]:

@@ -53,3 +53,4 @@ class Strategy(StrEnum):
     GAIN_SCHEDULE = "gain-schedule"  # the seed's method
     ACCEL_LIMIT = "accel-limit"  # the seed's first attempt
     REPLAN = "replan"  # the seed's future work
+    ESTIMATE = "estimate"  # beyond the seed: a ball state estimator, the crossing as goal

@@ -113,12 +113,13 @@ class CatchMotion:
     """Catch the rolling ball (seed §4.2) with one of the catch strategies.
 
     Attributes:
-        strategy: "gain-schedule" (the seed's), "accel-limit" or "replan".
+        strategy: "estimate" (the default, beyond the seed), "gain-schedule" (the
+            seed's), "accel-limit" or "replan".
         duration_s: the longest the catch may run, s (it ends earlier, after the ball
             has left the board).
     """
 
-    strategy: str = "gain-schedule"
+    strategy: str = "estimate"
     duration_s: float = 6.0
 
     def __post_init__(self) -> None:
