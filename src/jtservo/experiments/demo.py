@@ -154,7 +154,7 @@ def comparison(
         },
         {
             "quantity": f"catch rate ({catch['strategy']})",
-            "paper": "about 80 % (gain-schedule)",
+            "paper": "about 80 %",
             "this_run": f"{_pct(catch['catch_rate'])} ({catch['caught']}/{catch['trials']}; "
             f"95 % CI {_pct(lo)}–{_pct(hi)})",
         },
