@@ -761,3 +761,51 @@ def test_a_record_message_of_the_wrong_length_is_an_error_not_zeros(tmp_path: Pa
             r.record_arrays("/rcs/joint_feedback")
         with pytest.raises(RecordError, match="not a record's CDR"):
             list(r.messages("/rcs/joint_feedback"))
+
+
+_SEQS = "float64[] a\nfloat32[] b\nint64[] c\nuint8[] d\nbool[] e\nint16[] f\nstring[] g\n"
+
+
+class _Str(str):
+    """A str subclass: the generic encoder takes it item by item."""
+
+
+@settings(max_examples=80, deadline=None)
+@given(
+    st.lists(_F64, max_size=6),
+    st.lists(st.floats(-1e30, 1e30, allow_nan=False) | st.integers(-(2**40), 2**40), max_size=6),
+    st.lists(st.integers(-(2**63), 2**63 - 1), max_size=6),
+    st.lists(st.integers(0, 255), max_size=6),
+    st.lists(st.booleans(), max_size=6),
+    st.lists(st.integers(-(2**15), 2**15 - 1), max_size=6),
+    st.lists(st.text(max_size=4), max_size=4),
+)
+def test_whole_sequences_encode_as_their_items_do(a, b, c, d, e, f, g) -> None:
+    """The generic encoder's whole-sequence path (plain lists, arrays) gives the bytes of
+    its item-by-item path (numpy scalars, str subclasses: each item checked)."""
+    from jtservo.record.cdr import cdr_encoder
+
+    encode = cdr_encoder("t/msg/Seqs", _SEQS)
+    whole = {"a": a, "b": b, "c": c, "d": d, "e": e, "f": f, "g": g}
+    items = {
+        "a": [np.float64(v) for v in a],
+        "b": [np.float64(v) for v in b],
+        "c": [np.int64(v) for v in c],
+        "d": [np.uint8(v) for v in d],
+        "e": [np.bool_(v) for v in e],
+        "f": [np.int16(v) for v in f],
+        "g": [_Str(v) for v in g],
+    }
+    arrays = {k: np.asarray(v) for k, v in whole.items() if k not in ("b", "g")}
+    assert encode(whole) == encode(items) == encode({**whole, **arrays})
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [("d", [1, 256]), ("f", [2**15]), ("c", [1.5]), ("a", [True]), ("d", np.array([-1]))],
+)
+def test_a_whole_sequence_that_does_not_fit_is_refused_by_its_item(field, value) -> None:
+    from jtservo.record.cdr import cdr_encoder
+
+    with pytest.raises((TypeError, ValueError), match=rf"{field}:"):
+        cdr_encoder("t/msg/Seqs", _SEQS)({field: value})

@@ -115,6 +115,42 @@ def _scalar(kind: str, value: Any, field: str) -> Any:
     return value
 
 
+#: The array dtypes each base type takes whole, as :func:`_scalar` takes their items:
+#: floats take integers and floats (not bools), integers integers, bools bools and
+#: integers.
+_ARRAY_KINDS = {**dict.fromkeys(_FLOATS, "iuf"), "bool": "biu"}
+#: The Python item types a list may hold for the same (exactly these: not bool for int).
+_ITEM_TYPES = {**dict.fromkeys(_FLOATS, (int, float)), "bool": (bool, int)}
+
+
+def _numbers(kind: str, value: Any, dtype: Any) -> np.ndarray | None:
+    """A numeric sequence whole, when every item is what :func:`_scalar` takes as it
+    is (an array of a fitting dtype, or a list of plain ints or floats), in range; None
+    sends it item by item (which names the item that does not fit)."""
+    kinds = _ARRAY_KINDS.get(kind, "iu")
+    if isinstance(value, np.ndarray):
+        if value.ndim != 1 or value.dtype.kind not in kinds:
+            return None
+        a = value
+    elif isinstance(value, list | tuple):
+        allowed = _ITEM_TYPES.get(kind, (int,))
+        if not all(type(v) in allowed for v in value):
+            return None
+        try:
+            a = np.asarray(value, dtype=np.float64 if kind in _FLOATS else None)
+        except OverflowError:
+            return None
+        if a.ndim != 1 or (a.size and a.dtype.kind not in kinds):
+            return None
+    else:
+        return None
+    if kind in _INT_RANGE and a.size:
+        lo, hi = _INT_RANGE[kind]
+        if int(a.min()) < lo or int(a.max()) > hi:
+            return None  # item by item: the error names the value
+    return a.astype(dtype, copy=False)
+
+
 def _base_default(kind: str) -> Any:
     return "" if kind in ("string", "wstring") else False if kind == "bool" else 0
 
@@ -165,6 +201,8 @@ class _Builder:
             arr: np.ndarray
             if isinstance(value, bytes | bytearray | memoryview):
                 arr = np.frombuffer(bytes(value), dtype=np.uint8).astype(dtype)
+            elif (fast := _numbers(sub_detail[0], value, dtype)) is not None:
+                arr = fast
             else:
                 arr = np.asarray(
                     [_scalar(sub_detail[0], 0 if v is None else v, where) for v in value],
@@ -176,6 +214,9 @@ class _Builder:
             return arr
         items = list(value)
         self._length(kind, length, len(items), where)
+        if sub_kind == self.BASE and sub_detail[0] in ("string", "wstring"):
+            if all(type(v) is str for v in items):
+                return items  # what _scalar would return, item by item
         return [self.field((sub_kind, sub_detail), v, f"{where}[{i}]") for i, v in enumerate(items)]
 
     def _length(self, kind: Any, length: int, n: int, where: str) -> None:
