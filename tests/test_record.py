@@ -809,3 +809,49 @@ def test_a_whole_sequence_that_does_not_fit_is_refused_by_its_item(field, value)
 
     with pytest.raises((TypeError, ValueError), match=rf"{field}:"):
         cdr_encoder("t/msg/Seqs", _SEQS)({field: value})
+
+
+_TEXT = st.text(st.characters(codec="utf-8", exclude_characters="\x00"), max_size=9)
+_F32 = st.floats(allow_nan=True, allow_infinity=True, width=32)
+_XYZ = st.fixed_dictionaries({k: _F64 for k in "xyz"})
+_PLAIN_MARKER = st.fixed_dictionaries(
+    {
+        "header": st.fixed_dictionaries(
+            {
+                "stamp": st.fixed_dictionaries(
+                    {"sec": st.integers(-(2**31), 2**31 - 1), "nanosec": st.integers(0, 2**32 - 1)}
+                ),
+                "frame_id": _TEXT,
+            }
+        ),
+        "pose": st.fixed_dictionaries(
+            {"position": _XYZ, "orientation": st.fixed_dictionaries({k: _F64 for k in "xyzw"})}
+        ),
+        "ns": _TEXT,
+        "id": st.integers(-(2**31), 2**31 - 1),
+        "type": st.integers(0, 11),
+        "action": st.sampled_from([0, 2, 3]),
+        "scale": _XYZ,
+        "color": st.fixed_dictionaries({k: _F32 for k in "rgba"}),
+        "frame_locked": st.booleans(),
+    }
+)
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.lists(_PLAIN_MARKER, max_size=5))
+def test_the_fast_marker_array_is_the_generic_encoders_bytes(markers) -> None:
+    """The scene's and the ball's markers, packed by hand, are rosbags' bytes; a marker
+    with any other field (points, text, ...) takes the generic encoder."""
+    from jtservo.record.cdr import cdr_encoder
+    from jtservo.record.schemas import MARKER_ARRAY, ros2_msgdef
+    from jtservo.record.writer import _cdr_marker_array, encode_ros2
+
+    generic = cdr_encoder(MARKER_ARRAY, ros2_msgdef(MARKER_ARRAY))
+    msg = {"markers": markers}
+    assert _cdr_marker_array(msg) == generic(msg) == encode_ros2(MARKER_ARRAY, msg)
+    if markers:
+        other = {"markers": [*markers[:-1], {**markers[-1], "text": "label"}]}
+        with pytest.raises(KeyError):
+            _cdr_marker_array(other)
+        assert encode_ros2(MARKER_ARRAY, other) == generic(other)

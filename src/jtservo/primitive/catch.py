@@ -17,7 +17,8 @@ estimate into a Servo command every cycle:
 * ``estimate`` (beyond the seed; the default): a state estimator for the ball
   (:mod:`.ball_estimator`: the known roll down the slope fitted to the samples since the
   last deflection) predicts where the ball will cross the rim plane, and that crossing
-  is the goal, updated with every vision sample until the ball is there; sent directly
+  is the goal, updated with every vision sample until the fitted ball is at the edge
+  one update period past its newest sample (where the seed's P_est freezes); sent directly
   to Servo at constant gains near the largest stable at the seed's 15 ms loop, with no
   velocity feedforward (the crossing point does not move with the ball: sending the
   ball's velocity across as ẋ_d carried the cup past its goal).
@@ -358,8 +359,9 @@ class CatchController:
 
     def _estimated_goal(self, now: float, ball: BallObservation | None) -> tuple[Array, Array, str]:
         """The ``estimate`` strategy: the mouth goal at the estimator's predicted crossing
-        of the rim plane, updated with every sample until the ball is there (or lost
-        near the edge); its gains; the phase."""
+        of the rim plane, updated with every sample until the fitted ball is at the
+        edge ``horizon_s`` past its newest sample (or lost near the edge); its gains;
+        the phase."""
         plan = self.plan
         Kp, Kv = np.diag(plan.estimate_Kp), np.diag(plan.estimate_Kv)
         if self.match is not None:

@@ -800,7 +800,64 @@ def _cdr_compressed_image(m: Mapping[str, Any]) -> bytes:
     return p.done().pack_time(h["stamp"]["sec"], h["stamp"]["nanosec"]) + data
 
 
+#: The fields of the markers :func:`_cdr_marker_array` packs (the scene's and the ball's:
+#: no points, colors, texture, text or mesh); any other marker takes the generic path.
+_PLAIN_MARKER = frozenset(
+    {"header", "pose", "ns", "id", "type", "action", "scale", "color", "frame_locked"}
+)
+_MARKER_MID = struct.Struct("<3i")  # id, type, action
+_MARKER_POSE = struct.Struct("<10d")  # position, orientation (x, y, z, w), scale
+_MARKER_COLOR = struct.Struct("<4f2iB")  # color, lifetime (0), frame_locked
+#: After frame_locked (at an offset ≡ 1 mod 4, where every plain marker's ends): the
+#: empty points, colors, texture_resource, texture, uv_coordinates, text, mesh_resource
+#: and mesh_file, and mesh_use_embedded_materials false.
+_U32_0, _EMPTY, _PAD3 = b"\0" * 4, struct.pack("<IB", 1, 0), b"\0" * 3
+_MARKER_TAIL = b"".join(
+    (
+        _PAD3 + _U32_0 + _U32_0,  # points, colors
+        _EMPTY,  # texture_resource
+        _PAD3 + _U32_0 + _U32_0 + _EMPTY,  # texture: its header (stamp, frame_id)
+        _PAD3 + _EMPTY + _PAD3 + _U32_0,  # its format, its data
+        _U32_0,  # uv_coordinates
+        _EMPTY + _PAD3 + _EMPTY,  # text, mesh_resource
+        _PAD3 + _EMPTY + _PAD3 + _U32_0,  # mesh_file: filename, data
+        b"\0",  # mesh_use_embedded_materials
+    )
+)
+
+
+def _cdr_marker_array(m: Mapping[str, Any]) -> bytes:
+    """A MarkerArray of plain markers, laid out by hand (the generic encoder took about
+    0.4 ms for each of a trial's hundred-odd); KeyError for any other."""
+    if set(m) != {"markers"}:
+        raise KeyError("markers")
+    out = [CDR_LE, _U32.pack(len(m["markers"]))]
+    n = 4  # offset from after the encapsulation header
+    for mk in m["markers"]:
+        if set(mk) != _PLAIN_MARKER or type(mk["frame_locked"]) is not bool:
+            raise KeyError("marker")
+        h, pose = mk["header"], mk["pose"]
+        pad = (-n) % 4
+        frame, ns = h["frame_id"].encode(), mk["ns"].encode()
+        part = b"\0" * pad + struct.pack("<iI", h["stamp"]["sec"], h["stamp"]["nanosec"])
+        for b in (frame, ns):
+            part += _U32.pack(len(b) + 1) + b + b"\0"
+            part += b"\0" * ((-(n + len(part))) % 4)
+        part += _MARKER_MID.pack(mk["id"], mk["type"], mk["action"])
+        part += b"\0" * ((-(n + len(part))) % 8)
+        p, q, sc, c = pose["position"], pose["orientation"], mk["scale"], mk["color"]
+        part += _MARKER_POSE.pack(
+            p["x"], p["y"], p["z"], q["x"], q["y"], q["z"], q["w"], sc["x"], sc["y"], sc["z"]
+        )
+        part += _MARKER_COLOR.pack(c["r"], c["g"], c["b"], c["a"], 0, 0, mk["frame_locked"])
+        part += _MARKER_TAIL
+        out.append(part)
+        n += len(part)
+    return b"".join(out)
+
+
 _FAST_CDR: dict[str, Callable[[Mapping[str, Any]], bytes]] = {
+    MARKER_ARRAY: _cdr_marker_array,
     JOINT_STATE: _cdr_joint_state,
     POSE_STAMPED: _cdr_pose_stamped,
     POINT_STAMPED: _cdr_point_stamped,
