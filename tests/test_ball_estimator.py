@@ -138,3 +138,19 @@ def test_the_estimate_strategy_aims_at_the_predicted_crossing() -> None:
 def test_the_estimate_gains_must_be_definite() -> None:
     with pytest.raises(PlanningFileError, match="estimate_Kp"):
         CatchPlan(estimate_Kp=(0.0, 1.0, 1.0, 1.0, 1.0, 1.0))
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "field"),
+    [
+        ({"accel_m_s2": 0.0}, "accel_m_s2"),
+        ({"gate_m": math.nan}, "gate_m"),
+        ({"u_wall_m": math.inf}, "u_wall_m"),
+    ],
+)
+def test_an_estimator_that_cannot_predict_is_refused(kwargs: dict, field: str) -> None:
+    from jtservo.exceptions import InvalidInputError
+
+    args = {"accel_m_s2": A, "gate_m": 0.008, "window": 6, "u_wall_m": U_WALL, **kwargs}
+    with pytest.raises(InvalidInputError, match=field):
+        BallEstimator(**args)

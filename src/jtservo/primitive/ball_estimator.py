@@ -21,6 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from jtservo.exceptions import InvalidInputError
+
 
 @dataclass(frozen=True)
 class BallFit:
@@ -65,9 +67,18 @@ class BallEstimator:
         window: the most samples a fit uses (≥ 2).
         u_wall_m: the ball centre's largest |u| (a side rail's face minus the ball's
             radius), m: the prediction reflects there.
+
+    Raises:
+        InvalidInputError: an acceleration or gate not finite and positive, or a
+            non-finite wall (``field`` names it).
     """
 
     def __init__(self, accel_m_s2: float, gate_m: float, window: int, u_wall_m: float) -> None:
+        for name, value, lo in (("accel_m_s2", accel_m_s2, 1e-6), ("gate_m", gate_m, 0.0)):
+            if not (math.isfinite(value) and value > lo):
+                raise InvalidInputError(name, repr(value), f"a finite number > {lo:g}")
+        if not math.isfinite(u_wall_m):
+            raise InvalidInputError("u_wall_m", repr(u_wall_m), "a finite number, m")
         self.a = float(accel_m_s2)
         self.gate = float(gate_m)
         self.window = max(2, int(window))
