@@ -19,9 +19,10 @@ estimate into a Servo command every cycle:
   last deflection) predicts where the ball will cross the rim plane, and that crossing
   is the goal, updated with every vision sample until the fitted ball is at the edge
   one update period past its newest sample (where the seed's P_est freezes); sent directly
-  to Servo at constant gains near the largest stable at the seed's 15 ms loop, with no
-  velocity feedforward (the crossing point does not move with the ball: sending the
-  ball's velocity across as ẋ_d carried the cup past its goal).
+  to Servo at constant gains (the highest tried that leave the wrist no limit cycle at
+  its torque limits, at the seed's 15 ms loop), with no velocity feedforward (the
+  crossing point does not move with the ball: sending the ball's velocity across as
+  ẋ_d carried the cup past its goal).
 
 In every strategy the orientation is the nominal one plus a pivot about the board normal,
 proportional (up to a limit) to the lateral error; and the cup waits where the ball's

@@ -80,8 +80,8 @@ class CatchPlan(SettingsBase):
     accel_max: Annotated[float, Real(0.01, 100.0, "m/s²")] = 4.0
     speed_max: Annotated[float, Real(0.01, 10.0, "m/s")] = 1.0
     min_time_s: Annotated[float, Real(0.005, 2.0, "s")] = 0.08
-    estimate_Kp: _GAIN = (12000.0, 12000.0, 12000.0, 700.0, 700.0, 700.0)
-    estimate_Kv: _GAIN = (400.0, 400.0, 400.0, 30.0, 30.0, 30.0)
+    estimate_Kp: _GAIN = (8000.0, 8000.0, 8000.0, 700.0, 700.0, 700.0)
+    estimate_Kv: _GAIN = (300.0, 300.0, 300.0, 30.0, 30.0, 30.0)
     estimate_force_max_n: Annotated[float, Real(1.0, 5000.0, "N")] = 1000.0
     horizon_s: Annotated[float, Real(0.0, 1.0, "s")] = 0.0667
     gate_m: Annotated[float, Real(0.001, 0.2, "m")] = 0.008
