@@ -180,7 +180,7 @@ class CatchReport(Result):
     counts the caught balls that went back onto the board through the chute,
     ``back_before_ball`` those with the arm back at the start first."""
 
-    optional: ClassVar[frozenset[str]] = frozenset({"dumped", "back_in_play", "back_before_ball"})
+    optional: ClassVar[frozenset[str]] = frozenset({"back_in_play", "back_before_ball"})
     strategy: str
     trials: int
     requested: int
@@ -208,7 +208,6 @@ class CatchReport(Result):
     exit_u_std_m: float
     cup_inner_diameter_m: float
     results: tuple[TrialResult, ...]
-    dumped: int | None = None
     back_in_play: int | None = None
     back_before_ball: int | None = None
 
@@ -733,7 +732,6 @@ def summarize(
     sim = sum(r.sim_s for r in results)
     trial_wall = sum(r.wall_s for r in results)
     exits = np.array([r.exit_u for r in rolled if math.isfinite(r.exit_u)])
-    dumps = [r for r in results if r.dumped is not None]
     return CatchReport(
         strategy=settings.strategy,
         trials=n,
@@ -762,7 +760,6 @@ def summarize(
         exit_u_std_m=float(exits.std(ddof=1)) if exits.size > 1 else math.nan,
         cup_inner_diameter_m=CUP_INNER_DIAMETER,
         results=tuple(results),
-        dumped=sum(bool(r.dumped) for r in dumps) if dumps else None,
-        back_in_play=sum(bool(r.dumped) for r in dumps) if settings.dump else None,
-        back_before_ball=sum(bool(r.back_before_ball) for r in dumps) if dumps else None,
+        back_in_play=sum(bool(r.dumped) for r in results) if settings.dump else None,
+        back_before_ball=sum(bool(r.back_before_ball) for r in results) if settings.dump else None,
     )

@@ -85,6 +85,7 @@ class BallEstimator:
         self.u_wall = float(u_wall_m)
         self.samples: list[tuple[float, float, float]] = []  # (t, u, v) since a deflection
         self.deflections = 0
+        self._fit: BallFit | None = None  # of the samples as they are (None: not yet fitted)
 
     def add(self, t: float, u: float, v: float) -> bool:
         """Offers a sample (a repeated time is ignored); True if it was new."""
@@ -101,11 +102,13 @@ class BallEstimator:
                 self.deflections += 1
         self.samples.append((float(t), float(u), float(v)))
         del self.samples[: -self.window]
+        self._fit = None
         return True
 
     def reset(self) -> None:
         """A new track (the ball came back, or a new roll)."""
         self.samples.clear()
+        self._fit = None
 
     def _carry(self, fit: BallFit, t: float) -> tuple[float, float]:
         """The fitted position at ``t`` (no rails), board m."""
@@ -113,9 +116,15 @@ class BallEstimator:
         return fit.u + fit.du * dt, fit.v + fit.dv * dt - 0.5 * self.a * dt * dt
 
     def fit(self) -> BallFit | None:
-        """The least-squares state at the newest sample, or None without samples."""
+        """The least-squares state at the newest sample, or None without samples (fitted
+        once per new sample: a cycle asks for it several times)."""
         if not self.samples:
             return None
+        if self._fit is None:
+            self._fit = self._solve()
+        return self._fit
+
+    def _solve(self) -> BallFit:
         s = np.asarray(self.samples)
         t_n = float(s[-1, 0])
         if len(s) == 1:

@@ -133,6 +133,12 @@ class BallObservation:
     period_s: float = 0.0667
 
 
+def _lost_near_edge(ball: BallObservation) -> bool:
+    """An update without the ball when it was last seen near the edge (the region of
+    interest ends 3 cm above it): it has left the camera's view there."""
+    return ball.count >= 2 and not ball.seen and float(ball.p[1]) < 0.08
+
+
 @dataclass
 class CatchCommand:
     """One cycle's Servo command from the catch: tool goal and gains (world)."""
@@ -314,10 +320,7 @@ class CatchController:
             if plan.feedforward and self.strategy == "gain-schedule":
                 # The goal moves with the ball across the board: ẋ_d is its rate.
                 v_ff = float(vel[0]) * self.u_dir
-            # Lost: an update without the ball when it was last seen near the edge (the
-            # region of interest ends 3 cm above it).
-            lost = ball.count >= 2 and not ball.seen and float(ball.p[1]) < 0.08
-            if float(p_est[1]) <= 0.0 or lost:
+            if float(p_est[1]) <= 0.0 or _lost_near_edge(ball):
                 # The predicted ball is at the edge: the goal is final (and, with a
                 # match fraction, the cup moves with the ball through it).
                 self.match = (now, g_cross, v_h, tf)
@@ -386,8 +389,7 @@ class CatchController:
         # Across, the ball keeps its speed in flight (no pins off the board).
         self.mouth_goal = self.mouth_at(pred.u + pred.du * tf, self.out_distance(pred.speed))
         self.t_catch = pred.t + tf
-        lost = ball.count >= 2 and not ball.seen and float(ball.p[1]) < 0.08
-        if est.reaches_edge(ball.t + plan.horizon_s) or lost:
+        if est.reaches_edge(ball.t + plan.horizon_s) or _lost_near_edge(ball):
             # The ball is at the edge one horizon after its newest sample (or left the
             # camera's view near it): the goal is final, as the seed's P_est's is.
             self.match = (now, self.mouth_goal.copy(), np.zeros(3), tf)
