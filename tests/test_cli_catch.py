@@ -74,4 +74,5 @@ def test_catch_dump_reports_the_balls_back_in_play(capsys, tmp_path) -> None:
     assert out["back_in_play"] == sum(bool(r["dumped"]) for r in out["results"])
     assert out["back_in_play"] <= out["caught"]
     if out["caught"]:  # a miss has nothing to dump
-        assert 0 <= out["back_before_ball"] <= out["back_in_play"]
+        # The pour puts the caught ball back onto the board, the arm home first.
+        assert out["back_in_play"] == out["caught"] == out["back_before_ball"]

@@ -34,6 +34,7 @@ from jtservo.primitive.catch_plan import CatchPlan
 from jtservo.primitive.codes import MotionState, Strategy
 from jtservo.primitive.exceptions import InvalidMotionError, PrimitiveError
 from jtservo.primitive.motion import CatchMotion, JointMotion
+from jtservo.primitive.pour import ChuteGeometry, PourPlan, plan_pour
 from jtservo.primitive.processes import catch_reach, reach_check
 from jtservo.primitive.runner import Operator
 from jtservo.rcs.store import Store
@@ -56,9 +57,10 @@ from jtservo.sim.board import (
 from jtservo.sim.catching import CatchScene
 from jtservo.sim.plant import Plant, real_arm
 from jtservo.sim.video import VideoRecorder
-from jtservo.spatial import quat_from_matrix, quat_from_rotvec, quat_to_matrix
+from jtservo.spatial import quat_from_matrix
 from jtservo.system import System, SystemConfig
 from jtservo.system.deployment import Deployment
+from jtservo.workcell import workcell
 
 Array = NDArray[np.float64]
 Progress = Callable[[int, int], None]  # (trials done, trials)
@@ -225,7 +227,8 @@ def check_settings(settings: CatchSettings) -> tuple[SystemConfig, CatchPlan, Bo
 
     Raises:
         JtservoError: a bad config, vision, calibration, catch plan or board pose file,
-            a board tilt other than the taught one, or a board out of the cup's reach.
+            a board tilt other than the taught one, a board out of the cup's reach, or (with
+            ``dump``) a chute out of it.
     """
     config = settings.system_config()
     vision = config.vision
@@ -242,6 +245,8 @@ def check_settings(settings: CatchSettings) -> tuple[SystemConfig, CatchPlan, Bo
     catch_reach(
         reach_check(k1607.nominal(with_gripper=True)), plan, pose.origin, pose.R_world_board
     )
+    if settings.dump:
+        pour_plan(plan, pose)  # the chute in the cup's reach, before the first trial
     return config, plan, pose
 
 
@@ -307,6 +312,7 @@ class CatchTrial(Episode):
         arm_seed = int(self.rng.integers(0, 2**31, size=2)[1])
         config, self.plan, pose = check_settings(s)  # before anything moves
         self.p0, self.R0, self.q0 = start_pose(self.plan, pose)
+        self.pour = pour_plan(self.plan, pose) if s.dump else None
         return Setup(
             config,
             real_arm(arm_seed),
@@ -356,8 +362,9 @@ class CatchTrial(Episode):
 
     def step(self, system: System) -> None:
         if self.phase == "dump":
+            assert self.pour is not None
             self.dumped, self.back = _dump_and_return(
-                system, self.operator, self.board, self.judge, self.q0
+                system, self.operator, self.board, self.judge, self.pour
             )
             self.phase = "done"
             return
@@ -592,11 +599,12 @@ def run_trial(settings: CatchSettings, seed: int, index: int) -> TrialResult:
     return run_episode(episode, record_file=settings.record_file)
 
 
-#: The carry over the chute: waypoints, and its and the tip's fractions of the joint
-#: speed limits.
-CARRY_STEPS = 4
+#: Fractions of the joint speed limits: the carry with the ball in the cup, the turn that
+#: pours it, and the seed's "high-speed motion back to the start" (just inside the limit
+#: Primitive Execution checks).
 CARRY_MARGIN = 0.4
-TIP_MARGIN = 0.4
+TIP_MARGIN = 0.6
+BACK_MARGIN = 0.95
 
 
 def _joint_time(q0: Array, q1: Array, margin: float = 0.8) -> float:
@@ -606,43 +614,39 @@ def _joint_time(q0: Array, q1: Array, margin: float = 0.8) -> float:
     return max(0.3, float(np.max(1.875 * np.abs(np.subtract(q1, q0)) / vmax)))
 
 
+def pour_plan(plan: CatchPlan, pose: BoardPose) -> PourPlan:
+    """The after-catch pour into the work cell's chute on the taught board, from the
+    catch start (what the controller knows: the taught pose, not the simulator's board).
+
+    Raises:
+        UnreachableGoalError: the chute is out of the cup's reach.
+    """
+    cell = workcell()
+    chute = ChuteGeometry.on_board(
+        cell.chute.inlet_m,
+        cell.chute.outlet_m,
+        cell.chute.width_m,
+        cell.chute.wall_height_m,
+        cell.chute.wall_m,
+        pose.origin,
+        pose.R_world_board,
+    )
+    _, _, q_start = start_pose(plan, pose)
+    radius = 0.5 * cell.cup.inner_diameter_m + cell.cup.wall_m
+    model = k1607.nominal(with_gripper=True)
+    return plan_pour(reach_check(model), chute, radius, plan.mouth_in_tool, q_start)
+
+
 def _dump_and_return(
-    system: System, operator: Operator, board: BoardScene, mon: CatchJudge, q_start: Array
+    system: System, operator: Operator, board: BoardScene, mon: CatchJudge, pour: PourPlan
 ) -> tuple[bool, bool]:
     """The seed's after-catch (§4.2): joint quintics with high-gain joint PD carry the
-    cup over the chute, tip the ball in, and return fast to the start.
+    cup beside the chute, pour the ball in (:mod:`jtservo.primitive.pour`), and return
+    fast to the start.
 
     Returns (the ball went back into play through the chute, the arm was back at the
     start before the ball reached the board again).
     """
-    model = k1607.nominal(with_gripper=True)
-    reach = reach_check(model)
-    plan = CatchPlan.load(system.config.primitive.catch_file)
-    mouth = np.array(plan.mouth_in_tool)
-    R = board.rotation
-    e_h = -R[:, 1].copy()
-    e_h[2] = 0.0
-    e_h /= np.linalg.norm(e_h)
-    down = np.array([0.0, 0.0, -1.0])
-    R_level = np.column_stack((e_h, np.cross(down, e_h), down))  # the cup upright
-    # Tip about the tool's x, which runs along the chute: the ball rolls out sideways.
-    R_tip = quat_to_matrix(quat_from_rotvec(R_level[:, 0] * math.radians(110.0))) @ R_level
-    over = board.chute_mouth + np.array([0.0, 0.0, 0.03])
-    q_now = np.asarray(system.read("joint_feedback")["q"], dtype=np.float64)
-    try:
-        # Upright along the straight line from the cup to over the chute, in joint space
-        # through waypoints: one joint quintic swings the cup wide and flings the ball.
-        p_now, _ = model.pose(q_now)
-        start = p_now + model.pose(q_now)[1] @ mouth
-        carry, q = [], q_now
-        for k in range(1, CARRY_STEPS + 1):
-            m = start + (over - start) * k / CARRY_STEPS
-            q = reach.pose(m - R_level @ mouth, R_level, q)
-            carry.append(q)
-        q_over = q
-        q_tip = reach.pose(over - R_tip @ mouth, R_tip, q_over)
-    except InvalidInputError:
-        return False, False  # the chute is out of the upright cup's reach
     back: dict[str, float] = {}
 
     def watch(t: float, plant: Plant) -> None:
@@ -656,18 +660,17 @@ def _dump_and_return(
 
     system.recorders.append(watch)  # type: ignore[attr-defined]
     t0 = system.now
-    q_prev = q_now
+    q_prev = np.asarray(system.read("joint_feedback")["q"], dtype=np.float64)
+    steps = [(q, CARRY_MARGIN) for q in pour.carry] + [(q, TIP_MARGIN) for q in pour.tip]
+    steps += [(q, BACK_MARGIN) for q in pour.back]
     try:
-        for q in carry:
-            operator.execute(JointMotion(q, _joint_time(q_prev, q, CARRY_MARGIN)))
+        for q, margin in steps:
+            operator.execute(JointMotion(q, _joint_time(q_prev, q, margin)))
             q_prev = q
-        operator.execute(JointMotion(q_tip, _joint_time(q_over, q_tip, TIP_MARGIN)))
-        system.run(0.3)
-        operator.execute(JointMotion(q_start, _joint_time(q_tip, q_start)))
     except (PrimitiveError, InvalidInputError):
         return False, False
     t_home = system.now
-    while "t" not in back and system.now - t0 < 8.0:
+    while "t" not in back and system.now - t0 < 12.0:
         system.run(0.02)
     if "t" not in back:
         return False, False

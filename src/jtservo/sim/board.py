@@ -589,10 +589,10 @@ class BoardScene:
     * The chute (approximate: the seed's is "not shown in the figures") is a straight
       open channel, 70 mm wide with 40 mm walls and a stop at its upper end, from
       :attr:`chute_inlet`, outside the left rail (as seen from the arm), 0.2 m in front
-      of the bottom edge and as high as the upright cup can reach over it (about
-      0.73 m: higher, the arm has no joint solution with the cup upright there), to
-      :attr:`chute_outlet`, over the board's left column below the release strip; a
-      ball tipped in rolls down it and drops onto the board. It hides the left 4 cm of
+      of the bottom edge and about 0.72 m high, to :attr:`chute_outlet`, over the
+      board's left column below the release strip; a ball tipped in (the cup pours
+      from the chute's outer side, :mod:`jtservo.primitive.pour`) rolls down it and
+      drops onto the board. It hides the left 4 cm of
       the board from the camera between about v = 0.2 and 0.35 m; its floor stays more
       than a ball above the board, so a ball rolling under it passes.
     * The camera (:data:`BOARD_CAMERA`) is fixed at :attr:`camera_distance` along the
