@@ -444,6 +444,24 @@ def test_plot_draws_the_same_figures_from_the_record_alone(quick_demo, tmp_path,
         assert a.shape == b.shape and np.array_equal(a, b), name
 
 
+def test_figures_drawn_in_worker_processes_are_the_ones_drawn_here(
+    quick_demo, tmp_path, monkeypatch
+):
+    from jtservo.figures import replay
+
+    out, _ = quick_demo
+    here = replay.plot_record(out / "run.mcap", tmp_path / "here", workers=1)
+    monkeypatch.setattr(replay, "PARALLEL_FROM", 1)  # the quick demo has fewer jobs
+    seen: list[tuple[int, int]] = []
+    there = replay.plot_record(
+        out / "run.mcap", tmp_path / "there", workers=2, progress=lambda k, n: seen.append((k, n))
+    )
+    assert [f.name for f in there] == [f.name for f in here] and here
+    for a, b in zip(here, there, strict=True):
+        assert a.read_bytes() == b.read_bytes(), a.name
+    assert seen[-1][0] == seen[-1][1] and [k for k, _ in seen] == sorted(k for k, _ in seen)
+
+
 # -- the review's cases: runs without a motion, records kept, exit codes ---------------------
 
 

@@ -51,3 +51,63 @@ def test_plot_draws_what_it_can_and_fails_naming_the_damage(records, tmp_path, c
     assert len(err.strip().splitlines()) == 1 and "damaged" in err and "bytes" in err
     assert "Traceback" not in err
     assert list(tmp_path.glob("*.png"))  # the figures, without the damaged chunk
+
+
+def test_worker_processes_read_past_the_damage_as_one_reader_does(records, tmp_path, monkeypatch):
+    from jtservo.figures import replay
+
+    _, bad = records
+    monkeypatch.setattr(replay, "PARALLEL_FROM", 1)
+    here: list[int] = []
+    there: list[int] = []
+    a = replay.plot_record(bad, tmp_path / "here", damaged=here, workers=1)
+    b = replay.plot_record(bad, tmp_path / "there", damaged=there, workers=2)
+    assert here and sorted(there) == sorted(here)
+    assert [f.name for f in a] == [f.name for f in b]
+
+
+def test_chunks_split_here_hold_the_mcap_library_s_messages(records):
+    import io
+
+    from mcap.records import Chunk, Message
+    from mcap.stream_reader import StreamReader, breakup_chunk
+
+    from jtservo.record.reader import chunk_messages
+
+    good, _ = records
+    data = good.read_bytes()
+    stream = StreamReader(io.BytesIO(data), emit_chunks=True)
+    chunks = [r for r in stream.records if isinstance(r, Chunk)]
+    assert len(chunks) > 1
+    for c in chunks:
+        theirs = [m for m in breakup_chunk(c, validate_crc=True) if isinstance(m, Message)]
+        assert chunk_messages(c) == theirs
+    # A chunk whose CRC is off is refused (as damage: the readers' _DAMAGE), and so is
+    # one whose last record runs past its end.
+    from dataclasses import replace
+
+    from mcap.exceptions import McapError
+
+    from jtservo.record.reader import _DAMAGE
+
+    with pytest.raises(_DAMAGE):
+        chunk_messages(replace(chunks[0], uncompressed_crc=chunks[0].uncompressed_crc ^ 1))
+    raw = chunks[0].data
+    plain = replace(chunks[0], compression="", uncompressed_crc=0)
+    import zstandard
+
+    body = zstandard.decompress(raw, chunks[0].uncompressed_size)
+    with pytest.raises(McapError, match="past the chunk's end"):
+        chunk_messages(replace(plain, data=body[:-3], uncompressed_size=len(body) - 3))
+
+
+def test_a_topic_read_by_the_message_indexes_is_the_library_s_read(records):
+    from mcap.reader import make_reader
+
+    good, _ = records
+    with RunReader(good) as r, open(good, "rb") as f:
+        theirs = make_reader(f)
+        for topic in ("/truth/tool", "/run/segment", "/rcs/servo_command"):
+            mine = [m.data for _, _, m in r._raw_messages([topic])]
+            ref = [m.data for _, _, m in theirs.iter_messages(topics=[topic])]
+            assert mine == ref and mine, topic

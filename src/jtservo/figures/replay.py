@@ -15,7 +15,11 @@ gives depends on its kind (:mod:`jtservo.record.system`):
 from __future__ import annotations
 
 import json
-from collections.abc import Callable
+import multiprocessing as mp
+import os
+import signal
+from collections.abc import Callable, Iterator
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -296,6 +300,7 @@ def plot_record(
     catch_paths: int = 10,
     extra_trials: tuple[int, ...] = (),
     damaged: list[int] | None = None,
+    workers: int | None = None,
 ) -> list[Path]:
     """Draws every figure of the run recorded in ``path`` into ``out_dir``.
 
@@ -307,6 +312,9 @@ def plot_record(
         extra_trials: trial indices whose paths are drawn as well.
         damaged: given, the record is read past damage (what the damaged chunks held
             is left out of the figures) and their file offsets are put in it.
+        workers: OS processes drawing at once (None: up to 2, by the CPUs); a record
+            with fewer than :data:`PARALLEL_FROM` figure jobs is drawn here (starting a
+            process costs more than it saves).
 
     Returns:
         The PNG files written, in the order of the segments.
@@ -315,54 +323,144 @@ def plot_record(
         RecordError: the file is missing, not an MCAP file, truncated, or not a jtservo
             run record.
     """
+    salvage = damaged is not None
+    with RunReader(path, salvage=salvage) as reader:
+        segs = segments(reader)
+        if not segs:
+            raise RecordError(f"{path}: no /run/segment messages: not a jtservo run record")
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        jobs, series = _jobs(segs, catch_paths, extra_trials)
+        n = min(2, os.cpu_count() or 1) if workers is None else max(1, int(workers))
+        figures: list[Path] = []
+        done = 0
 
-    with RunReader(path, salvage=damaged is not None) as reader:
-        figures = _plot(reader, path, out_dir, progress, catch_paths, extra_trials)
-        if damaged is not None:
-            damaged.extend(reader.damaged)
-        return figures
+        def advance(k: int) -> None:
+            nonlocal done
+            done = k + 1
+            if progress is not None:
+                progress(done, len(segs))
 
-
-def _plot(
-    reader: RunReader,
-    path: str | Path,
-    out_dir: str | Path,
-    progress: Progress | None,
-    catch_paths: int,
-    extra_trials: tuple[int, ...],
-) -> list[Path]:
-    segs = segments(reader)
-    if not segs:
-        raise RecordError(f"{path}: no /run/segment messages: not a jtservo run record")
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    figures: list[Path] = []
-    series: list[dict[str, Any]] = []
-    seen_series: set[str] = set()
-    for k, seg in enumerate(segs):
-        if seg.info.get("realtime"):  # OS processes: the timing, and what they did
-            figures += _timing(reader, seg, out) + _tracking(reader, seg, out)
-            figures += _torques(reader, seg, out)
-        elif seg.kind == "timing":
-            figures += _timing(reader, seg, out)
-        elif seg.kind == "contact":
-            figures += _contact(reader, seg, out)
-        elif seg.kind in ("task", "move", "teach", "hold"):
-            figures += _tracking(reader, seg, out) + _torques(reader, seg, out)
-        elif seg.kind == "catch_trial":
-            strategy = seg.info.get("strategy", "")
-            index = int(seg.info.get("index", 0))
-            if index < catch_paths or index in extra_trials:
-                figures += _catch_trial(reader, seg, out, strategy not in seen_series)
-                seen_series.add(strategy)
-        elif seg.kind == "catch_series":
-            series.append(seg.result)
-        if progress is not None:
-            progress(k + 1, len(segs))
+        if n > 1 and len(jobs) >= PARALLEL_FROM:
+            for k, drawn, lost in _drawn_elsewhere(path, salvage, segs, out, jobs, n):
+                figures += drawn
+                if damaged is not None:
+                    damaged.extend(o for o in lost if o not in damaged)
+                advance(k)
+        else:
+            for k, what, first in jobs:
+                figures += _draw(reader, segs[k], out, what, first)
+                advance(k)
+            if damaged is not None:
+                damaged.extend(reader.damaged)
+        if progress is not None and done < len(segs):
+            progress(len(segs), len(segs))
     if series:
         figures.append(catch_summary(series, out / "catch_outcomes.png"))
     _replace_manifest(out, figures)
     return figures
+
+
+#: Figure jobs from which :func:`plot_record` draws in several processes (the demo has
+#: about 15; a process takes about a second to start, importing the plotting).
+PARALLEL_FROM = 12
+
+
+def _jobs(
+    segs: list[SegmentView], catch_paths: int, extra_trials: tuple[int, ...]
+) -> tuple[list[tuple[int, str, bool]], list[dict[str, Any]]]:
+    """What to draw of each segment, (segment index, kind, first of its catch series),
+    and the catch series' results (one summary figure of them all)."""
+    jobs: list[tuple[int, str, bool]] = []
+    series: list[dict[str, Any]] = []
+    seen_series: set[str] = set()
+    for k, seg in enumerate(segs):
+        if seg.info.get("realtime"):  # OS processes: the timing, and what they did
+            jobs.append((k, "realtime", False))
+        elif seg.kind in ("timing", "contact"):
+            jobs.append((k, seg.kind, False))
+        elif seg.kind in ("task", "move", "teach", "hold"):
+            jobs.append((k, "tracking", False))
+        elif seg.kind == "catch_trial":
+            strategy = seg.info.get("strategy", "")
+            index = int(seg.info.get("index", 0))
+            if index < catch_paths or index in extra_trials:
+                jobs.append((k, "catch", strategy not in seen_series))
+                seen_series.add(strategy)
+        elif seg.kind == "catch_series":
+            series.append(seg.result)
+    return jobs, series
+
+
+def _draw(reader: RunReader, seg: SegmentView, out: Path, what: str, first: bool) -> list[Path]:
+    """One job's figures."""
+    if what == "realtime":
+        return _timing(reader, seg, out) + _tracking(reader, seg, out) + _torques(reader, seg, out)
+    if what == "timing":
+        return _timing(reader, seg, out)
+    if what == "contact":
+        return _contact(reader, seg, out)
+    if what == "tracking":
+        return _tracking(reader, seg, out) + _torques(reader, seg, out)
+    return _catch_trial(reader, seg, out, first)
+
+
+#: A job's rough drawing time, relative (its figures: a torques figure is the slowest).
+_COST = {"realtime": 5.0, "contact": 5.0, "tracking": 3.0, "timing": 2.0, "catch": 1.0}
+
+_worker_reader: RunReader | None = None
+
+
+def _open_in_worker(path: str, salvage: bool) -> None:
+    # The parent handles Ctrl-C (it reaches the whole group): a worker ignores it and is
+    # stopped with the pool.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    global _worker_reader
+    _worker_reader = RunReader(path, salvage=salvage)
+
+
+def _draw_in_worker(
+    seg: SegmentView, out: str, what: str, first: bool
+) -> tuple[list[Path], list[int], str | None]:
+    # The figures, the damaged chunks met, and a failure's message (the project's
+    # exceptions do not all survive pickling: the parent raises it as RecordError).
+    assert _worker_reader is not None
+    try:
+        drawn = _draw(_worker_reader, seg, Path(out), what, first)
+    except Exception as exc:  # sent to the parent with its type's name
+        return [], list(_worker_reader.damaged), f"{type(exc).__name__}: {exc}"
+    return drawn, list(_worker_reader.damaged), None
+
+
+def _drawn_elsewhere(
+    path: str | Path,
+    salvage: bool,
+    segs: list[SegmentView],
+    out: Path,
+    jobs: list[tuple[int, str, bool]],
+    workers: int,
+) -> Iterator[tuple[int, list[Path], list[int]]]:
+    """The jobs drawn in ``workers`` spawned processes, each with its own reader; yields
+    (segment index, figures, damaged chunks) in the jobs' order."""
+    ctx = mp.get_context("spawn")  # (fork: the progress bar's thread may hold a lock)
+    with ProcessPoolExecutor(
+        workers, mp_context=ctx, initializer=_open_in_worker, initargs=(str(path), salvage)
+    ) as pool:
+        # The longest first, so that the last to finish is a short one.
+        order = sorted(range(len(jobs)), key=lambda i: -_COST[jobs[i][1]] - jobs[i][2])
+        futures: list[Any] = [None] * len(jobs)
+        for i in order:
+            k, what, first = jobs[i]
+            futures[i] = pool.submit(_draw_in_worker, segs[k], str(out), what, first)
+        try:
+            for (k, _, _), fut in zip(jobs, futures, strict=True):
+                drawn, lost, failure = fut.result()
+                if failure is not None:
+                    raise RecordError(f"{path}: segment {segs[k].name}: {failure}")
+                yield k, drawn, lost
+        finally:
+            for fut in futures:
+                fut.cancel()
 
 
 #: The figures last drawn into a folder (so that a new run's replace them all).

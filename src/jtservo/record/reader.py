@@ -26,9 +26,9 @@ from typing import IO, Any
 import numpy as np
 import orjson
 from mcap.exceptions import McapError
-from mcap.reader import McapReader, breakup_chunk, make_reader
+from mcap.reader import McapReader, make_reader
 from mcap.records import Channel, Chunk, Message, Schema
-from mcap.stream_reader import StreamReader
+from mcap.stream_reader import StreamReader, get_chunk_data_stream
 from mcap.summary import Summary
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap_ros2.decoder import DecoderFactory
@@ -201,6 +201,45 @@ def _stamp_s(header: Any) -> float:
     return float(header.stamp.sec) + header.stamp.nanosec / _NS
 
 
+_RECORD = struct.Struct("<BQ")  # an MCAP record's opcode and content length
+_MESSAGE = struct.Struct("<HIQQ")  # a Message's channel id, sequence, log and publish time
+_OP_MESSAGE = 0x05
+
+
+def chunk_messages(chunk: Chunk) -> list[Message]:
+    """The Message records of a chunk, in file order (its Schema and Channel records are
+    the summary's too, and skipped).
+
+    The chunk is decompressed and its CRC checked by the MCAP library; the records are
+    split here with :mod:`struct` by the MCAP spec's layout (opcode u8, length u64; a
+    Message is channel id u16, sequence u32, log time u64, publish time u64, data):
+    the library's own split (``breakup_chunk``) reads every field through a stream
+    object and took two thirds of drawing a run's figures.
+
+    Raises:
+        McapError: the CRC does not match, or a record runs past the chunk's end.
+    """
+    stream, n = get_chunk_data_stream(chunk, validate_crc=True)
+    data = stream.read(n)
+    out: list[Message] = []
+    pos, head, body = 0, _RECORD.size, _MESSAGE.size
+    while pos < n:
+        if pos + head > n:
+            raise McapError(f"a record's header runs past the chunk's end at byte {pos}")
+        op, length = _RECORD.unpack_from(data, pos)
+        pos += head
+        end = pos + length
+        if end > n:
+            raise McapError(f"a record runs past the chunk's end at byte {pos}")
+        if op == _OP_MESSAGE:
+            if length < body:
+                raise McapError(f"a message record of {length} bytes at byte {pos}")
+            channel, sequence, log_time, publish_time = _MESSAGE.unpack_from(data, pos)
+            out.append(Message(channel, log_time, data[pos + body : end], publish_time, sequence))
+        pos = end
+    return out
+
+
 #: Chunks a salvaging reader keeps parsed (1 MiB each, uncompressed, as written here).
 _KEPT_CHUNKS = 16
 
@@ -329,7 +368,7 @@ class RunReader:
         chunk = next(iter(reader.records))
         if not isinstance(chunk, Chunk):
             raise McapError(f"no chunk at byte {offset}")
-        return breakup_chunk(chunk, validate_crc=True)
+        return chunk_messages(chunk)
 
     def _indexed(
         self,
@@ -344,16 +383,19 @@ class RunReader:
         assert self._summary is not None
         channels, schemas = self._summary.channels, self._summary.schemas
         out: list[tuple[Schema | None, Channel, Message]] = []
-        spans = {
-            ci.chunk_start_offset: (ci.message_start_time, ci.message_end_time)
-            for ci in self._summary.chunk_indexes
-        }
+        by_offset = {ci.chunk_start_offset: ci for ci in self._summary.chunk_indexes}
+        wanted = (
+            None if topics is None else {cid for cid, ch in channels.items() if ch.topic in topics}
+        )
         for offset in self._chunk_offsets():
-            first, last = spans[offset]
-            if (start_ns is not None and last < start_ns) or (
-                end_ns is not None and first >= end_ns
+            ci = by_offset[offset]
+            if (start_ns is not None and ci.message_end_time < start_ns) or (
+                end_ns is not None and ci.message_start_time >= end_ns
             ):
                 continue  # (by its index) no message of the window in it
+            held = ci.message_index_offsets
+            if wanted is not None and held and wanted.isdisjoint(held):
+                continue  # (by its message indexes) none of the topics' channels in it
             try:
                 records = self._chunk_records(offset)
             except _DAMAGE as exc:
