@@ -18,6 +18,11 @@ and out from it (toward the arm). Prints the RMS, the 90th percentile of the mag
 and the mean of each part, for caught balls and for misses; ``--json`` writes every
 trial's parts.
 
+It also prints how often each joint's command torque is at its limit (|τ| ≥ 99 % of the
+arm's torque limit, sampled every 10 ms of each trial, release to the end): gains that
+are stable one at a time can still hold the wrist in a limit cycle between its limits
+(issue 15 found one at 12000 / 400 N/m, N s/m: joints 5–7 at a limit 14–19 % of the time).
+
     python benchmarks/catch_budget.py --seed 1000 --trials 40 [--strategy S]
         [--vision fast_camera] [--layout FILE] [--catch-file FILE] [--workers 2] [--json F]
 
@@ -39,7 +44,11 @@ import numpy as np
 
 from jtservo.experiments.catch import CatchSettings, CatchTrial
 from jtservo.experiments.runner import run_episode
+from jtservo.robot import k1607
 from jtservo.sim.board import BALL_RADIUS, CUP_INNER_DIAMETER
+
+TORQUE_LIMIT = np.asarray(k1607.spec().limits.torque, dtype=float)
+_AT_LIMIT = 0.99
 
 
 class BudgetTrial(CatchTrial):
@@ -47,10 +56,16 @@ class BudgetTrial(CatchTrial):
 
     def initialize(self, system: Any) -> None:
         self.samples: dict[int, tuple[float, np.ndarray, int]] = {}
+        self.at_limit = np.zeros(7)
+        self.torque_samples = 0
         super().initialize(system)
 
     def step(self, system: Any) -> None:
         super().step(system)
+        tq = system.read("torque")
+        if not tq.empty:
+            self.at_limit += np.abs(tq["tau"]) >= _AT_LIMIT * TORQUE_LIMIT
+            self.torque_samples += 1
         bs = system.read("ball_state")
         if not bs.empty and int(bs["valid"]):
             self.samples[int(bs["index"])] = (bs.t_sample, bs["p_world"].copy(), int(bs["count"]))
@@ -63,6 +78,7 @@ class BudgetTrial(CatchTrial):
             "freeze_t": None if ctl is None or ctl.passed_t is None else ctl.passed_t,
             "samples": sorted(self.samples.values(), key=lambda s: s[0]),
             "goal_log": [(t, g.copy()) for t, _, g in execution.catch_log],
+            "at_limit": (self.at_limit / max(1, self.torque_samples)).tolist(),
         }
         return base
 
@@ -81,6 +97,7 @@ def one_trial(args: tuple[CatchSettings, int, int]) -> dict[str, Any]:
     ep = BudgetTrial(settings, seed, index)
     res = run_episode(ep)
     row: dict[str, Any] = {"index": index, "outcome": res.outcome, "miss_m": res.miss_m}
+    row["torque_at_limit"] = ep.extra["at_limit"]
     mon, board = ep.judge, ep.board
     if res.outcome == "no exit" or mon.cross is None:
         return row
@@ -180,6 +197,10 @@ def main(argv: list[str] | None = None) -> int:
         fr = [r["freeze_before_exit_s"] for r in group if r["freeze_before_exit_s"] is not None]
         if fr:
             print(f"  goal frozen before the exit: median {1e3 * np.median(fr):.0f} ms")
+    share = np.array([r["torque_at_limit"] for r in rows])
+    print("-- command torque at its limit (>= 99 %), share of 10 ms samples, joints 1-7, %")
+    print("  mean " + " ".join(f"{100 * x:5.1f}" for x in share.mean(axis=0)))
+    print("  max  " + " ".join(f"{100 * x:5.1f}" for x in share.max(axis=0)))
     if a.json:
         with open(a.json, "w") as f:
             json.dump(rows, f, indent=1, default=float)
