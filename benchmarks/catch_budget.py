@@ -19,7 +19,8 @@ and the mean of each part, for caught balls and for misses; ``--json`` writes ev
 trial's parts.
 
 It also prints how often each joint's command torque is at its limit (|τ| ≥ 99 % of the
-arm's torque limit, sampled every 10 ms of each trial, release to the end): gains that
+arm's torque limit, sampled every 10 ms of each trial, release to the end; the
+benchmark has no ``--dump``): gains that
 are stable one at a time can still hold the wrist in a limit cycle between its limits
 (issue 15 found one at 12000 / 400 N/m, N s/m: joints 5–7 at a limit 14–19 % of the time).
 
@@ -197,10 +198,11 @@ def main(argv: list[str] | None = None) -> int:
         fr = [r["freeze_before_exit_s"] for r in group if r["freeze_before_exit_s"] is not None]
         if fr:
             print(f"  goal frozen before the exit: median {1e3 * np.median(fr):.0f} ms")
-    share = np.array([r["torque_at_limit"] for r in rows])
-    print("-- command torque at its limit (>= 99 %), share of 10 ms samples, joints 1-7, %")
-    print("  mean " + " ".join(f"{100 * x:5.1f}" for x in share.mean(axis=0)))
-    print("  max  " + " ".join(f"{100 * x:5.1f}" for x in share.max(axis=0)))
+    share = np.array([r["torque_at_limit"] for r in rows]).reshape(-1, 7)
+    if len(share):
+        print("-- command torque at its limit (>= 99 %), share of 10 ms samples, joints 1-7, %")
+        print("  mean " + " ".join(f"{100 * x:5.1f}" for x in share.mean(axis=0)))
+        print("  max  " + " ".join(f"{100 * x:5.1f}" for x in share.max(axis=0)))
     if a.json:
         with open(a.json, "w") as f:
             json.dump(rows, f, indent=1, default=float)

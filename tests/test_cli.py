@@ -462,6 +462,24 @@ def test_figures_drawn_in_worker_processes_are_the_ones_drawn_here(
     assert seen[-1][0] == seen[-1][1] and [k for k, _ in seen] == sorted(k for k, _ in seen)
 
 
+def test_figures_are_drawn_here_when_the_worker_processes_break(quick_demo, tmp_path, monkeypatch):
+    from concurrent.futures.process import BrokenProcessPool
+
+    from jtservo.figures import replay
+
+    out, _ = quick_demo
+    here = replay.plot_record(out / "run.mcap", tmp_path / "here", workers=1)
+
+    def broken(*args, **kwargs):
+        raise BrokenProcessPool("a worker died")
+        yield  # (a generator, as the real one)
+
+    monkeypatch.setattr(replay, "PARALLEL_FROM", 1)
+    monkeypatch.setattr(replay, "_drawn_elsewhere", broken)
+    again = replay.plot_record(out / "run.mcap", tmp_path / "again", workers=2)
+    assert [f.name for f in again] == [f.name for f in here]
+
+
 # -- the review's cases: runs without a motion, records kept, exit codes ---------------------
 
 

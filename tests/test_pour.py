@@ -3,6 +3,7 @@ checked by the arm's forward kinematics; the closed loop is test_cli_catch's --d
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -136,3 +137,34 @@ def test_bad_pour_settings_are_named(field, value) -> None:
     with pytest.raises(InvalidMotionError) as err:
         PourSettings(**{field: value})
     assert err.value.field == field
+
+
+def _clearance_m(reach, plan, chute, q) -> float:
+    """The cup's distance from the chute's solid box (floor, walls and stop, with the
+    channel between them), m; negative inside it. The cup: its rim and base circles."""
+    along, across, up = chute.frame()
+    length = float(np.linalg.norm(chute.outlet_w - chute.inlet_w))
+    half = 0.5 * chute.width_m + chute.wall_m
+    lo = np.array([-chute.wall_m, -half, -chute.wall_m])
+    hi = np.array([length, half, chute.wall_height_m])
+    mouth, axis = _cup(reach, plan, q)
+    rel = _cup_outline(mouth, axis) - chute.inlet_w
+    local = np.column_stack((rel @ along, rel @ across, rel @ up))
+    outside = np.linalg.norm(np.maximum(np.maximum(lo - local, local - hi), 0.0), axis=1)
+    inside = np.all((local > lo) & (local < hi), axis=1)
+    depth = np.min(np.minimum(local - lo, hi - local), axis=1)
+    return float(np.min(np.where(inside, -depth, outside)))
+
+
+def test_every_leg_keeps_the_cup_a_centimetre_off_the_chute(taught) -> None:
+    # Each leg is a joint quintic: the straight line between its waypoints in joint
+    # space, swept here in 40 steps (the carry's first leg from the catch start).
+    plan, pose, chute, reach, q_start = taught
+    pour = pour_plan(plan, pose)
+    path = [q_start, *pour.carry, *pour.tip, *pour.back]
+    worst = min(
+        _clearance_m(reach, plan, chute, a + s * (b - a))
+        for a, b in itertools.pairwise(path)
+        for s in np.linspace(0.0, 1.0, 41)
+    )
+    assert worst >= 0.01, f"{1e3 * worst:.1f} mm"

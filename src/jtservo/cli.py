@@ -252,7 +252,7 @@ def _finish(
     rec.result(summary)
     rec.close()
     drawn = (
-        plot_record(rec.path, out, progress.stage("figures from the record"), **plot)
+        plot_record(rec.path, out, progress.stage("figures from the record"), workers=None, **plot)
         if figures and rec.segments
         else []
     )
@@ -1313,7 +1313,12 @@ def plot(
     with _Progress(not as_json) as pr:
         try:  # past damage: what the whole chunks hold is drawn
             figures = plot_record(
-                record, out, pr.stage("segments"), catch_paths=catch_paths, damaged=damaged
+                record,
+                out,
+                pr.stage("segments"),
+                catch_paths=catch_paths,
+                damaged=damaged,
+                workers=None,
             )
         except RecordError as exc:  # the file given is not a readable run record
             raise OptionError(f"RECORD: {exc}") from None

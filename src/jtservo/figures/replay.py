@@ -16,10 +16,12 @@ from __future__ import annotations
 
 import json
 import multiprocessing as mp
+import multiprocessing.util as mp_util
 import os
 import signal
 from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -27,6 +29,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from jtservo.exceptions import JtservoError
 from jtservo.figures.catch import catch_paths, catch_summary
 from jtservo.figures.contact import contact_forces
 from jtservo.figures.timing import around_the_loop_histogram, timing_diagram
@@ -300,7 +303,7 @@ def plot_record(
     catch_paths: int = 10,
     extra_trials: tuple[int, ...] = (),
     damaged: list[int] | None = None,
-    workers: int | None = None,
+    workers: int | None = 1,
 ) -> list[Path]:
     """Draws every figure of the run recorded in ``path`` into ``out_dir``.
 
@@ -312,9 +315,13 @@ def plot_record(
         extra_trials: trial indices whose paths are drawn as well.
         damaged: given, the record is read past damage (what the damaged chunks held
             is left out of the figures) and their file offsets are put in it.
-        workers: OS processes drawing at once (None: up to 2, by the CPUs); a record
-            with fewer than :data:`PARALLEL_FROM` figure jobs is drawn here (starting a
-            process costs more than it saves).
+        workers: OS processes drawing at once (None: up to 2, by the CPUs; the
+            command line's default); 1, the library's default, draws in this process. A
+            record with fewer than :data:`PARALLEL_FROM` figure jobs is drawn here
+            whatever it says (starting a process costs more than it saves). The
+            processes are spawned: a script that asks for them needs the usual
+            ``if __name__ == "__main__":`` guard; if they cannot start or die, the
+            figures are drawn here instead.
 
     Returns:
         The PNG files written, in the order of the segments.
@@ -341,18 +348,24 @@ def plot_record(
             if progress is not None:
                 progress(done, len(segs))
 
+        lost: set[int] = set()
+        drawn_elsewhere = False
         if n > 1 and len(jobs) >= PARALLEL_FROM:
-            for k, drawn, lost in _drawn_elsewhere(path, salvage, segs, out, jobs, n):
-                figures += drawn
-                if damaged is not None:
-                    damaged.extend(o for o in lost if o not in damaged)
-                advance(k)
-        else:
+            try:
+                for k, drawn, seen in _drawn_elsewhere(path, salvage, segs, out, jobs, n):
+                    figures += drawn
+                    lost.update(seen)
+                    advance(k)
+                drawn_elsewhere = True
+            except BrokenProcessPool:  # (a script without a __main__ guard, a killed worker)
+                figures, lost = [], set()
+        if not drawn_elsewhere:
             for k, what, first in jobs:
                 figures += _draw(reader, segs[k], out, what, first)
                 advance(k)
-            if damaged is not None:
-                damaged.extend(reader.damaged)
+        if damaged is not None:  # this reader's (the segments') and the workers'
+            lost.update(reader.damaged)
+            damaged.extend(sorted(lost - set(damaged)))
         if progress is not None and done < len(segs):
             progress(len(segs), len(segs))
     if series:
@@ -412,23 +425,27 @@ _worker_reader: RunReader | None = None
 
 
 def _open_in_worker(path: str, salvage: bool) -> None:
-    # The parent handles Ctrl-C (it reaches the whole group): a worker ignores it and is
-    # stopped with the pool.
+    # The parent handles Ctrl-C (it reaches the whole group): a worker ignores it (the
+    # parent started it with SIGINT blocked, so one that came while it started waits
+    # here and is dropped) and is stopped with the pool.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
     global _worker_reader
     _worker_reader = RunReader(path, salvage=salvage)
+    mp_util.Finalize(_worker_reader, _worker_reader.close, exitpriority=10)
 
 
 def _draw_in_worker(
     seg: SegmentView, out: str, what: str, first: bool
-) -> tuple[list[Path], list[int], str | None]:
-    # The figures, the damaged chunks met, and a failure's message (the project's
-    # exceptions do not all survive pickling: the parent raises it as RecordError).
+) -> tuple[list[Path], list[int], tuple[bool, str] | None]:
+    # The figures, the damaged chunks met, and a project error as (a record's?, its
+    # message): the project's exceptions do not all survive pickling. Any other
+    # exception goes to the parent as it is, with the worker's traceback.
     assert _worker_reader is not None
     try:
         drawn = _draw(_worker_reader, seg, Path(out), what, first)
-    except Exception as exc:  # sent to the parent with its type's name
-        return [], list(_worker_reader.damaged), f"{type(exc).__name__}: {exc}"
+    except JtservoError as exc:
+        return [], list(_worker_reader.damaged), (isinstance(exc, RecordError), str(exc))
     return drawn, list(_worker_reader.damaged), None
 
 
@@ -443,24 +460,29 @@ def _drawn_elsewhere(
     """The jobs drawn in ``workers`` spawned processes, each with its own reader; yields
     (segment index, figures, damaged chunks) in the jobs' order."""
     ctx = mp.get_context("spawn")  # (fork: the progress bar's thread may hold a lock)
-    with ProcessPoolExecutor(
+    pool = ProcessPoolExecutor(
         workers, mp_context=ctx, initializer=_open_in_worker, initargs=(str(path), salvage)
-    ) as pool:
-        # The longest first, so that the last to finish is a short one.
+    )
+    try:
+        # The longest first, so that the last to finish is a short one. The workers
+        # start (on the first submits) with SIGINT blocked: see _open_in_worker.
         order = sorted(range(len(jobs)), key=lambda i: -_COST[jobs[i][1]] - jobs[i][2])
         futures: list[Any] = [None] * len(jobs)
-        for i in order:
-            k, what, first = jobs[i]
-            futures[i] = pool.submit(_draw_in_worker, segs[k], str(out), what, first)
+        held = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
         try:
-            for (k, _, _), fut in zip(jobs, futures, strict=True):
-                drawn, lost, failure = fut.result()
-                if failure is not None:
-                    raise RecordError(f"{path}: segment {segs[k].name}: {failure}")
-                yield k, drawn, lost
+            for i in order:
+                k, what, first = jobs[i]
+                futures[i] = pool.submit(_draw_in_worker, segs[k], str(out), what, first)
         finally:
-            for fut in futures:
-                fut.cancel()
+            signal.pthread_sigmask(signal.SIG_SETMASK, held)
+        for (k, _, _), fut in zip(jobs, futures, strict=True):
+            drawn, lost, failure = fut.result()
+            if failure is not None:
+                record_error, message = failure
+                raise (RecordError if record_error else JtservoError)(message)
+            yield k, drawn, lost
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 #: The figures last drawn into a folder (so that a new run's replace them all).

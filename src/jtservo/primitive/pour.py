@@ -19,8 +19,11 @@ upright cup there would also pin joint 6.
 
 The path keeps the cup and gripper off the chute: from the catch the cup goes upstream
 of the chute's stop (the inlet's end wall), across the chute's line there, out to the
-outer side, then along the wall to the pour point; back, it leaves the same way, by a
-waypoint upstream of the stop and below the pour, before the one quintic to the start.
+outer side, then along the wall to the pour point; back, it rises a little, goes to a
+waypoint upstream of the stop and ``return_drop_m`` below the pour, and makes one
+quintic to the start (passing under the chute's inlet end; along the straight joint path
+of every leg the cup stays more than a centimetre from the chute: ``tests/test_pour.py``
+sweeps them).
 
 Frames and units: world, m, rad (angles in the settings, deg). Waypoints are joint
 positions (7,) rad; each pair is one rest-to-rest joint quintic.
@@ -77,7 +80,7 @@ class PourSettings:
     upstream_m: float = 0.105
     return_upstream_m: float = 0.05
     return_inward_m: float = 0.03
-    return_drop_m: float = 0.05
+    return_drop_m: float = 0.08
 
     def __post_init__(self) -> None:
         ranges = {
@@ -152,7 +155,8 @@ class PourPlan:
     """The pour's joint waypoints, (7,) rad each; one rest-to-rest quintic per waypoint.
 
     Attributes:
-        carry: from the catch to the cup beside the channel, tilted by the carry tilt.
+        carry: to the cup beside the channel, tilted by the carry tilt (planned from
+            the catch start; the first quintic starts where the catch ended).
         tip: the turns about the lip, the last at ``tip_deg``.
         back: the way back; the last is the start.
         lip_w: (3,) the lip the cup turns about, world m.
