@@ -855,3 +855,38 @@ def test_the_fast_marker_array_is_the_generic_encoders_bytes(markers) -> None:
         with pytest.raises(KeyError):
             _cdr_marker_array(other)
         assert encode_ros2(MARKER_ARRAY, other) == generic(other)
+
+
+@settings(max_examples=15, deadline=None)
+@given(
+    st.lists(
+        st.tuples(
+            st.integers(0, 3),  # channel
+            st.integers(0, 2**40),  # log time, ns (out of order too)
+            st.binary(max_size=3000),
+        ),
+        min_size=1,
+        max_size=120,
+    ),
+    st.sampled_from([512, 4096, 1 << 20]),  # chunk size: many chunks, or one
+)
+def test_the_fast_message_writer_writes_the_mcap_library_s_bytes(messages, chunk) -> None:
+    import io
+
+    from mcap.writer import CompressionType
+    from mcap.writer import Writer as LibraryWriter
+
+    from jtservo.record.writer import _ChunkedWriter
+
+    files = []
+    for cls in (LibraryWriter, _ChunkedWriter):
+        out = io.BytesIO()
+        w = cls(out, chunk_size=chunk, compression=CompressionType.ZSTD)
+        w.start(profile="ros2", library="test")
+        sid = w.register_schema("s", "ros2msg", b"int32 x")
+        ids = [w.register_channel(f"/c{k}", "cdr", sid) for k in range(4)]
+        for seq, (c, t, data) in enumerate(messages):
+            w.add_message(ids[c], t, data, t + 1, seq)
+        w.finish()
+        files.append(out.getvalue())
+    assert files[0] == files[1]

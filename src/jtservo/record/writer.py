@@ -36,6 +36,7 @@ from typing import IO, Any
 
 import numpy as np
 from mcap.exceptions import McapError
+from mcap.records import MessageIndex
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType
 from mcap.writer import Writer as McapWriter
@@ -125,6 +126,67 @@ def _jsonable(x: Any) -> Any:
     return x
 
 
+_MESSAGE_RECORD = struct.Struct("<BQHIQQ")  # opcode, length; channel, sequence, times
+_OP_MESSAGE = 0x05
+
+
+class _ChunkedWriter(McapWriter):
+    """The ``mcap`` library's writer with a faster :meth:`add_message` for a chunked file.
+
+    The library builds a ``Message`` object for every message and writes each of its
+    fields through a stream object (about 10 µs a message; a recorded catch trial has
+    12,700 and a merge copies them again). This one makes the same bookkeeping (the
+    file's statistics, the chunk's time span and message index) and writes the record
+    with one ``struct`` call, by the MCAP spec's layout: the file is byte for byte the
+    library's (``tests/test_record.py`` writes both). It reaches into the library's
+    writer (its private statistics and chunk builder, checked when it starts); a
+    library without them gets the library's own ``add_message``.
+    """
+
+    def start(self, profile: str = "", library: str = "") -> None:
+        super().start(profile=profile, library=library)
+        cb = getattr(self, "_Writer__chunk_builder", None)
+        self._fast = (
+            cb is not None
+            and hasattr(self, "_Writer__statistics")
+            and hasattr(self, "_Writer__maybe_finalize_chunk")
+            and isinstance(getattr(getattr(cb, "record_writer", None), "_buffer", None), io.BytesIO)
+            and isinstance(getattr(cb, "message_indices", None), dict)
+        )
+
+    def add_message(
+        self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0
+    ) -> None:
+        if not getattr(self, "_fast", False):
+            super().add_message(channel_id, log_time, data, publish_time, sequence)
+            return
+        st = self._Writer__statistics  # type: ignore[attr-defined]
+        st.message_start_time = (
+            log_time if st.message_count == 0 else min(log_time, st.message_start_time)
+        )
+        st.message_end_time = max(log_time, st.message_end_time)
+        st.channel_message_counts[channel_id] += 1
+        st.message_count += 1
+        cb = self._Writer__chunk_builder  # type: ignore[attr-defined]
+        cb.message_start_time = (
+            log_time if cb.num_messages == 0 else min(cb.message_start_time, log_time)
+        )
+        cb.message_end_time = max(cb.message_end_time, log_time)
+        index = cb.message_indices.get(channel_id)
+        if index is None:
+            index = cb.message_indices[channel_id] = MessageIndex(channel_id=channel_id, records=[])
+        buf = cb.record_writer._buffer
+        index.records.append((log_time, buf.tell()))
+        cb.num_messages += 1
+        buf.write(
+            _MESSAGE_RECORD.pack(
+                _OP_MESSAGE, 22 + len(data), channel_id, sequence, log_time, publish_time
+            )
+        )
+        buf.write(data)
+        self._Writer__maybe_finalize_chunk()  # type: ignore[attr-defined]
+
+
 class RunWriter:
     """Writes one run's MCAP file; a context manager (the file is finished on exit, also
     after an error, so what was written until then can be read).
@@ -148,7 +210,7 @@ class RunWriter:
             self._stream: IO[bytes] = open(self.path, "wb")  # closed in close()
         except OSError as exc:
             raise RecordError(f"{self.path}: cannot create ({exc.strerror})") from None
-        self._mcap = McapWriter(
+        self._mcap = _ChunkedWriter(
             self._stream, chunk_size=chunk_bytes, compression=CompressionType.ZSTD
         )
         # Profile "ros2": every channel is CDR with a ros2msg schema (rosbag2's MCAP
