@@ -143,8 +143,8 @@ class _ChunkedWriter(McapWriter):
     library without them gets the library's own ``add_message``.
     """
 
-    def start(self, profile: str = "", library: str = "") -> None:
-        super().start(profile=profile, library=library)
+    def start(self, *args: Any, **kwargs: Any) -> None:
+        super().start(*args, **kwargs)  # (the library's own parameters and defaults)
         cb = getattr(self, "_Writer__chunk_builder", None)
         self._fast = (
             cb is not None
