@@ -227,8 +227,7 @@ def check_settings(settings: CatchSettings) -> tuple[SystemConfig, CatchPlan, Bo
 
     Raises:
         JtservoError: a bad config, vision, calibration, catch plan or board pose file,
-            a board tilt other than the taught one, a board out of the cup's reach, or (with
-            ``dump``) a chute out of it.
+            a board tilt other than the taught one, or a board out of the cup's reach.
     """
     config = settings.system_config()
     vision = config.vision
@@ -245,8 +244,6 @@ def check_settings(settings: CatchSettings) -> tuple[SystemConfig, CatchPlan, Bo
     catch_reach(
         reach_check(k1607.nominal(with_gripper=True)), plan, pose.origin, pose.R_world_board
     )
-    if settings.dump:
-        pour_plan(plan, pose)  # the chute in the cup's reach, before the first trial
     return config, plan, pose
 
 
@@ -697,9 +694,11 @@ def run_catch(
         raise InvalidInputError("trials", repr(trials), "an integer ≥ 1")
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise InvalidInputError("seed", repr(seed), "an integer ≥ 0")
-    config, plan, _ = check_settings(settings)  # bad settings fail here, before any trial
+    config, plan, pose = check_settings(settings)  # bad settings fail here, before any trial
     if settings.layout_file is not None:
         trial_layout(settings, seed, 0)  # and so does a bad layout file
+    if settings.dump:
+        pour_plan(plan, pose)  # and a chute out of the cup's reach
     n_workers = workers if workers is not None else min(2, os.cpu_count() or 1)
     n_workers = max(1, min(n_workers, trials))
     wall0 = time.perf_counter()

@@ -40,7 +40,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from jtservo.primitive.exceptions import InvalidMotionError
 from jtservo.primitive.reach import ReachCheck
-from jtservo.spatial import quat_from_matrix, quat_from_rotvec, quat_to_matrix, quat_to_rotvec
+from jtservo.spatial import quat_from_rotvec, quat_to_matrix
 
 Array = NDArray[np.float64]
 
@@ -160,14 +160,12 @@ class PourPlan:
         tip: the turns about the lip, the last at ``tip_deg``.
         back: the way back; the last is the start.
         lip_w: (3,) the lip the cup turns about, world m.
-        mouth_w: (3,) the mouth's centre as carried at the pour point, world m.
     """
 
     carry: tuple[Array, ...]
     tip: tuple[Array, ...]
     back: tuple[Array, ...]
     lip_w: Array
-    mouth_w: Array
 
 
 def plan_pour(
@@ -220,23 +218,17 @@ def plan_pour(
         return lip + Rk @ (mouth_up - lip), Rk @ R_up
 
     def follow(p1: Array, R1: Array, q: Array, p0: Array, R0: Array, n: int) -> Array:
-        # The mouth along a straight line, the cup turning about one axis: the joint
-        # solution followed in n steps from q (the solver is local).
-        rv = quat_to_rotvec(quat_from_matrix(R0.T @ R1))
-        for k in range(1, n + 1):
-            f = k / n
-            R = R0 @ quat_to_matrix(quat_from_rotvec(rv * f))
-            q = reach.pose(p0 + f * (p1 - p0) - R @ mouth, R, q)
-        return q
+        # The joint solution followed in n steps from q along the tool's straight line
+        # (the solver is local); p0, p1 are the mouth's ends, R0, R1 the cup's turns.
+        return reach.path(p0 - R0 @ mouth, R0, p1 - R1 @ mouth, R1, q, samples=n)
 
     m_pre, R_pre = turned(s.pre_tilt_deg)
     stop_outer = chute.inlet_w - chute.wall_m * h_along
     x_up = stop_outer - s.upstream_m * h_along  # a point upstream of the stop
     # 1: upstream of the stop, level with the pour, across from the start; 2: out on
     # the outer side; 3: along the wall to the pour point.
-    c1 = m_pre + ((x_up - m_pre) @ h_along) * h_along
-    c1 = c1 + ((start - c1) @ out) * out
     c2 = m_pre + ((x_up - m_pre) @ h_along) * h_along
+    c1 = c2 + ((start - c2) @ out) * out
     q1 = follow(c1, R_pre, q0, start, R_start, 8)
     q2 = follow(c2, R_pre, q1, c1, R_pre, 6)
     q3 = follow(m_pre, R_pre, q2, c2, R_pre, 6)
@@ -250,7 +242,7 @@ def plan_pour(
     c_back = c2 - s.return_upstream_m * h_along - s.return_inward_m * out
     c_back = c_back - s.return_drop_m * _UP
     q_back = follow(c_back, R_pre, q2, c2, R_pre, 4)
-    return PourPlan((q1, q2, q3), tuple(tip), (*back, q_back, q0.copy()), lip, m_pre)
+    return PourPlan((q1, q2, q3), tuple(tip), (*back, q_back, q0.copy()), lip)
 
 
 def _unit(v: Sequence[float] | Array) -> Array:

@@ -36,6 +36,7 @@ from typing import IO, Any
 
 import numpy as np
 from mcap.exceptions import McapError
+from mcap.opcode import Opcode
 from mcap.records import MessageIndex
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType
@@ -127,7 +128,6 @@ def _jsonable(x: Any) -> Any:
 
 
 _MESSAGE_RECORD = struct.Struct("<BQHIQQ")  # opcode, length; channel, sequence, times
-_OP_MESSAGE = 0x05
 
 
 class _ChunkedWriter(McapWriter):
@@ -180,7 +180,7 @@ class _ChunkedWriter(McapWriter):
         cb.num_messages += 1
         buf.write(
             _MESSAGE_RECORD.pack(
-                _OP_MESSAGE, 22 + len(data), channel_id, sequence, log_time, publish_time
+                Opcode.MESSAGE, 22 + len(data), channel_id, sequence, log_time, publish_time
             )
         )
         buf.write(data)
