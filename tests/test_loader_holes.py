@@ -144,6 +144,14 @@ def test_a_hold_that_never_held_fails():
             {"around_the_loop_ms": 15.0, "braked_at_end": True,
              "controller": {"hold_reason": "watchdog: no new torque for 100 ms"}}
         )  # fmt: skip
+    # A host too slow for the CPU plan: the first switch abandoned, the arm never moved.
+    with pytest.raises(
+        RunFailedError, match=r"power-up.*abandoned 1 mode switch.*starved of CPU: jacobian \(3 "
+    ):
+        _check_held(
+            {"around_the_loop_ms": None, "controller": {"hold_reason": "power-up"},
+             "abandoned_switches": 1, "starved": {"jacobian": "3 runs, 1400 releases missed"}}
+        )  # fmt: skip
 
 
 def test_a_servo_file_for_another_period_is_refused(tmp_path, capsys):

@@ -346,6 +346,21 @@ def test_a_paced_wait_looks_finely_only_shortly_before_its_usual_answer():
     assert unpaced.fine_from(0, 5_000_000) == 5_000_000
 
 
+def test_a_process_that_misses_as_many_releases_as_it_runs_is_reported_starved():
+    from jtservo.system.realtime import starved_processes
+
+    runs = {
+        "jacobian": (126, 1326),  # a CI-like host: board 3 got a CPU now and then
+        "gravity": (1450, 3),  # a few late releases: not starved
+        "jacobian_tool": (0, 0),  # off: not needed by the mode
+        "nullspace": (4, 4),  # too few releases to say
+    }
+    assert starved_processes(runs) == {"jacobian": "126 runs, 1326 releases missed"}
+    assert starved_processes({"jacobian": (5, 5), "gravity": (6, 5)}) == {
+        "jacobian": "5 runs, 5 releases missed"
+    }
+
+
 # -- one real run ------------------------------------------------------------------------------
 
 
@@ -368,18 +383,30 @@ def test_the_1khz_preset_runs_holds_and_reports_its_hardening(capsys):
     table["execution"] = {**table["execution"], **ages}
     config = SystemConfig.from_table(table)
     goal, cmd = ready_hold()
-    system = RealtimeSystem(config, real_arm())
-    system.start()
-    t0 = time.monotonic()
-    try:
-        system.command(cmd)
-        system.run(3.0)
-    finally:
-        system.stop()
-    assert time.monotonic() - t0 < 10.0
-    rep = system.report(since_s=1.0)
+    # Once more, and only, when the run's own report says the host starved a board: the
+    # preset's CPU 1 carries the plant (FIFO 90), the Job Assigner and board 3's models,
+    # about 2/3 of a CPU here, so a CI host half as fast again gives board 3 nothing;
+    # the Job Assigner then abandons the first switch and the arm stays on its brakes
+    # (a CI run of 2026-12-24; reproduced with a FIFO 95 load of 60 % pinned on CPU 1:
+    # Jacobian 1 write in 3 s, no Excmd, no torque).
+    for _attempt in range(2):
+        capsys.readouterr()  # the warnings of this attempt's run only
+        system = RealtimeSystem(config, real_arm())
+        system.start()
+        t0 = time.monotonic()
+        try:
+            system.command(cmd)
+            system.run(3.0)
+        finally:
+            system.stop()
+        assert time.monotonic() - t0 < 10.0
+        rep = system.report(since_s=1.0)
+        if not rep["starved"]:
+            break
     log = system.plant_log()
-    assert rep["controller"]["state"] == "RUNNING", (rep["controller"], rep["execution_fault"])
+    why = (rep["controller"], rep["execution_fault"], rep["starved"], rep["cpu_load"])
+    assert rep["controller"]["state"] == "RUNNING", why
+    assert rep["abandoned_switches"] == 0, why
     assert rep["execution_fault"] == "none"
     assert not log["braked"][-1]
     err = np.linalg.norm(log["tool"][log["t"] > 2.0] - goal, axis=1)

@@ -566,6 +566,14 @@ def _check_held(summary: dict[str, Any]) -> None:
 
     ctl = summary.get("controller") or {}
     why = ctl.get("hold_reason") or summary.get("execution_fault") or "Execution held it"
+    if summary.get("abandoned_switches"):
+        why += (
+            f"; the Job Assigner abandoned {summary['abandoned_switches']} mode switch(es): "
+            "a process the mode needs gave no output within max_switch_s"
+        )
+    if summary.get("starved"):
+        starved = ", ".join(f"{p} ({n})" for p, n in summary["starved"].items())
+        why += f"; starved of CPU: {starved} (the host is too slow for this CPU plan)"
     if summary.get("around_the_loop_ms") is None:
         raise RunFailedError(
             f"no torque reached the arm after the settling time: it sat on its brakes ({why})"
@@ -682,6 +690,8 @@ def _print_hold(s: dict[str, Any]) -> None:
             )
     if s.get("execution_fault", "none") != "none":
         print(f"  execution fault     {s['execution_fault']}")
+    for proc, n in (s.get("starved") or {}).items():
+        print(f"  starved of CPU      {proc}: {n}")
     if s.get("network"):
         _print_network(s["network"])
     _print_outputs(s)

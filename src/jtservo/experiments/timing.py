@@ -114,7 +114,15 @@ class RealtimeTiming(Result):
     """
 
     optional: ClassVar[frozenset[str]] = frozenset(
-        {"vision", "network", "around_the_loop_max_ms", "realtime", "interface"}
+        {
+            "vision",
+            "network",
+            "around_the_loop_max_ms",
+            "realtime",
+            "interface",
+            "starved",
+            "abandoned_switches",
+        }
     )
     vision: Mapping[str, Any] | None
     cpu_load: Mapping[str, float]
@@ -146,6 +154,12 @@ class RealtimeTiming(Result):
     #: The torque interface's deadlines: late ticks, their lateness, exchanges that
     #: slipped a tick, the watchdog.
     interface: Mapping[str, Any] | None = None
+    #: Periodic processes that missed at least as many releases as they ran, with the
+    #: counts ("126 runs, 1326 releases missed"): the host lacks CPU for the config.
+    starved: Mapping[str, str] | None = None
+    #: Mode switches the Job Assigner gave up (a needed process gave no output within
+    #: max_switch_s); the mode before stays, so a first command abandoned never moves.
+    abandoned_switches: int = 0
 
 
 class HoldEpisode(Episode):
@@ -267,6 +281,8 @@ class HoldEpisode(Episode):
             around_the_loop_max_ms=out.get("around_the_loop_max_ms"),
             realtime=out.get("realtime"),
             interface=out.get("interface"),
+            starved=out.get("starved") or None,
+            abandoned_switches=int(out.get("abandoned_switches", 0)),
         )
 
 

@@ -473,6 +473,7 @@ class DeployedSystem:
                 "execution_fault": bufs.FAULTS[int(tq["fault"])] if not tq.empty else "none",
                 "rejected_commands": int(ja["rejected"]) if not ja.empty else 0,
                 "refused_commands": int(ja["refused"]) if not ja.empty else 0,
+                "abandoned_switches": int(ja["abandoned"]) if not ja.empty else 0,
             }
         if self.clock is not None:  # on the run's clock (the plant node's)
             self.stop_requested_s = self.now + self._shift_ns(OPERATOR) / NS

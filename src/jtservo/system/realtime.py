@@ -433,6 +433,7 @@ class RealtimeSystem:
             self.final = {
                 "execution_fault": bufs.FAULTS[int(tq["fault"])] if not tq.empty else "none",
                 "rejected_commands": int(ja["rejected"]) if not ja.empty else 0,
+                "abandoned_switches": int(ja["abandoned"]) if not ja.empty else 0,
             }
         if self._recording is not None:
             self._recording.__exit__(None, None, None)
@@ -463,6 +464,20 @@ class RealtimeSystem:
         return realtime_report(self.config, self.results, self.trace, self.final, since_s)
 
 
+def starved_processes(runs: Mapping[str, tuple[int, int]]) -> dict[str, str]:
+    """The periodic processes that missed at least as many releases as they ran
+    (``runs``: (runs, releases skipped) per periodic process), each with its counts: a
+    board that had no CPU for them (a host too slow for the config's CPU plan, or
+    another real-time load above them). A process that is off (not needed by the mode)
+    neither runs nor misses; a dead board is a failure of its own.
+    """
+    return {
+        proc: f"{n} runs, {missed} releases missed"
+        for proc, (n, missed) in sorted(runs.items())
+        if n + missed >= 10 and missed >= n
+    }
+
+
 def realtime_report(
     config: SystemConfig,
     results: Mapping[str, Any],
@@ -483,17 +498,22 @@ def realtime_report(
     ``late_exchanges``, RRC Communications cycles (start to start) longer than the
     servo period by half a tick or more (an exchange that slipped a tick: its torque
     reached the arm a tick late); ``watchdog``, whether the controller's watchdog held
-    the arm. ``realtime.hardening`` is what each child got of its hardening
+    the arm. ``starved`` names the periodic processes that missed at least as many
+    releases as they ran (:func:`starved_processes`): the host did not give their
+    board the CPU. ``realtime.hardening`` is what each child got of its hardening
     (:meth:`~jtservo.rcs.hardening.Applied.describe`), ``realtime.refused`` the line
     that said what the OS refused (None: nothing).
     """
     since = to_ns(since_s)
     overruns: dict[str, int] = {}
+    runs: dict[str, tuple[int, int]] = {}
     jitter: dict[str, dict[str, float | None]] = {}
     for r in results.values():
         for proc, st in r.get("stats", {}).items():
             overruns[proc] = st["overruns"]
             trig = config.rcs.processes[proc].trigger
+            if isinstance(trig, Period):
+                runs[proc] = (st["runs"], st["skipped"])
             if isinstance(trig, Period) and st["jitter_ns"]:
                 jitter[proc] = {
                     "p50_ms": _pct(st["jitter_ns"], 50),
@@ -542,6 +562,7 @@ def realtime_report(
         **out,
         "cpu_load": cpu,
         "overruns": {**overruns, "plant": plant_overruns},
+        "starved": starved_processes(runs),
         "jitter": jitter,
         "around_the_loop_p50_ms": _pct(atl, 50),
         "around_the_loop_p99_ms": _pct(atl, 99),
