@@ -83,6 +83,37 @@ def test_noise_falls_with_the_samples_of_a_straight_stretch() -> None:
     assert np.std(errs[6]) < 0.5 * np.std(errs[2])
 
 
+@settings(max_examples=40, deadline=None)
+@given(st.floats(0.3, 0.9), st.floats(0.5, 3.0), st.integers(4, 6))
+def test_a_sliding_ball_is_fitted_at_its_newest_rate_across(
+    du0: float, slow: float, n: int
+) -> None:
+    """A ball slowing across at a steady rate (sliding after a pin's knock): with
+    ``slide_from`` the fit has its rate at the newest sample, exactly; a constant rate
+    is the samples' mean, too fast by half the slowing over the stretch."""
+    period = 0.0167  # the fast camera's
+    samples = [
+        (k * period, du0 * k * period - 0.5 * slow * (k * period) ** 2, 0.4 - 0.3 * k * period)
+        for k in range(n)
+    ]
+    sliding = BallEstimator(A, 1.0, 6, 10.0, slide_from=4)
+    straight = BallEstimator(A, 1.0, 6, 10.0)
+    for est in (sliding, straight):
+        for t, u, v in samples:
+            est.add(t, u, v)
+    t_n = (n - 1) * period
+    fit, line = sliding.fit(), straight.fit()
+    assert fit is not None and line is not None
+    assert fit.du == pytest.approx(du0 - slow * t_n, abs=1e-9)
+    assert fit.u == pytest.approx(samples[-1][1], abs=1e-12)
+    assert line.du == pytest.approx(du0 - slow * t_n / 2, abs=1e-9)  # the mean rate
+    # Below slide_from samples the fit across is a straight line.
+    few = BallEstimator(A, 1.0, 6, 10.0, slide_from=n + 1)
+    for t, u, v in samples:
+        few.add(t, u, v)
+    assert few.fit().du == pytest.approx(line.du, abs=1e-12)  # type: ignore[union-attr]
+
+
 def test_a_deflection_restarts_the_fit_from_the_two_samples_around_it() -> None:
     est = BallEstimator(A, 0.008, 6, 10.0)
     for k in range(4):
@@ -138,6 +169,10 @@ def test_the_estimate_strategy_aims_at_the_predicted_crossing() -> None:
 def test_the_estimate_gains_must_be_definite() -> None:
     with pytest.raises(PlanningFileError, match="estimate_Kp"):
         CatchPlan(estimate_Kp=(0.0, 1.0, 1.0, 1.0, 1.0, 1.0))
+    with pytest.raises(PlanningFileError, match="slide_from"):
+        CatchPlan(slide_from=2.0)
+    with pytest.raises(PlanningFileError, match="slide_from"):
+        CatchPlan(slide_from=4.5)
 
 
 @pytest.mark.parametrize(
@@ -146,6 +181,8 @@ def test_the_estimate_gains_must_be_definite() -> None:
         ({"accel_m_s2": 0.0}, "accel_m_s2"),
         ({"gate_m": math.nan}, "gate_m"),
         ({"u_wall_m": math.inf}, "u_wall_m"),
+        ({"slide_from": 2}, "slide_from"),
+        ({"slide_from": -1}, "slide_from"),
     ],
 )
 def test_an_estimator_that_cannot_predict_is_refused(kwargs: dict, field: str) -> None:

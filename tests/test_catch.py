@@ -32,7 +32,7 @@ from jtservo.robot import k1607
 from jtservo.sensory.board_pose import BoardPose
 from jtservo.sensory.exceptions import InvalidVisionError
 from jtservo.sensory.settings import VisionSettings
-from jtservo.sensory.world_model import BallSample, BallTracker, predict
+from jtservo.sensory.world_model import BallSample, BallTracker, CutBlobCentre, predict
 from jtservo.sim.board import BALL, BALL_RADIUS, CUP, BoardScene, PinLayout
 from jtservo.sim.catching import CatchScene
 from jtservo.sim.exceptions import SimulationError
@@ -189,6 +189,22 @@ def test_tracker_drops_impossible_jumps_and_restarts_after_a_gap() -> None:
     assert tr.prev is not None and tr.prev.index == 1
     assert tr.update(BallSample(2.0, (0.0, 0.58), 9))  # the ball came back: a new track
     assert tr.count == 1 and tr.prev is None
+
+
+def test_a_cut_blob_is_its_far_end_less_the_recent_uncut_distance() -> None:
+    cut = CutBlobCentre(keep=3, max_age_s=0.5)
+    assert cut.centre_v(0.0, 0.25, 0.30, True) == 0.25  # nothing known yet: the centroid
+    for k, d in enumerate((0.030, 0.031, 0.029, 0.032)):  # uncut: as measured
+        assert cut.centre_v(0.1 + 0.0167 * k, 0.20 - 0.02 * k, 0.20 - 0.02 * k + d, False) == (
+            0.20 - 0.02 * k
+        )
+    # the median of the last three distances (0.031, 0.029, 0.032)
+    assert cut.centre_v(0.2, 0.05, 0.07, True) == pytest.approx(0.07 - 0.031)
+    assert cut.centre_v(0.9, 0.05, 0.07, True) == 0.05  # too old for this roll
+    with pytest.raises(InvalidVisionError, match="keep"):
+        CutBlobCentre(keep=0)
+    with pytest.raises(InvalidVisionError, match="max_age_s"):
+        CutBlobCentre(max_age_s=float("nan"))
 
 
 # ----------------------------------------------------------------- catch detection

@@ -198,6 +198,23 @@ def test_roi_keeps_a_blob_outside_the_board_out() -> None:
     assert locate(img_a, img_b, 40, max_skew_px=None).valid
 
 
+def test_a_blob_cut_by_the_region_keeps_its_far_end_and_says_it_is_cut() -> None:
+    # A ball moving down the image (y grows) into a region that stops at row 56.
+    a, b = (80.0, 46.0), (80.0, 54.0)
+    roi = polygon_mask(SHAPE[1], SHAPE[0], [(0, 0), (160, 0), (160, 56), (0, 56)])
+    up = -np.broadcast_to((np.arange(SHAPE[0]) + 0.5)[:, None], SHAPE).astype(float)
+    edge = roi & (up < -54.0)  # the region's last two rows
+    whole = locate(disc(a, 8.0), disc(b, 8.0), 40, rank=up, edge=edge)
+    cut = locate(disc(a, 8.0), disc(b, 8.0), 40, roi=roi, rank=up, edge=edge)
+    assert whole.y_px == pytest.approx(50.0, abs=0.1) and whole.clipped  # (no region)
+    assert cut.clipped and cut.y_px < 48.0  # the centroid rides up, away from the cut
+    # The far end is the first disc's top either way, the centre one radius and half
+    # the travel below it.
+    assert cut.far_y_px == whole.far_y_px == pytest.approx(46.0 - 8.0 + 0.5, abs=0.5)
+    clear = locate(disc((80.0, 26.0), 8.0), disc((80.0, 34.0), 8.0), 40, roi=roi, edge=edge)
+    assert not clear.clipped and math.isnan(clear.far_y_px)  # no rank map: no far end
+
+
 @settings(max_examples=40, deadline=None)
 @given(
     ax=st.floats(25.0, 135.0),
@@ -287,6 +304,8 @@ def test_polygon_mask_area_of_a_tilted_quadrilateral() -> None:
         (lambda: locate(empty(), empty(), 15, roi=np.ones((3, 3), bool)), "roi"),
         (lambda: locate(empty(), empty(), 15, min_pixels=0), "min_pixels"),
         (lambda: locate(empty(), empty(), 15, max_skew_px=-1.0), "max_skew_px"),
+        (lambda: locate(empty(), empty(), 15, rank=np.zeros(SHAPE, int)), "rank"),
+        (lambda: locate(empty(), empty(), 15, edge=np.ones((3, 3), bool)), "edge"),
         (lambda: to_gray(np.zeros((4, 4), np.uint8)), "rgb"),
         (lambda: threshold(empty(), True), "level"),
         (lambda: histograms(empty()), "mask"),

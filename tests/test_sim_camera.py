@@ -263,3 +263,59 @@ def test_no_ball_shadow_with_the_arm_in_the_scene() -> None:
             c = locate(a, b, DEFAULT_LEVEL)
             mid = pinhole.project(0.5 * (pa + pb))
             assert c.valid and np.hypot(c.x_px - mid[0], c.y_px - mid[1]) < 0.5
+
+
+@pytest.mark.parametrize(
+    ("name", "period_s", "frame_s", "latency_s"),
+    [("fast camera", 0.0167, 0.0083, 0.0326), ("seed timing", 0.0667, 0.0333, 0.103)],
+)
+def test_a_ball_cut_by_the_region_near_the_edge_is_placed_from_its_far_end(
+    name: str, period_s: float, frame_s: float, latency_s: float
+) -> None:
+    """A roll into the region's bottom edge (30 mm above the board's), imaged by the
+    fast raster camera: the cut blobs' centroids ride up the slope by 10 mm and more,
+    their far ends place the ball within 6 mm (the uncut samples: within 4 mm)."""
+    from jtservo.sensory.processes import ImageProcessing, load_calibration
+    from jtservo.sensory.settings import VisionSettings
+    from jtservo.sensory.world_model import CutBlobCentre
+
+    scene = BoardScene()
+    model = scene.bare_spec().compile()
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    camera = RasterCamera.fast(model, data)
+    vision = VisionSettings(
+        update_period_s=period_s, frame_interval_s=frame_s, readout_s=frame_s, latency_s=latency_s
+    )
+    ip = ImageProcessing(vision)
+    ip.setup()
+    calib = load_calibration(vision)
+    accel = 0.6 * 9.80665 * np.sin(np.radians(scene.tilt_deg))
+    worst_centroid, worst_cut, worst_uncut, cuts = 0.0, 0.0, 0.0, 0
+    for speed0, u in ((0.6, 0.0), (1.0, 0.2), (1.4, -0.3)):
+        cut = CutBlobCentre()
+        t, v, speed = 0.0, 0.35, speed0
+        while v > -0.01:  # sampled every update period, down past the edge
+            half = speed * frame_s / 2  # the two exposures either side of the mid time
+            a = camera.grab(scene.to_world((u, v + half, BALL_RADIUS)))
+            b = camera.grab(scene.to_world((u, v - half, BALL_RADIUS)))
+            c = locate(
+                a, b, vision.threshold, ip.roi, vision.min_pixels, rank=ip.v_map, edge=ip.edge
+            )
+            if c.valid:
+                v_c = float(calib.image_to_board(np.array([c.x_px, c.y_px]))[1])
+                far = float(calib.image_to_board(np.array([c.far_x_px, c.far_y_px]))[1])
+                got = cut.centre_v(t, v_c, far, c.clipped)
+                if c.clipped:
+                    cuts += 1
+                    worst_centroid = max(worst_centroid, abs(v_c - v))
+                    worst_cut = max(worst_cut, abs(got - v))
+                else:
+                    worst_uncut = max(worst_uncut, abs(got - v))
+            t += period_s
+            v -= speed * period_s + 0.5 * accel * period_s**2
+            speed += accel * period_s
+    assert cuts >= 3, name
+    assert worst_centroid > 0.010, (name, worst_centroid)
+    assert worst_cut < 0.006, (name, worst_cut)
+    assert worst_uncut < 0.004, (name, worst_uncut)

@@ -5,7 +5,9 @@ period. The ball's dynamics on the board are known, though: down the slope it sp
 at a = g sin θ / (1 + I/(m r²)) (a thin shell rolling, 3/5 g sin θ), across it keeps its
 speed, and a pin or a side rail deflects it. :class:`BallEstimator` keeps the samples of
 the current track since the last deflection and fits that motion to them by least
-squares (noise falls with every sample of a straight stretch); a sample that misses the
+squares (noise falls with every sample of a straight stretch; across, once there are
+enough samples, with a steady slowing as well: a ball knocked by a pin slides before it
+rolls again); a sample that misses the
 fit's prediction by more than a gate is a deflection, and the fit restarts from it and
 the sample before. :meth:`BallEstimator.predict_edge` carries the fitted state to the
 bottom edge (v = 0), reflecting at the side rails: where, when and how fast the ball
@@ -67,18 +69,38 @@ class BallEstimator:
         window: the most samples a fit uses (≥ 2).
         u_wall_m: the ball centre's largest |u| (a side rail's face minus the ball's
             radius), m: the prediction reflects there.
+        slide_from: from this many samples, the fit across has a constant acceleration
+            as well (0: never; at least 3). A pin's knock leaves the ball spinning for its
+            old path: it slides, and friction slows its motion across at a steady rate
+            until it rolls again (a thin shell keeps 3/5 of the knock's speed across).
+            A constant rate fitted to those samples is their mean, above the rate at
+            the newest one, and carried through the flight it put the cup tens of
+            millimetres too far across. The rate at the newest sample is carried on
+            without the acceleration (the sliding ends when the ball rolls).
 
     Raises:
-        InvalidInputError: an acceleration or gate not finite and positive, or a
-            non-finite wall (``field`` names it).
+        InvalidInputError: an acceleration or gate not finite and positive, a
+            non-finite wall, or ``slide_from`` 1 or 2 (``field`` names it).
     """
 
-    def __init__(self, accel_m_s2: float, gate_m: float, window: int, u_wall_m: float) -> None:
+    def __init__(
+        self,
+        accel_m_s2: float,
+        gate_m: float,
+        window: int,
+        u_wall_m: float,
+        slide_from: int = 0,
+    ) -> None:
         for name, value, lo in (("accel_m_s2", accel_m_s2, 1e-6), ("gate_m", gate_m, 0.0)):
             if not (math.isfinite(value) and value > lo):
                 raise InvalidInputError(name, repr(value), f"a finite number > {lo:g}")
         if not math.isfinite(u_wall_m):
             raise InvalidInputError("u_wall_m", repr(u_wall_m), "a finite number, m")
+        if isinstance(slide_from, bool) or slide_from in (1, 2) or not 0 <= slide_from <= 1000:
+            raise InvalidInputError(
+                "slide_from", repr(slide_from), "0 (never), or 3 to 1000 samples"
+            )
+        self.slide_from = int(slide_from)
         self.a = float(accel_m_s2)
         self.gate = float(gate_m)
         self.window = max(2, int(window))
@@ -134,9 +156,14 @@ class BallEstimator:
         # Across: u = u0 + du dt; down: v + a dt²/2 = v0 + dv dt (a known).
         rhs = np.column_stack((s[:, 1], s[:, 2] + 0.5 * self.a * dt * dt))
         sol, *_ = np.linalg.lstsq(A, rhs, rcond=None)
-        return BallFit(
-            t_n, float(sol[0, 0]), float(sol[0, 1]), float(sol[1, 0]), float(sol[1, 1]), len(s)
-        )
+        u0, du = float(sol[0, 0]), float(sol[1, 0])
+        if self.slide_from and len(s) >= self.slide_from:
+            # Across with a constant acceleration too (a ball sliding after a pin): the
+            # position and the rate at the newest sample (see the class).
+            A3 = np.column_stack((np.ones_like(dt), dt, 0.5 * dt * dt))
+            q, *_ = np.linalg.lstsq(A3, s[:, 1], rcond=None)
+            u0, du = float(q[0]), float(q[1])
+        return BallFit(t_n, u0, float(sol[0, 1]), du, float(sol[1, 1]), len(s))
 
     def predict_edge(self, horizon_s: float = math.inf) -> EdgePrediction | None:
         """Where the fitted ball leaves the bottom edge (v = 0), or None without samples.

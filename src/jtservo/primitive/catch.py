@@ -205,7 +205,11 @@ class CatchController:
         self.p_fb_prev: tuple[float, Array] | None = None
         self._last_accel: Array | None = None
         self.estimator = BallEstimator(
-            ROLLING_FACTOR * GRAVITY * math.sin(self.tilt), plan.gate_m, int(plan.window), U_WALL
+            ROLLING_FACTOR * GRAVITY * math.sin(self.tilt),
+            plan.gate_m,
+            int(plan.window),
+            U_WALL,
+            int(plan.slide_from),
         )
         self._track_count = 0
 

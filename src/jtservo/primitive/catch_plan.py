@@ -37,6 +37,7 @@ SECTIONS: dict[str, tuple[str, ...]] = {
         "horizon_s",
         "gate_m",
         "window",
+        "slide_from",
     ),
     "end": ("done_after_s",),
 }
@@ -86,6 +87,7 @@ class CatchPlan(SettingsBase):
     horizon_s: Annotated[float, Real(0.0, 1.0, "s")] = 0.0667
     gate_m: Annotated[float, Real(0.001, 0.2, "m")] = 0.008
     window: Annotated[float, Real(2.0, 50.0, "samples")] = 6.0
+    slide_from: Annotated[float, Real(0.0, 50.0, "samples")] = 4.0
     done_after_s: Annotated[float, Real(0.05, 10.0, "s")] = 0.6
     source: str = dataclasses.field(default="", compare=False)
 
@@ -96,6 +98,10 @@ class CatchPlan(SettingsBase):
         for name in ("Kp_min", "estimate_Kp"):
             if min(getattr(self, name)) <= 0.0:
                 raise PlanningFileError(name, "not positive", "> 0 (definite)")
+        if 0.0 < self.slide_from < 3.0 or self.slide_from != int(self.slide_from):
+            raise PlanningFileError(
+                "slide_from", f"{self.slide_from:g}", "0 (never), or a whole 3 to 50 samples"
+            )
 
     # -- common memory: Primitive Planning sends the plan to Execution (seed §4.2) -----
     def record(self) -> dict[str, Any]:

@@ -48,6 +48,9 @@ def schemas(width: int, height: int) -> tuple[RecordSchema, ...]:
             Field("pixels", (), "i8", "thresholded pixels in the region of interest"),
             Field("valid", (), "u1", "1: a ball-sized blob was found"),
             Field("index", (), "i8", "the image pair's number"),
+            Field("far_x_px", (), "f8", "the blob's pixel highest up the slope, x"),
+            Field("far_y_px", (), "f8", "the blob's pixel highest up the slope, y"),
+            Field("clipped", (), "u1", "1: the blob runs into the region's bottom edge"),
         ),
         "Image Processing → Ball World Model; t_sample is the pair's mid time",
     )

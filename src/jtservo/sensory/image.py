@@ -67,6 +67,13 @@ def _mask(field: str, mask: object, shape: tuple[int, ...] | None = None) -> Mas
     return mask
 
 
+def _rank(field: str, rank: object, shape: tuple[int, ...]) -> NDArray[np.float64]:
+    if not isinstance(rank, np.ndarray) or rank.shape != shape or rank.dtype.kind != "f":
+        desc = f"{rank.dtype} {rank.shape}" if isinstance(rank, np.ndarray) else repr(rank)
+        raise InvalidVisionError(field, desc, f"a float array of shape {shape}")
+    return rank
+
+
 def _counts(field: str, h: ArrayLike) -> Counts:
     a = np.asarray(h)
     if a.ndim != 1 or a.size == 0 or not np.issubdtype(a.dtype, np.integer) or (a < 0).any():
@@ -209,6 +216,11 @@ class Centroid:
             of the median on both axes.
         median_x_px, median_y_px: the medians from the cumulative histograms, px (NaN
             when no pixel is set).
+        far_x_px, far_y_px: the centre of the set pixel that ranks highest in the
+            ``rank`` map :func:`locate` was given (the blob's far end in that direction),
+            px; NaN without a map or a pixel.
+        clipped: some set pixel lies in the ``edge`` band :func:`locate` was given (the
+            blob runs into the region's boundary there, so part of it is cut away).
     """
 
     x_px: float
@@ -217,6 +229,9 @@ class Centroid:
     valid: bool
     median_x_px: float = math.nan
     median_y_px: float = math.nan
+    far_x_px: float = math.nan
+    far_y_px: float = math.nan
+    clipped: bool = False
 
 
 def locate(
@@ -226,6 +241,8 @@ def locate(
     roi: Mask | None = None,
     min_pixels: int = DEFAULT_MIN_PIXELS,
     max_skew_px: float | None = DEFAULT_MAX_SKEW_PX,
+    rank: NDArray[np.float64] | None = None,
+    edge: Mask | None = None,
 ) -> Centroid:
     """The moving ball's centroid in two images of the same field (seed §4.2).
 
@@ -242,6 +259,11 @@ def locate(
         min_pixels: fewest pixels for a valid centroid, ≥ 1.
         max_skew_px: largest |centroid − median| on either axis for a valid centroid,
             px; None: no check.
+        rank: a value per pixel, float (H, W) (e.g. the board's ``v`` at each pixel's
+            centre): the set pixel ranking highest is the blob's far end (``far_x_px``,
+            ``far_y_px``). A blob cut by the region's boundary keeps its far end.
+        edge: pixels of a boundary band, bool (H, W): ``clipped`` when a set pixel is in
+            it.
 
     Raises:
         InvalidVisionError: malformed images, mask or settings (``field`` names it).
@@ -262,6 +284,8 @@ def locate(
         raise InvalidVisionError(
             "max_skew_px", f"{max_skew_px!r}", "a finite number ≥ 0 px, or None"
         )
+    ranks = None if rank is None else _rank("rank", rank, diff.shape)
+    edges = None if edge is None else _mask("edge", edge, diff.shape)
     hx, hy = histograms(mask)
     n = int(cumulative(hx)[-1])
     if n == 0:
@@ -271,4 +295,9 @@ def locate(
     valid = n >= min_pixels
     if max_skew_px is not None:
         valid = valid and max(abs(x - mx), abs(y - my)) <= max_skew_px
-    return Centroid(x, y, n, bool(valid), mx, my)
+    far_x = far_y = math.nan
+    if ranks is not None:
+        r, c = np.unravel_index(int(np.argmax(np.where(mask, ranks, -np.inf))), mask.shape)
+        far_x, far_y = float(c) + 0.5, float(r) + 0.5  # the pixel's centre
+    clipped = edges is not None and bool((mask & edges).any())
+    return Centroid(x, y, n, bool(valid), mx, my, far_x, far_y, clipped)

@@ -20,7 +20,7 @@ from jtservo.sensory.calibration import CameraCalibration
 from jtservo.sensory.exceptions import InvalidVisionError
 from jtservo.sensory.image import locate, polygon_mask
 from jtservo.sensory.settings import VisionSettings
-from jtservo.sensory.world_model import BallSample, BallTracker
+from jtservo.sensory.world_model import BallSample, BallTracker, CutBlobCentre
 from jtservo.workcell import workcell
 
 
@@ -71,13 +71,29 @@ class ImageProcessing(CyclicProcess):
         h, m, b = 0.5 * size - v.roi_margin_m, v.roi_margin_m, v.roi_bottom_m
         corners = np.array([(-h, b), (h, b), (h, size - m), (-h, size - m)])
         self.roi = polygon_mask(v.width, v.height, calib.board_to_image(corners))
+        # The board's v at every pixel's centre: the blob's far end up the slope is the
+        # pixel highest in it. The edge band is the region's bottom row of pixels (those
+        # within 1.5 pixels' height of its boundary on the board): a blob in it is cut.
+        cols, rows = np.meshgrid(np.arange(v.width) + 0.5, np.arange(v.height) + 0.5)
+        uv = calib.image_to_board(np.column_stack((cols.ravel(), rows.ravel())))
+        self.v_map = np.ascontiguousarray(uv[:, 1].reshape(v.height, v.width))
+        px_m = float(np.median(np.abs(np.diff(self.v_map, axis=0))[self.roi[1:]]))
+        self.edge = self.roi & (self.v_map < b + 1.5 * px_m)
 
     def run(self, io: Io) -> None:
         rec = io.read("camera_pair")
         if rec.empty:
             return
         v = self.vision
-        c = locate(rec["image_a"], rec["image_b"], v.threshold, self.roi, v.min_pixels)
+        c = locate(
+            rec["image_a"],
+            rec["image_b"],
+            v.threshold,
+            self.roi,
+            v.min_pixels,
+            rank=self.v_map,
+            edge=self.edge,
+        )
         valid = c.valid and c.pixels <= v.max_pixels
         io.write(
             "ball_image",
@@ -87,6 +103,9 @@ class ImageProcessing(CyclicProcess):
             pixels=c.pixels,
             valid=int(valid),
             index=int(rec["index"]),
+            far_x_px=c.far_x_px if valid else np.nan,
+            far_y_px=c.far_y_px if valid else np.nan,
+            clipped=int(valid and c.clipped),
         )
 
 
@@ -104,6 +123,7 @@ class BallWorldModel(CyclicProcess):
         self.calib = load_calibration(self.vision)
         self.pose = BoardPose.load(board_pose_path(self.vision))
         self.tracker = BallTracker(self.vision.max_speed_m_s)
+        self.cut = CutBlobCentre() if self.vision.cut_blob_from_far_end else None
 
     def _world(self, uv: tuple[float, float]) -> np.ndarray:
         # The ball's centre rides one radius above the surface.
@@ -117,7 +137,11 @@ class BallWorldModel(CyclicProcess):
         sample = None
         if int(rec["valid"]):
             uv = self.calib.image_to_board(np.array([rec["x_px"], rec["y_px"]]))
-            sample = BallSample(rec.t_sample, (float(uv[0]), float(uv[1])), int(rec["index"]))
+            u, v = float(uv[0]), float(uv[1])
+            if self.cut is not None:
+                far = self.calib.image_to_board(np.array([rec["far_x_px"], rec["far_y_px"]]))
+                v = self.cut.centre_v(rec.t_sample, v, float(far[1]), bool(rec["clipped"]))
+            sample = BallSample(rec.t_sample, (u, v), int(rec["index"]))
         accepted = self.tracker.update(sample)
         tr = self.tracker
         if tr.last is None:

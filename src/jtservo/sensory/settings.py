@@ -14,7 +14,7 @@ from enum import StrEnum
 from typing import Annotated, Any
 
 from jtservo.sensory.exceptions import InvalidVisionError
-from jtservo.settings import Allowed, Int, OptionalPath, Real, SettingsBase, settings
+from jtservo.settings import Allowed, Flag, Int, OptionalPath, Real, SettingsBase, settings
 
 
 class Camera(StrEnum):
@@ -52,6 +52,9 @@ class VisionSettings(SettingsBase):
         roi_bottom_m: the region stops this far above the bottom edge, m: the cup waits
             just under the edge, and the camera sees it there when the arm moves.
         max_speed_m_s: samples implying a faster ball are rejected, m/s.
+        cut_blob_from_far_end: a blob cut by the region's bottom edge gives the ball's
+            v from its far end up the slope (:class:`~jtservo.sensory.world_model.
+            CutBlobCentre`) instead of its centroid, which rides up the slope there.
         calibration_file: the camera calibration (None: the packaged one).
         board_file: the taught board pose (None: the packaged one).
 
@@ -77,6 +80,7 @@ class VisionSettings(SettingsBase):
     roi_margin_m: Annotated[float, Real(0.0, 0.1, "m")] = 0.005
     roi_bottom_m: Annotated[float, Real(0.0, 0.3, "m")] = 0.03
     max_speed_m_s: Annotated[float, Real(0.1, 50.0, "m/s")] = 4.0
+    cut_blob_from_far_end: Flag = True
     calibration_file: OptionalPath = None
     board_file: OptionalPath = None
 

@@ -93,3 +93,43 @@ class BallTracker:
         self.prev, self.last = last, sample
         self.count += 1
         return True
+
+
+class CutBlobCentre:
+    """Where the centre of a blob cut by the region's bottom edge is, up the slope.
+
+    The region of interest stops above the board's edge (``roi_bottom_m``), so a ball
+    near it loses the lower part of its blob and the centroid rides up the slope: by
+    about +8 mm with the ball's centre 40 mm above the edge, +22 at 10 mm (both image
+    pairs of the fast camera; up to +35 at the seed's timing, the two exposures further
+    apart). The blob's far end up the slope (the first exposure's top) is not cut, and
+    it lies a steady distance above the centre: the ball's radius on the image and half
+    its travel between the exposures, which changes little over the last few
+    centimetres. So a cut blob's centre is its far end less the median distance
+    measured on the last ``keep`` uncut blobs of the same roll (within ``max_age_s``).
+
+    Args:
+        keep: uncut blobs whose far-end distance is kept, ≥ 1.
+        max_age_s: an uncut blob older than this says nothing of the present roll, s.
+    """
+
+    def __init__(self, keep: int = 3, max_age_s: float = 0.5) -> None:
+        if isinstance(keep, bool) or not isinstance(keep, int) or keep < 1:
+            raise InvalidVisionError("keep", f"{keep!r}", "an integer ≥ 1")
+        if not (math.isfinite(max_age_s) and max_age_s > 0.0):
+            raise InvalidVisionError("max_age_s", f"{max_age_s!r}", "a finite number > 0 s")
+        self.keep = keep
+        self.max_age_s = max_age_s
+        self._seen: list[tuple[float, float]] = []  # (t s, far end − centre m)
+
+    def centre_v(self, t: float, v_centroid: float, v_far: float, cut: bool) -> float:
+        """The blob's centre v at sample time ``t`` (s) from its centroid's and far end's
+        v (m) and whether it is cut; a cut blob with no recent uncut one keeps its
+        centroid (nothing better is known)."""
+        if not cut:
+            self._seen = [*self._seen[1 - self.keep :], (t, v_far - v_centroid)]
+            return v_centroid
+        recent = [d for ts, d in self._seen if t - ts <= self.max_age_s]
+        if not recent:
+            return v_centroid
+        return v_far - float(np.median(recent))
