@@ -201,6 +201,11 @@ def test_a_cut_blob_is_its_far_end_less_the_recent_uncut_distance() -> None:
     # the median of the last three distances (0.031, 0.029, 0.032)
     assert cut.centre_v(0.2, 0.05, 0.07, True) == pytest.approx(0.07 - 0.031)
     assert cut.centre_v(0.9, 0.05, 0.07, True) == 0.05  # too old for this roll
+    last = CutBlobCentre(keep=1)
+    for k, d in enumerate((0.030, 0.034)):
+        last.centre_v(0.1 * k, 0.2, 0.2 + d, False)
+    assert last.centre_v(0.15, 0.05, 0.07, True) == pytest.approx(0.07 - 0.034)
+    assert len(last._seen) == 1  # keeps only what it uses
     with pytest.raises(InvalidVisionError, match="keep"):
         CutBlobCentre(keep=0)
     with pytest.raises(InvalidVisionError, match="max_age_s"):

@@ -72,11 +72,12 @@ class BallEstimator:
         slide_from: from this many samples, the fit across has a constant acceleration
             as well (0: never; at least 3). A pin's knock leaves the ball spinning for its
             old path: it slides, and friction slows its motion across at a steady rate
-            until it rolls again (a thin shell keeps 3/5 of the knock's speed across).
-            A constant rate fitted to those samples is their mean, above the rate at
-            the newest one, and carried through the flight it put the cup tens of
-            millimetres too far across. The rate at the newest sample is carried on
-            without the acceleration (the sliding ends when the ball rolls).
+            until it rolls again (a thin shell ends at 3/5 of the knock's new velocity
+            plus 2/5 of its old one). A constant rate fitted to those samples is their
+            mean, above the rate at the newest one, and carried through the flight it
+            put the cup tens of millimetres too far across. The rate at the newest
+            sample is carried on without the acceleration (the sliding ends when the
+            ball rolls).
 
     Raises:
         InvalidInputError: an acceleration or gate not finite and positive, a

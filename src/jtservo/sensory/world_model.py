@@ -127,7 +127,7 @@ class CutBlobCentre:
         v (m) and whether it is cut; a cut blob with no recent uncut one keeps its
         centroid (nothing better is known)."""
         if not cut:
-            self._seen = [*self._seen[1 - self.keep :], (t, v_far - v_centroid)]
+            self._seen = [*self._seen, (t, v_far - v_centroid)][-self.keep :]
             return v_centroid
         recent = [d for ts, d in self._seen if t - ts <= self.max_age_s]
         if not recent:
