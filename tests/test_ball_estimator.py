@@ -156,7 +156,7 @@ def test_the_estimate_strategy_aims_at_the_predicted_crossing() -> None:
         prev = np.array([*samples[k - 1], 0.02])
         obs = BallObservation(k * PERIOD, p, prev, PERIOD, k + 1, True, PERIOD)
         cmd = ctl.step(k * PERIOD + 0.1, obs, p_fb, R_fb)
-    edge = ctl.estimator.predict_edge(plan.horizon_s)
+    edge = ctl.estimator.predict_edge(plan.horizon_periods * PERIOD)
     assert edge is not None
     tf = flight_time(edge.speed, ctl.tilt, plan.drop_m)
     want = ctl.mouth_at(edge.u + edge.du * tf, ctl.out_distance(edge.speed))

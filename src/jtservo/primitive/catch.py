@@ -368,8 +368,8 @@ class CatchController:
     def _estimated_goal(self, now: float, ball: BallObservation | None) -> tuple[Array, Array, str]:
         """The ``estimate`` strategy: the mouth goal at the estimator's predicted crossing
         of the rim plane, updated with every sample until the fitted ball is at the
-        edge ``horizon_s`` past its newest sample (or lost near the edge); its gains;
-        the phase."""
+        edge one horizon (``horizon_periods`` of the vision's update period) past its
+        newest sample (or lost near the edge); its gains; the phase."""
         plan = self.plan
         Kp, Kv = np.diag(plan.estimate_Kp), np.diag(plan.estimate_Kv)
         if self.match is not None:
@@ -383,7 +383,8 @@ class CatchController:
         if ball.dt > 0.0 and ball.count >= 2:
             est.add(ball.t - ball.dt, float(ball.p_prev[0]), float(ball.p_prev[1]))
         est.add(ball.t, float(ball.p[0]), float(ball.p[1]))
-        pred = est.predict_edge(plan.horizon_s)
+        horizon = plan.horizon_periods * ball.period_s  # the seed's P_est: one period
+        pred = est.predict_edge(horizon)
         if pred is None or len(est.samples) < 2:
             # One sample: its place across, at the waiting distance out.
             self.mouth_goal = self.mouth_at(float(ball.p[0]), self.plan.back_m)
@@ -393,7 +394,7 @@ class CatchController:
         # Across, the ball keeps its speed in flight (no pins off the board).
         self.mouth_goal = self.mouth_at(pred.u + pred.du * tf, self.out_distance(pred.speed))
         self.t_catch = pred.t + tf
-        if est.reaches_edge(ball.t + plan.horizon_s) or _lost_near_edge(ball):
+        if est.reaches_edge(ball.t + horizon) or _lost_near_edge(ball):
             # The ball is at the edge one horizon after its newest sample (or left the
             # camera's view near it): the goal is final, as the seed's P_est's is.
             self.match = (now, self.mouth_goal.copy(), np.zeros(3), tf)

@@ -34,7 +34,7 @@ SECTIONS: dict[str, tuple[str, ...]] = {
         "estimate_Kp",
         "estimate_Kv",
         "estimate_force_max_n",
-        "horizon_s",
+        "horizon_periods",
         "gate_m",
         "window",
         "slide_from",
@@ -84,7 +84,7 @@ class CatchPlan(SettingsBase):
     estimate_Kp: _GAIN = (8000.0, 8000.0, 8000.0, 700.0, 700.0, 700.0)
     estimate_Kv: _GAIN = (300.0, 300.0, 300.0, 30.0, 30.0, 30.0)
     estimate_force_max_n: Annotated[float, Real(1.0, 5000.0, "N")] = 1000.0
-    horizon_s: Annotated[float, Real(0.0, 1.0, "s")] = 0.0667
+    horizon_periods: Annotated[float, Real(0.0, 20.0, "vision update periods")] = 1.0
     gate_m: Annotated[float, Real(0.001, 0.2, "m")] = 0.008
     window: Annotated[float, Real(2.0, 50.0, "samples")] = 6.0
     slide_from: Annotated[float, Real(0.0, 50.0, "samples")] = 4.0
