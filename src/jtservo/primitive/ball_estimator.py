@@ -154,17 +154,14 @@ class BallEstimator:
             return BallFit(t_n, float(s[0, 1]), float(s[0, 2]), 0.0, 0.0, 1)
         dt = s[:, 0] - t_n
         A = np.column_stack((np.ones_like(dt), dt))
-        # Across: u = u0 + du dt; down: v + a dt²/2 = v0 + dv dt (a known).
-        rhs = np.column_stack((s[:, 1], s[:, 2] + 0.5 * self.a * dt * dt))
-        sol, *_ = np.linalg.lstsq(A, rhs, rcond=None)
-        u0, du = float(sol[0, 0]), float(sol[1, 0])
-        if self.slide_from and len(s) >= self.slide_from:
-            # Across with a constant acceleration too (a ball sliding after a pin): the
-            # position and the rate at the newest sample (see the class).
-            A3 = np.column_stack((np.ones_like(dt), dt, 0.5 * dt * dt))
-            q, *_ = np.linalg.lstsq(A3, s[:, 1], rcond=None)
-            u0, du = float(q[0]), float(q[1])
-        return BallFit(t_n, u0, float(sol[0, 1]), du, float(sol[1, 1]), len(s))
+        # Down: v + a dt²/2 = v0 + dv dt (a known). Across: u = u0 + du dt, or with a
+        # constant acceleration too (a ball sliding after a pin; see the class), whose
+        # position and rate at the newest sample are the same first two coefficients.
+        sliding = bool(self.slide_from) and len(s) >= self.slide_from
+        A_u = np.column_stack((A, 0.5 * dt * dt)) if sliding else A
+        (v0, dv), *_ = np.linalg.lstsq(A, s[:, 2] + 0.5 * self.a * dt * dt, rcond=None)
+        (u0, du, *_), *_ = np.linalg.lstsq(A_u, s[:, 1], rcond=None)
+        return BallFit(t_n, float(u0), float(v0), float(du), float(dv), len(s))
 
     def predict_edge(self, horizon_s: float = math.inf) -> EdgePrediction | None:
         """Where the fitted ball leaves the bottom edge (v = 0), or None without samples.

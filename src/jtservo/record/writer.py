@@ -128,6 +128,7 @@ def _jsonable(x: Any) -> Any:
 
 
 _MESSAGE_RECORD = struct.Struct("<BQHIQQ")  # opcode, length; channel, sequence, times
+_MESSAGE_FIXED = _MESSAGE_RECORD.size - struct.calcsize("<BQ")  # a Message's fixed fields
 
 
 class _ChunkedWriter(McapWriter):
@@ -180,7 +181,12 @@ class _ChunkedWriter(McapWriter):
         cb.num_messages += 1
         buf.write(
             _MESSAGE_RECORD.pack(
-                Opcode.MESSAGE, 22 + len(data), channel_id, sequence, log_time, publish_time
+                Opcode.MESSAGE,
+                _MESSAGE_FIXED + len(data),
+                channel_id,
+                sequence,
+                log_time,
+                publish_time,
             )
         )
         buf.write(data)

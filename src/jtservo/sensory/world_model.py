@@ -101,7 +101,7 @@ class CutBlobCentre:
     The region of interest stops above the board's edge (``roi_bottom_m``), so a ball
     near it loses the lower part of its blob and the centroid rides up the slope: by
     about +8 mm with the ball's centre 40 mm above the edge, +22 at 10 mm (both image
-    pairs of the fast camera; up to +35 at the seed's timing, the two exposures further
+    pairs of the fast camera; up to +40 at the seed's timing, the two exposures further
     apart). The blob's far end up the slope (the first exposure's top) is not cut, and
     it lies a steady distance above the centre: the ball's radius on the image and half
     its travel between the exposures, which changes little over the last few

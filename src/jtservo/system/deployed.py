@@ -67,7 +67,7 @@ from jtservo.system import security
 from jtservo.system.config import SystemConfig
 from jtservo.system.deployment import OPERATOR, PLANT, Deployment
 from jtservo.system.node import RunSpec
-from jtservo.system.realtime import PlantSpec, Referee, realtime_report
+from jtservo.system.realtime import PlantSpec, Referee, realtime_report, servo_last_word
 from jtservo.system.remote import RELAYED, RemoteRelay
 from jtservo.system.ros2 import GoalSubscriber
 
@@ -468,13 +468,7 @@ class DeployedSystem:
         With ``brake`` (a lost node, an interrupt) the plant's node stops its processors
         first and the plant once the controller has set the brakes."""
         if self.store is not None:
-            tq, ja = self.store.read("torque"), self.store.read("ja_status")
-            self.final = {
-                "execution_fault": bufs.FAULTS[int(tq["fault"])] if not tq.empty else "none",
-                "rejected_commands": int(ja["rejected"]) if not ja.empty else 0,
-                "refused_commands": int(ja["refused"]) if not ja.empty else 0,
-                "abandoned_switches": int(ja["abandoned"]) if not ja.empty else 0,
-            }
+            self.final = servo_last_word(self.store)
         if self.clock is not None:  # on the run's clock (the plant node's)
             self.stop_requested_s = self.now + self._shift_ns(OPERATOR) / NS
         self.alive_at_stop = self.alive()  # what the operator saw alive, at the end

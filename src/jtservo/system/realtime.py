@@ -429,12 +429,7 @@ class RealtimeSystem:
             return self.results
         store = self.executor.store
         if store is not None:  # the last word of the servo, before the memory goes
-            tq, ja = store.read("torque"), store.read("ja_status")
-            self.final = {
-                "execution_fault": bufs.FAULTS[int(tq["fault"])] if not tq.empty else "none",
-                "rejected_commands": int(ja["rejected"]) if not ja.empty else 0,
-                "abandoned_switches": int(ja["abandoned"]) if not ja.empty else 0,
-            }
+            self.final = servo_last_word(store)
         if self._recording is not None:
             self._recording.__exit__(None, None, None)
             self._recording = None
@@ -462,6 +457,19 @@ class RealtimeSystem:
         """Overruns per process, jitter p50/p99 and around-the-loop p50/p99, in ms
         (:func:`realtime_report`)."""
         return realtime_report(self.config, self.results, self.trace, self.final, since_s)
+
+
+def servo_last_word(store: Store) -> dict[str, Any]:
+    """What Execution and the Job Assigner last wrote that a run's report gives: the
+    latched fault, and the commands rejected, refused (a dead process) and the mode
+    switches abandoned (read before the common memory goes)."""
+    tq, ja = store.read("torque"), store.read("ja_status")
+    return {
+        "execution_fault": bufs.FAULTS[int(tq["fault"])] if not tq.empty else "none",
+        "rejected_commands": int(ja["rejected"]) if not ja.empty else 0,
+        "refused_commands": int(ja["refused"]) if not ja.empty else 0,
+        "abandoned_switches": int(ja["abandoned"]) if not ja.empty else 0,
+    }
 
 
 def starved_processes(runs: Mapping[str, tuple[int, int]]) -> dict[str, str]:
