@@ -72,6 +72,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-record", action="store_true", help="run the trials unrecorded")
     ap.add_argument("--profile", type=int, default=0, metavar="N", help="print a profile")
+    ap.add_argument(
+        "--background",
+        action="store_true",
+        help="records written by a recorder process beside the simulation, as `jtservo "
+        "catch --workers 1` writes them (jtservo.record.background)",
+    )
     args = ap.parse_args(argv)
     settings = CatchSettings()
     digest = hashlib.sha256()
@@ -80,6 +86,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     # The compiled kernels, once per process, before the trials, as `jtservo catch`
     # loads them (written as warm_up does, so that this runs on older trees too).
     Execution(ServoSettings()).setup()
+    recorder = None
+    if args.background and not args.no_record:
+        from jtservo.record.background import RecorderProcess
+
+        recorder = RecorderProcess()
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(args.trials):
             trial = CatchTrial(settings, args.seed, i)
@@ -87,7 +98,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             if prof is not None:
                 prof.enable()
             t0, c0 = time.perf_counter(), time.process_time()
-            result = run_episode(trial, record_file=path)
+            extra = {} if recorder is None else {"recorder": recorder}
+            result = run_episode(trial, record_file=path, **extra)
             wall, cpu = time.perf_counter() - t0, time.process_time() - c0
             cpus.append(cpu)
             if prof is not None:
@@ -104,6 +116,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 f"rtf {result.sim_s / result.wall_s:.2f}",
                 flush=True,
             )
+    if recorder is not None:
+        recorder.stop()
     rtf = sum(sims) / sum(walls) if sum(walls) > 0 else math.nan
     print(
         f"real_time_factor {rtf:.2f} (simulated {sum(sims):.2f} s, wall {sum(walls):.2f} s; "

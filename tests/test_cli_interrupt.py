@@ -131,14 +131,15 @@ def _segments(reader: RunReader) -> list[dict]:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("group", [False, True])
-def test_an_interrupted_catch_holds_every_workers_arm_until_still(group, tmp_path):
-    """Ctrl-C to `jtservo catch --workers 2` alone, or to its whole process group: exit
-    130; every trial stopped holds its arm until the cup is still (below 1 mm/s), the
-    finished ones are recorded as finished, and no new trial starts."""
+@pytest.mark.parametrize(("workers", "group"), [(2, False), (2, True), (1, True)])
+def test_an_interrupted_catch_holds_every_workers_arm_until_still(workers, group, tmp_path):
+    """Ctrl-C to `jtservo catch --workers 2` alone, or to its whole process group (with
+    one worker, the recorder process beside it too): exit 130; every trial stopped holds
+    its arm until the cup is still (below 1 mm/s), the finished ones are recorded as
+    finished, and no new trial starts."""
     out = tmp_path / "run"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "jtservo", "catch", "--trials", "12", "--workers", "2",
+        [sys.executable, "-m", "jtservo", "catch", "--trials", "12", "--workers", str(workers),
          "--json", "--out", str(out)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True,
         env={**os.environ, "PYTHONUNBUFFERED": "1"},

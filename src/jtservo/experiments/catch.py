@@ -38,7 +38,7 @@ from jtservo.primitive.pour import ChuteGeometry, PourPlan, plan_pour
 from jtservo.primitive.processes import catch_reach, reach_check
 from jtservo.primitive.runner import Operator
 from jtservo.rcs.store import Store
-from jtservo.record.system import RunRecord, SystemRecorder
+from jtservo.record.system import PathRecorder, RunRecord
 from jtservo.robot import k1607
 from jtservo.sensory.board_pose import BoardPose
 from jtservo.sensory.processes import board_pose_path, load_calibration
@@ -414,7 +414,7 @@ class CatchTrial(Episode):
             mon.paths.arrays() if self.keep_paths else None,
         )
 
-    def record_extra(self, recorder: SystemRecorder) -> None:
+    def record_extra(self, recorder: PathRecorder) -> None:
         """The paths: the ball and the cup mouth from the release, and the catch goal."""
         paths = self.judge.paths.arrays()
         recorder.write_points("/truth/ball", paths["t"], paths["ball"])
@@ -550,7 +550,7 @@ class RealtimeCatchTrial(CatchTrial):
             system.now,
         )
 
-    def record_extra(self, recorder: SystemRecorder) -> None:
+    def record_extra(self, recorder: PathRecorder) -> None:
         pass
 
 

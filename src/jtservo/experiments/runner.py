@@ -37,8 +37,10 @@ from typing import Any
 from jtservo.exceptions import JtservoError
 from jtservo.rcs import interrupt
 from jtservo.rcs.exceptions import ProcessFailedError
+from jtservo.record.background import BackgroundRecorder, RecorderProcess
 from jtservo.record.exceptions import RecordError
 from jtservo.record.system import (
+    PathRecorder,
     RunRecord,
     Segment,
     SystemRecorder,
@@ -152,7 +154,7 @@ class Episode(ABC):
     def on_interrupt(self) -> None:  # noqa: B027 - optional hook
         """Lets go of what the episode holds before the safe hold (a hand on the arm)."""
 
-    def record_extra(self, recorder: SystemRecorder) -> None:  # noqa: B027 - optional hook
+    def record_extra(self, recorder: PathRecorder) -> None:  # noqa: B027 - optional hook
         """Writes channels of the episode's own into its record (paths, goals)."""
 
     def close(self) -> None:  # noqa: B027 - optional hook
@@ -221,6 +223,7 @@ def run_episode(
     start_method: str = "spawn",
     deployment: Deployment | None = None,
     listen: tuple[str, ...] = (),
+    recorder: RecorderProcess | None = None,
 ) -> Any:
     """Runs one episode to its end and returns its result.
 
@@ -234,6 +237,8 @@ def run_episode(
         deployment: in real time, spread the boards over these nodes (Zenoh between
             them) instead of one host's shared memory.
         listen: with a deployment, where the operator's session also listens.
+        recorder: with ``record_file``, the OS process that writes it, beside the
+            simulation (:mod:`jtservo.record.background`); None: this one.
 
     Raises:
         KeyboardInterrupt: after Ctrl-C, once the arm holds and the record is written.
@@ -245,10 +250,13 @@ def run_episode(
     viewer = ArmViewer(system.plant.model, system.plant.data) if _live_view else None
     if viewer is not None:
         system.recorders.append(viewer)
-    file_recorder = None
+    file_recorder: SystemRecorder | BackgroundRecorder | None = None
     if record_file is not None:
         seg = Segment(episode.name, episode.kind, 0)
-        file_recorder = SystemRecorder(RunWriter(record_file), seg, system)
+        if recorder is not None and recorder.alive:
+            file_recorder = BackgroundRecorder(recorder, record_file, seg, system)
+        else:
+            file_recorder = SystemRecorder(RunWriter(record_file), seg, system)
     try:
         live = recording(record, system, episode.name, episode.kind, episode.info())
         with live as rec, held_on_interrupt(system), _let_go(episode):
@@ -269,7 +277,7 @@ def run_episode(
                 file_recorder.finish()
                 episode.record_extra(file_recorder)
             finally:
-                file_recorder.writer.close()  # whatever came: a whole file to merge
+                file_recorder.close()  # whatever came: a whole file to merge
     return result
 
 
@@ -429,14 +437,14 @@ def _worker_init() -> None:
     warm_up()
 
 
-def _run_in_worker(job: tuple[Episode, str | None]) -> Any:
+def _run_in_worker(job: tuple[Episode, str | None], recorder: RecorderProcess | None = None) -> Any:
     # The project's exceptions do not survive pickling (they take several arguments):
     # a worker sends the message back instead, and the parent raises it.
     episode, path = job
     if _in_worker and interrupt.stop_requested():
         return _Skipped()  # the pool is stopping: this one never starts
     try:
-        return run_episode(episode, record_file=path)
+        return run_episode(episode, record_file=path, recorder=recorder)
     except JtservoError as exc:
         return _Failed(f"{episode.label}: {exc}")
 
@@ -505,9 +513,15 @@ def run_pool(
 
     try:
         if workers <= 1:
-            warm_up()  # (a spawned worker warms up in its initializer)
-            for j in jobs:
-                take(_run_in_worker(j))
+            # A core to spare: the records are written beside the simulation.
+            recorder = RecorderProcess() if tmp is not None and _cpus() >= 2 else None
+            try:
+                warm_up()  # (a spawned worker warms up in its initializer)
+                for j in jobs:
+                    take(_run_in_worker(j, recorder))
+            finally:
+                if recorder is not None:
+                    recorder.stop()
         else:
             try:
                 with ProcessPoolExecutor(
@@ -540,6 +554,14 @@ def run_pool(
             finally:
                 shutil.rmtree(tmp, ignore_errors=True)
     return results
+
+
+def _cpus() -> int:
+    """The CPUs this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
 
 
 def _finished(futures: list[Future[Any]], taken: int) -> dict[int, Any]:

@@ -44,7 +44,7 @@ from collections.abc import Iterable, Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import mujoco
 import numpy as np
@@ -424,41 +424,47 @@ def store_recording(store: Any, path: str | Path) -> Iterator[None]:
             writer.close()
 
 
-class SystemRecorder:
-    """Records one simulated system into a segment: its common memory, the plant's truth
-    and, at :meth:`finish`, its timing trace.
+class SystemChannels:
+    """One simulated system's channels in a segment, from what the recorder reads of it:
+    its common-memory writes (:meth:`on_write`), the plant's state at each tick
+    (:meth:`on_tick`), paths (:meth:`write_points`) and its trace (:func:`write_trace`).
+
+    Apart from the system itself, so that another OS process can run it on what the
+    simulation sends (:mod:`jtservo.record.background`) and write the same file.
 
     Args:
         writer: the file.
         segment: where on the file's clock (``Segment.log_time``).
-        system: a :class:`~jtservo.system.LockstepSystem` (its store and recorders
-            are hooked here).
-        truth: record the plant's state every controller tick.
+        schemas: the store's record schemas, by name.
+        model: the plant's MuJoCo model (the scene, the camera, the moving bodies).
+        force_sensor: the scene has the force sensor (``/ft_sensor``).
     """
 
-    def __init__(self, writer: RunWriter, segment: Segment, system: Any, truth: bool = True):
+    def __init__(
+        self,
+        writer: RunWriter,
+        segment: Segment,
+        schemas: Mapping[str, RecordSchema],
+        model: Any,
+        force_sensor: bool,
+    ) -> None:
         self.writer = writer
         self.segment = segment
-        self.system = system
-        plant = system.plant
-        model = plant.model
         cam = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, BOARD_CAMERA)
         fovy = float(model.cam_fovy[cam]) if cam >= 0 else None
-        self.buffers = BufferRecorder(writer, segment, system.store.schemas, fovy)
-        self._on_write = self.buffers.on_write
-        self._ft = plant.has_sensor("ft_force")
+        self.buffers = BufferRecorder(writer, segment, schemas, fovy)
+        self.on_write = self.buffers.on_write
+        self._ft = force_sensor
         self._spec = k1607.spec()
         write_scene(writer, segment, model)
-        self._moving = scene3d.scene_geoms(model)[2]
+        #: The geoms that move with the ball and the cup (``/scene/moving``).
+        self.moving = scene3d.scene_geoms(model)[2]
         self._next_tf_ns = self._next_marker_ns = 0
-        system.store.taps.append(self._on_write)
-        if truth:
-            system.recorders.append(self._on_tick)
-        #: What the segment measured: the caller fills it; it goes into the segment's end.
-        self.result: dict[str, Any] = {}
-        self.finished = False
 
-    def _on_tick(self, t_s: float, plant: Any) -> None:
+    def on_tick(self, t_s: float, plant: Any) -> None:
+        """The plant's truth at one controller tick (a :class:`~jtservo.sim.plant.Plant`,
+        or anything with its ``q``, ``qd``, ``commanded_torque``, ``tool_position``,
+        ``sensor_mean`` and the ``model``/``data`` of the moving geoms)."""
         w = self.writer
         t = stamp = self.segment.log_time(t_s)
         w.write_joint_state(
@@ -474,9 +480,9 @@ class SystemRecorder:
             self._next_tf_ns = t + round(scene3d.TF_PERIOD_S * NS)
             poses = scene3d.link_poses(self._spec, plant.q)
             w.write_tf("/tf", t, scene3d.LINK_FRAMES, poses, t)
-        if self._moving and t >= self._next_marker_ns:  # the ball, the cup
+        if self.moving and t >= self._next_marker_ns:  # the ball, the cup
             self._next_marker_ns = t + round(scene3d.MARKER_PERIOD_S * NS)
-            markers = scene3d.geom_markers(plant.model, plant.data, self._moving, t)
+            markers = scene3d.geom_markers(plant.model, plant.data, self.moving, t)
             w.write_ros2("/scene/moving", MARKER_ARRAY, markers, t)
 
     def write_points(self, topic: str, t_s: np.ndarray, p: np.ndarray) -> None:
@@ -484,6 +490,54 @@ class SystemRecorder:
         for ti, pi in zip(t_s.tolist(), p, strict=True):
             t = self.segment.log_time(ti)
             self.writer.write_vectors(topic, POINT_STAMPED, t, WORLD, pi, log_time_ns=t)
+
+
+class PathRecorder(Protocol):
+    """What an episode writes its own channels through (:class:`SystemRecorder`, or
+    :class:`~jtservo.record.background.BackgroundRecorder`)."""
+
+    def write_points(self, topic: str, t_s: np.ndarray, p: np.ndarray) -> None:
+        """Writes a path (N,) s, (N, 3) world m, as PointStamped messages."""
+
+
+class SystemRecorder:
+    """Records one simulated system into a segment: its common memory, the plant's truth
+    and, at :meth:`finish`, its timing trace (:class:`SystemChannels`, hooked to the
+    system's store and its tick recorders).
+
+    Args:
+        writer: the file.
+        segment: where on the file's clock (``Segment.log_time``).
+        system: a :class:`~jtservo.system.LockstepSystem` (its store and recorders
+            are hooked here).
+        truth: record the plant's state every controller tick.
+    """
+
+    def __init__(self, writer: RunWriter, segment: Segment, system: Any, truth: bool = True):
+        self.writer = writer
+        self.segment = segment
+        self.system = system
+        plant = system.plant
+        self.channels = SystemChannels(
+            writer, segment, system.store.schemas, plant.model, plant.has_sensor("ft_force")
+        )
+        self._on_write = self.channels.on_write
+        self._on_tick = self.channels.on_tick
+        system.store.taps.append(self._on_write)
+        if truth:
+            system.recorders.append(self._on_tick)
+        #: What the segment measured: the caller fills it; it goes into the segment's end.
+        self.result: dict[str, Any] = {}
+        self.finished = False
+
+    def write_points(self, topic: str, t_s: np.ndarray, p: np.ndarray) -> None:
+        """Writes a path (N,) s, (N, 3) world m, as PointStamped messages."""
+        self.channels.write_points(topic, t_s, p)
+
+    def close(self) -> None:
+        """Finishes and closes the file (a file of the episode's own)."""
+        self.finish()
+        self.writer.close()
 
     def finish(self) -> None:
         """Writes the timing trace and detaches from the system."""
