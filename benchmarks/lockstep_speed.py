@@ -109,6 +109,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             fields = _result_fields(result)
             digest.update(json.dumps(fields, default=repr, sort_keys=True).encode())
             if path is not None:
+                if recorder is not None:
+                    recorder.settle()  # the file whole
                 _digest_record(digest, path)
             print(
                 f"trial {i}: {fields.get('outcome')} wall {result.wall_s:.3f} s "

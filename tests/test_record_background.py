@@ -86,7 +86,8 @@ def test_a_dead_recorder_leaves_the_whole_file_written_by_the_simulation(tmp_pat
             warnings.simplefilter("always")
             here, there, rec = _both(tmp_path, system, proc, kill_after_s=0.2)
         assert rec.fallback is not None and "recorder process" in rec.fallback
-        assert any("written by the simulation's process" in str(w.message) for w in caught)
+        (said,) = [str(w.message) for w in caught if issubclass(w.category, RuntimeWarning)]
+        assert said.startswith("the recorder process") and "simulation's process" in said
         assert not proc.alive
         assert there == here
     finally:

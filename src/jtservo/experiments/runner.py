@@ -238,7 +238,8 @@ def run_episode(
             them) instead of one host's shared memory.
         listen: with a deployment, where the operator's session also listens.
         recorder: with ``record_file``, the OS process that writes it, beside the
-            simulation (:mod:`jtservo.record.background`); None: this one.
+            simulation (:mod:`jtservo.record.background`); None: this one. The file
+            is whole once ``recorder.settle()`` returns.
 
     Raises:
         KeyboardInterrupt: after Ctrl-C, once the arm holds and the record is written.
@@ -276,8 +277,11 @@ def run_episode(
             try:
                 file_recorder.finish()
                 episode.record_extra(file_recorder)
-            finally:
-                file_recorder.close()  # whatever came: a whole file to merge
+            finally:  # whatever came: a whole file to merge
+                if isinstance(file_recorder, BackgroundRecorder):
+                    file_recorder.close(wait=False)  # whole once recorder.settle() returns
+                else:
+                    file_recorder.close()
     return result
 
 
@@ -497,6 +501,20 @@ def run_pool(
     results: list[Any] = []
     failed: dict[int, str] = {}
     late: dict[int, Any] = {}  # episodes that finished while the pool was stopping
+    merged = 0  # the episodes merged into the record, in order
+    # A core to spare with one worker: the records are written beside the simulation,
+    # each merged while the next episode runs (its file was finished meanwhile).
+    recorder = RecorderProcess() if workers <= 1 and tmp is not None and _cpus() >= 2 else None
+
+    def merge(upto: int) -> None:
+        nonlocal merged
+        if record is None or tmp is None:
+            return
+        if recorder is not None:
+            recorder.settle({jobs[k][1] or "" for k in range(merged, upto)})
+        for k in range(merged, upto):
+            _merge(record, episodes[k], Path(jobs[k][1] or ""), results[k], None)
+        merged = max(merged, upto)
 
     def take(r: Any) -> None:
         if isinstance(r, _Failed):  # results come in order: this is the next one
@@ -504,8 +522,7 @@ def run_pool(
             raise JtservoError(r.message)
         k = len(results)
         results.append(r)
-        if record is not None and tmp is not None:  # into the record as it comes
-            _merge(record, episodes[k], Path(jobs[k][1] or ""), r, None)
+        merge(k if recorder is not None else k + 1)  # into the record as they come
         if on_result is not None:
             on_result(episodes[k], r)
         if progress is not None:
@@ -513,15 +530,14 @@ def run_pool(
 
     try:
         if workers <= 1:
-            # A core to spare: the records are written beside the simulation.
-            recorder = RecorderProcess() if tmp is not None and _cpus() >= 2 else None
             try:
                 warm_up()  # (a spawned worker warms up in its initializer)
                 for j in jobs:
                     take(_run_in_worker(j, recorder))
+                merge(len(results))
             finally:
                 if recorder is not None:
-                    recorder.stop()
+                    recorder.stop()  # (every file whole first)
         else:
             try:
                 with ProcessPoolExecutor(
@@ -550,7 +566,8 @@ def run_pool(
                     part = Path(path or "")
                     cut = any(s.name == episode.name and not s.ended for s in record.segments)
                     if part.is_file() or cut:
-                        _merge(record, episode, part, late.get(k), failed.get(k))
+                        result = results[k] if k < len(results) else late.get(k)
+                        _merge(record, episode, part, result, failed.get(k))
             finally:
                 shutil.rmtree(tmp, ignore_errors=True)
     return results

@@ -15,15 +15,14 @@ recorder process runs the same encoders (:class:`~jtservo.record.system.SystemCh
 on them in the same order, so the file is the one an in-process
 :class:`~jtservo.record.system.SystemRecorder` writes, message for message.
 
-Failures: the simulation never waits on the recorder except when the pipe is full (it
-is then held back to the recorder's pace: the real-time factor it reports counts
-that) and at :meth:`BackgroundRecorder.close`, which waits for the file, at most
-:data:`CLOSE_TIMEOUT_S` without a sign of progress. If the recorder process dies, fails
-or stops answering, the simulation side, which keeps what it sent until the file is
-closed, writes the whole file itself, so the record is still complete; the reason is
-kept in :attr:`BackgroundRecorder.fallback`. The recorder ignores Ctrl-C (the
-terminal sends it to the whole process group): the simulation's hold comes first, and
-the record is written after it, as in one process.
+Failures: the simulation never waits on the recorder (a thread of its process sends
+the batches) except where a pool merges an episode's file: it then waits for the file,
+at most :data:`CLOSE_TIMEOUT_S`. If the recorder process dies, fails or does not answer
+by then, the simulation's process, which keeps what it sent until the file is closed,
+writes the whole file itself (the same file; it says so once, as a warning), and the
+recorder is stopped. The recorder ignores Ctrl-C (the terminal sends it to the whole
+process group): the simulation's hold comes first, and the record is finished after
+it, as in one process.
 """
 
 from __future__ import annotations
@@ -35,6 +34,8 @@ import signal
 import threading
 import time
 import warnings
+from collections import deque
+from collections.abc import Collection
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
@@ -49,9 +50,13 @@ from jtservo.record.writer import RunWriter
 
 #: Events (writes and ticks) per batch sent to the recorder.
 BATCH = 1500
-#: How long :meth:`BackgroundRecorder.close` waits for the recorder without a sign of
-#: life before writing the file itself, s.
-CLOSE_TIMEOUT_S = 30.0
+#: What the simulation keeps of an episode's record for the fallback, bytes (about 12 MB
+#: for a catch trial, its camera images most of it); past it, a recorder that fails
+#: loses the episode's file (the pool then marks its segment ``lost``).
+KEEP_BYTES = 1 << 30
+#: How long a merge waits for the recorder to finish an episode's file before writing
+#: it itself, s (a catch trial's takes well under a second after the trial).
+CLOSE_TIMEOUT_S = 120.0
 #: How long the recorder process may take to start and load its imports, s.
 START_TIMEOUT_S = 60.0
 
@@ -77,6 +82,8 @@ class RecorderProcess:
         self._sender = threading.Thread(target=self._send_loop, name="jtservo-record-send")
         self._sender.daemon = True
         self._sender.start()
+        #: Files asked to close whose answer is not taken yet, in order.
+        self.pending: deque[BackgroundRecorder] = deque()
 
     @property
     def alive(self) -> bool:
@@ -115,8 +122,21 @@ class RecorderProcess:
                 self.failed = f"the recorder process did not answer in {timeout_s:g} s"
         return None
 
+    def settle(self, paths: Collection[str] | None = None) -> None:
+        """Waits until every file asked to close (or those of ``paths``, and the ones
+        asked before them) is whole: the recorder's or, where it failed, written here.
+        A Ctrl-C meanwhile waits."""
+        with interrupt.simulating():
+            n = len(self.pending)
+            if paths is not None:
+                n = max((i + 1 for i, r in enumerate(self.pending) if r.path in paths), default=0)
+            for _ in range(n):
+                self.pending.popleft()._settle()
+
     def stop(self) -> None:
-        """Ends the process (it finishes the command it is on; killed after 10 s)."""
+        """Ends the process once its files are whole (it is killed if it does not end
+        10 s after)."""
+        self.settle()
         self.send(("exit",))
         self._queue.put(None)
         self._sender.join(10.0)
@@ -157,6 +177,8 @@ class BackgroundRecorder:
         truth: bool = True,
     ) -> None:
         self.process = process
+        #: The file.
+        self.path = str(path)
         self.system = system
         plant = system.plant
         self._plant = plant
@@ -165,10 +187,13 @@ class BackgroundRecorder:
         self._moving = _moving_geoms(plant.model)
         seg = (segment.name, segment.kind, segment.offset_ns)
         schemas = dict(system.store.schemas)
-        #: Every command sent, kept until the file is closed (the fallback replays them).
-        self._sent: list[tuple[Any, ...]] = [("open", str(path), seg, schemas, plant.model, ft)]
+        #: Every command sent, kept until the file is closed (the fallback replays them;
+        #: None past KEEP_BYTES).
+        opening = ("open", str(path), seg, schemas, plant.model, ft)
+        self._sent: list[tuple[Any, ...]] | None = [opening]
         self._events: list[tuple[Any, bytes]] = []
-        self.process.send(self._sent[0])
+        self._event_bytes = self._kept_bytes = 0
+        self.process.send(opening)
         #: Why this process wrote the file itself, if it did (None: the recorder did).
         self.fallback: str | None = None
         self.result: dict[str, Any] = {}
@@ -178,7 +203,9 @@ class BackgroundRecorder:
             system.recorders.append(self._on_tick)
 
     def _on_write(self, name: str, rec: np.ndarray) -> None:
-        self._events.append((name, rec.tobytes()))
+        raw = rec.tobytes()
+        self._events.append((name, raw))
+        self._event_bytes += len(raw)
         if len(self._events) >= BATCH:
             self._flush()
 
@@ -189,7 +216,9 @@ class BackgroundRecorder:
         if self._moving:
             data = plant.data
             parts += [data.geom_xpos[self._moving].ravel(), data.geom_xmat[self._moving].ravel()]
-        self._events.append((t_s, np.concatenate(parts).tobytes()))
+        raw = np.concatenate(parts).tobytes()
+        self._events.append((t_s, raw))
+        self._event_bytes += len(raw)
         if len(self._events) >= BATCH:
             self._flush()
 
@@ -197,14 +226,24 @@ class BackgroundRecorder:
         if self._events:
             msg = ("events", self._events)
             self._events = []
-            self._sent.append(msg)
+            self._keep(msg, self._event_bytes)
+            self._event_bytes = 0
             self.process.send(msg)
+
+    def _keep(self, msg: tuple[Any, ...], nbytes: int) -> None:
+        if self._sent is None:
+            return
+        self._kept_bytes += nbytes
+        if self._kept_bytes > KEEP_BYTES:  # a long episode: no fallback for it
+            self._sent = None
+        else:
+            self._sent.append(msg)
 
     def write_points(self, topic: str, t_s: np.ndarray, p: np.ndarray) -> None:
         """Writes a path (N,) s, (N, 3) world m, as PointStamped messages."""
         self._flush()
         msg = ("points", topic, np.asarray(t_s, dtype=float), np.asarray(p, dtype=float))
-        self._sent.append(msg)
+        self._keep(msg, msg[2].nbytes + msg[3].nbytes)
         self.process.send(msg)
 
     def finish(self) -> None:
@@ -219,30 +258,29 @@ class BackgroundRecorder:
             recorders.remove(self._on_tick)
         self._flush()
         msg = ("trace", list(self.system.trace.events))
-        self._sent.append(msg)
+        self._keep(msg, 40 * len(msg[1]))
         self.process.send(msg)
 
-    def close(self) -> None:
-        """Waits until the file is whole (written by the recorder or, if it failed,
-        here); safe to call twice."""
+    def close(self, wait: bool = True) -> None:
+        """Ends the file: waits until it is whole (written by the recorder or, if it
+        failed, here), or with ``wait`` False only asks, and the file is whole once
+        :meth:`RecorderProcess.settle` returns (the next episode runs meanwhile). Safe
+        to call twice."""
         if self.closed:
             return
         self.finish()
         self.closed = True
-        with interrupt.simulating():  # a Ctrl-C meanwhile waits until the file is whole
-            self._close()
-
-    def _close(self) -> None:
         self.process.send(("close",))
+        self.process.pending.append(self)
+        if wait:
+            self.process.settle()
+
+    def _settle(self) -> None:
+        """Takes the recorder's answer to this file's close (the next one it owes)."""
         answer = self.process.reply(CLOSE_TIMEOUT_S)
         if answer is not None and answer[0] == "closed":
-            self._sent.clear()
+            self._sent = []
             return
-        warnings.warn(
-            f"{self.fallback}; this episode's record is written by the simulation's process",
-            RuntimeWarning,
-            stacklevel=2,
-        )
         if answer is not None:  # ("error", type, message): the recorder failed on it
             self.fallback = f"the recorder process failed: {answer[1]}: {answer[2]}"
             self.process.failed = self.fallback
@@ -250,6 +288,14 @@ class BackgroundRecorder:
             self.fallback = self.process.failed
         self.process.kill()  # no second writer of the file, however it stopped
         sent, self._sent = self._sent, []
+        if sent is None:  # too long to keep: the file is as far as the recorder got
+            warnings.warn(f"{self.fallback}; this episode's record is cut", RuntimeWarning, 3)
+            return
+        warnings.warn(
+            f"{self.fallback}; this episode's record is written by the simulation's process",
+            RuntimeWarning,
+            3,
+        )
         _Session.replay(sent)
 
 
