@@ -109,15 +109,17 @@ def test_a_pool_of_one_records_through_the_recorder_process_the_same_run(tmp_pat
 
     monkeypatch.setattr(runner, "RecorderProcess", Counted)
     runs = {}
-    for cpus in (1, 2):  # one CPU: the pool writes the records itself
-        monkeypatch.setattr(runner, "_cpus", lambda cpus=cpus: cpus)
+    for spare in (False, True):  # no core to spare: the pool writes the records itself
+        monkeypatch.setattr(runner, "_spare_core", lambda spare=spare: spare)
         episodes = [HoldEpisode(SystemConfig.load("seed"), 0.3, scene="board") for _ in range(2)]
         for i, e in enumerate(episodes):
             e.name = f"hold{i}"
-        record = RunRecord(tmp_path / f"run{cpus}.mcap", "test")
+        path = tmp_path / f"run{spare}.mcap"
+        record = RunRecord(path, "test")
         runner.run_pool(episodes, 1, record)
         record.close()
-        runs[cpus] = [m for m in _messages(tmp_path / f"run{cpus}.mcap") if m[0] != "/run/segment"]
+        runs[spare] = [m for m in _messages(path) if m[0] != "/run/segment"]
     assert len(started) == 1 and not started[0].alive  # used for the two, then stopped
-    assert {m[0] for m in runs[2]} >= {"/rcs/camera_pair", "/truth/joint_states", "/rcs/trace"}
-    assert runs[2] == runs[1]
+    topics = {m[0] for m in runs[True]}
+    assert topics >= {"/rcs/camera_pair", "/truth/joint_states", "/rcs/trace"}
+    assert runs[True] == runs[False]

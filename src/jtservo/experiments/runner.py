@@ -504,7 +504,7 @@ def run_pool(
     merged = 0  # the episodes merged into the record, in order
     # A core to spare with one worker: the records are written beside the simulation,
     # each merged while the next episode runs (its file was finished meanwhile).
-    recorder = RecorderProcess() if workers <= 1 and tmp is not None and _cpus() >= 2 else None
+    recorder = RecorderProcess() if workers <= 1 and tmp is not None and _spare_core() else None
 
     def merge(upto: int) -> None:
         nonlocal merged
@@ -579,6 +579,19 @@ def _cpus() -> int:
         return len(os.sched_getaffinity(0))
     except AttributeError:  # not Linux
         return os.cpu_count() or 1
+
+
+def _spare_core() -> bool:
+    """A CPU beside the simulation's that nothing else keeps busy: the 1-minute load
+    average leaves one whole CPU free. (On a busy second core the recorder process
+    slows the simulation down instead: 1.5 against 1.8 times real time here, beside a
+    nice-19 simulation.)"""
+    cpus = _cpus()
+    try:
+        load = os.getloadavg()[0]
+    except OSError:  # not available here
+        load = 0.0
+    return cpus >= 2 and load <= cpus - 1.0
 
 
 def _finished(futures: list[Future[Any]], taken: int) -> dict[int, Any]:
