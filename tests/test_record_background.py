@@ -123,3 +123,22 @@ def test_a_pool_of_one_records_through_the_recorder_process_the_same_run(tmp_pat
     topics = {m[0] for m in runs[True]}
     assert topics >= {"/rcs/camera_pair", "/truth/joint_states", "/rcs/trace"}
     assert runs[True] == runs[False]
+
+
+def test_a_core_kept_busy_by_another_process_is_not_spare():
+    import subprocess
+    import sys
+
+    from jtservo.experiments import runner
+
+    busy = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    try:
+        import time
+
+        time.sleep(0.3)  # it runs
+        assert runner._busy_cpus(0.3) > 0.8
+        if runner._cpus() <= 2:
+            assert not runner._spare_core()
+    finally:
+        busy.kill()
+        busy.wait()

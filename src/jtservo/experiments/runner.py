@@ -25,6 +25,7 @@ import multiprocessing as mp
 import os
 import shutil
 import tempfile
+import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor, wait
@@ -581,17 +582,40 @@ def _cpus() -> int:
         return os.cpu_count() or 1
 
 
-def _spare_core() -> bool:
-    """A CPU beside the simulation's that nothing else keeps busy: the 1-minute load
-    average leaves one whole CPU free. (On a busy second core the recorder process
-    slows the simulation down instead: 1.5 against 1.8 times real time here, beside a
-    nice-19 simulation.)"""
+def _spare_core(window_s: float = 0.1) -> bool:
+    """A CPU beside the simulation's that nothing else keeps busy: over ``window_s`` now,
+    the other processes' CPU time (``/proc/stat``; elsewhere the 1-minute load average)
+    leaves at least 1.5 CPUs idle. (On a busy second core the recorder process slows the
+    simulation down instead: 1.5 against 1.8 times real time here, beside a nice-19
+    simulation.)"""
     cpus = _cpus()
+    if cpus < 2:
+        return False
     try:
-        load = os.getloadavg()[0]
-    except OSError:  # not available here
-        load = 0.0
-    return cpus >= 2 and load <= cpus - 1.0
+        busy = _busy_cpus(window_s)
+    except (OSError, ValueError, IndexError):  # no /proc/stat here
+        try:
+            busy = os.getloadavg()[0]
+        except OSError:
+            busy = 0.0
+    return cpus - busy >= 1.5
+
+
+def _busy_cpus(window_s: float) -> float:
+    """How many CPUs were busy over the next ``window_s`` (this process sleeps), from
+    the kernel's counters."""
+
+    def sample() -> tuple[int, int]:
+        with open("/proc/stat") as f:
+            fields = [int(x) for x in f.readline().split()[1:]]
+        idle = fields[3] + fields[4]  # idle, iowait
+        return sum(fields[:8]) - idle, sum(fields[:8])
+
+    busy0, total0 = sample()
+    time.sleep(window_s)
+    busy1, total1 = sample()
+    n = os.cpu_count() or 1
+    return n * (busy1 - busy0) / max(total1 - total0, 1)
 
 
 def _finished(futures: list[Future[Any]], taken: int) -> dict[int, Any]:
