@@ -4,6 +4,9 @@ recorder dies."""
 
 from __future__ import annotations
 
+import subprocess
+import sys
+import time
 import warnings
 from pathlib import Path
 from typing import Any
@@ -126,15 +129,10 @@ def test_a_pool_of_one_records_through_the_recorder_process_the_same_run(tmp_pat
 
 
 def test_a_core_kept_busy_by_another_process_is_not_spare():
-    import subprocess
-    import sys
-
     from jtservo.experiments import runner
 
     busy = subprocess.Popen([sys.executable, "-c", "while True: pass"])
     try:
-        import time
-
         time.sleep(0.3)  # it runs
         assert runner._busy_cpus(0.3) > 0.8
         if runner._cpus() <= 2:
