@@ -25,7 +25,8 @@ are stable one at a time can still hold the wrist in a limit cycle between its l
 (issue 15 found one at 12000 / 400 N/m, N s/m: joints 5–7 at a limit 14–19 % of the time).
 
     python benchmarks/catch_budget.py --seed 1000 --trials 40 [--strategy S]
-        [--vision fast_camera] [--layout FILE] [--catch-file FILE] [--workers 2] [--json F]
+        [--vision fast_camera] [--camera rendered] [--layout FILE] [--catch-file FILE]
+        [--workers 2] [--json F]
 
 The cup's tolerance for reference: a 76.2 mm bore and a 40 mm ball leave 18 mm of
 centre error before the ball meets the rim at all.
@@ -155,6 +156,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--first", type=int, default=0)
     ap.add_argument("--strategy", default=None)
     ap.add_argument("--vision", default=None)
+    ap.add_argument(
+        "--camera", default=None, help="raster or rendered (the vision file's otherwise)"
+    )
     ap.add_argument("--layout", default=None)
     ap.add_argument("--catch-file", default=None)
     ap.add_argument("--config", default="seed")
@@ -166,6 +170,8 @@ def main(argv: list[str] | None = None) -> int:
         kw["strategy"] = a.strategy
     if a.vision:
         kw["vision_file"] = a.vision
+    if a.camera:
+        kw["camera"] = a.camera
     if a.layout:
         kw["layout_file"] = a.layout
     if a.catch_file:
