@@ -13,6 +13,7 @@ from jtservo.sensory import InvalidVisionError
 from jtservo.sensory.image import (
     Centroid,
     centroid,
+    connected_to,
     cumulative,
     difference,
     histograms,
@@ -215,6 +216,73 @@ def test_a_blob_cut_by_the_region_keeps_its_far_end_and_says_it_is_cut() -> None
     assert not clear.clipped and math.isnan(clear.far_y_px)  # no rank map: no far end
 
 
+def _cut_region() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """A region that stops at row 100 (its last two rows the edge band), the rank up
+    the image, and the column index as the map across: (roi, rank, edge, across)."""
+    roi = polygon_mask(SHAPE[1], SHAPE[0], [(0, 0), (160, 0), (160, 100), (0, 100)])
+    up = -np.broadcast_to((np.arange(SHAPE[0]) + 0.5)[:, None], SHAPE).astype(float)
+    edge = roi & (up < -98.0)
+    across = np.broadcast_to((np.arange(SHAPE[1]) + 0.5)[None, :], SHAPE).astype(float)
+    return roi, up, edge, np.ascontiguousarray(across)
+
+
+def test_connected_to_takes_the_blobs_that_touch_the_seeds() -> None:
+    m = np.zeros((8, 8), bool)
+    m[0:3, 0:2] = True  # a blob touching the seed
+    m[3, 2] = True  # joined to it diagonally (8-connected)
+    m[6:8, 6:8] = True  # another blob
+    seeds = np.zeros_like(m)
+    seeds[0, 0] = True
+    got = connected_to(m, seeds)
+    assert got.sum() == 7 and got[3, 2] and not got[6:, 6:].any()
+    assert not connected_to(m, np.zeros_like(m)).any()
+
+
+def test_the_cup_entering_across_the_bottom_is_left_out() -> None:
+    """The cup rising into the region across its bottom edge and moving: its blob joins
+    the mask; with ``drop_entering`` the ball clear of it is located as if it were not
+    there, and the cup's pixels are counted as dropped."""
+    roi, up, edge, _ = _cut_region()
+    a, b = (50.3, 40.6), (52.3, 48.6)
+    img_a = np.maximum(disc(a, 6.0), disc((110.0, 112.0), 20.0))
+    img_b = np.maximum(disc(b, 6.0), disc((118.0, 110.0), 20.0))
+    alone = locate(disc(a, 6.0), disc(b, 6.0), 40, roi, rank=up, edge=edge)
+    mixed = locate(img_a, img_b, 40, roi, rank=up, edge=edge)
+    assert mixed.clipped and abs(mixed.x_px - alone.x_px) > 5.0  # pulled toward the cup
+    got = locate(img_a, img_b, 40, roi, rank=up, edge=edge, drop_entering=True)
+    assert got.valid and not got.clipped and got.dropped > 0
+    assert (got.x_px, got.y_px, got.pixels) == (alone.x_px, alone.y_px, alone.pixels)
+    # Nothing clear of the edge band (the ball itself cut): every pixel counts.
+    low = locate(disc((80.0, 94.0), 6.0), disc((80.0, 102.0), 6.0), 40, roi, rank=up, edge=edge)
+    low_drop = locate(
+        disc((80.0, 94.0), 6.0),
+        disc((80.0, 102.0), 6.0),
+        40,
+        roi,
+        rank=up,
+        edge=edge,
+        drop_entering=True,
+    )
+    assert low_drop == low and low.clipped and low_drop.dropped == 0
+
+
+def test_a_fast_balls_second_image_cut_by_the_edge_is_kept() -> None:
+    """Two images of a fast ball apart, the second one in the edge band: it is the
+    ball's own (below the first, within its columns), not something entering."""
+    roi, up, edge, _ = _cut_region()
+    a, b = (80.0, 82.0), (82.0, 99.0)
+    plain = locate(disc(a, 6.0), disc(b, 6.0), 40, roi, rank=up, edge=edge)
+    got = locate(disc(a, 6.0), disc(b, 6.0), 40, roi, rank=up, edge=edge, drop_entering=True)
+    assert got == plain and got.clipped and got.dropped == 0
+
+
+def test_extent_across_is_the_blobs_width_on_the_map() -> None:
+    *_, across = _cut_region()
+    got = locate(disc((50.0, 40.0), 6.0), disc((60.0, 40.0), 6.0), 40, across=across)
+    assert got.extent_across == pytest.approx(10.0 + 2 * 6.0 - 1.0, abs=1.0)
+    assert math.isnan(locate(disc((50.0, 40.0), 6.0), disc((60.0, 40.0), 6.0), 40).extent_across)
+
+
 @settings(max_examples=40, deadline=None)
 @given(
     ax=st.floats(25.0, 135.0),
@@ -306,6 +374,7 @@ def test_polygon_mask_area_of_a_tilted_quadrilateral() -> None:
         (lambda: locate(empty(), empty(), 15, max_skew_px=-1.0), "max_skew_px"),
         (lambda: locate(empty(), empty(), 15, rank=np.zeros(SHAPE, int)), "rank"),
         (lambda: locate(empty(), empty(), 15, edge=np.ones((3, 3), bool)), "edge"),
+        (lambda: locate(empty(), empty(), 15, across=np.zeros(SHAPE, int)), "across"),
         (lambda: to_gray(np.zeros((4, 4), np.uint8)), "rgb"),
         (lambda: threshold(empty(), True), "level"),
         (lambda: histograms(empty()), "mask"),

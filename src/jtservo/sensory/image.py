@@ -221,6 +221,11 @@ class Centroid:
             px; NaN without a map or a pixel.
         clipped: some set pixel lies in the ``edge`` band :func:`locate` was given (the
             blob runs into the region's boundary there, so part of it is cut away).
+        dropped: set pixels left out as something entering the region across the
+            ``edge`` band (``drop_entering``), not the ball.
+        extent_across: the largest minus the smallest value of the ``across`` map
+            :func:`locate` was given over the set pixels (e.g. the blob's width along
+            the board's edge, m); NaN without a map or a pixel.
     """
 
     x_px: float
@@ -232,6 +237,72 @@ class Centroid:
     far_x_px: float = math.nan
     far_y_px: float = math.nan
     clipped: bool = False
+    dropped: int = 0
+    extent_across: float = math.nan
+
+
+def _dilate8(m: Mask) -> Mask:
+    """``m`` grown by one pixel to its 8 neighbours."""
+    out = m.copy()
+    out[1:, :] |= m[:-1, :]
+    out[:-1, :] |= m[1:, :]
+    grown = out.copy()
+    grown[:, 1:] |= out[:, :-1]
+    grown[:, :-1] |= out[:, 1:]
+    return grown
+
+
+def _drop_entering(mask: Mask, edge: Mask, min_pixels: int) -> tuple[Mask, int]:
+    """``mask`` without the blobs that enter it across ``edge`` (see :func:`locate`),
+    and how many pixels those were."""
+    entering = connected_to(mask, edge)
+    if not entering.any():
+        return mask, 0
+    clear = mask & ~entering
+    if int(np.count_nonzero(clear)) < min_pixels:
+        return mask, 0
+    # A blob entering within the columns of the clear pixels, widened by half their
+    # width each side, and starting within their height below them, is the ball's own
+    # lower part (a fast ball's two images apart, the second one cut by the edge):
+    # kept. The cup's image is wider than that, or further down.
+    cols = np.nonzero(clear.any(axis=0))[0]
+    rows = np.nonzero(clear.any(axis=1))[0]
+    half = 0.5 * (cols[-1] - cols[0] + 1)
+    lo, hi = cols[0] - half, cols[-1] + half
+    below = rows[-1] + (rows[-1] - rows[0] + 1)  # rows grow down the image
+    drop = np.zeros_like(mask)
+    rest = entering.copy()
+    while rest.any():
+        r, c = np.argwhere(rest)[0]
+        seed = np.zeros_like(mask)
+        seed[r, c] = True
+        blob = connected_to(rest, seed)
+        rest &= ~blob
+        bc = np.nonzero(blob.any(axis=0))[0]
+        top = int(np.nonzero(blob.any(axis=1))[0][0])
+        if bc[0] < lo or bc[-1] > hi or top > below:
+            drop |= blob
+    return mask & ~drop, int(np.count_nonzero(drop))
+
+
+def connected_to(mask: Mask, seeds: Mask) -> Mask:
+    """The pixels of ``mask`` joined to a pixel of ``mask & seeds`` through set pixels
+    (8-connected): the blobs of ``mask`` that touch ``seeds``, bool (H, W)."""
+    m = _mask("mask", mask)
+    grown = m & _mask("seeds", seeds, m.shape)
+    if not grown.any():
+        return grown
+    rows, cols = np.nonzero(m.any(axis=1))[0], np.nonzero(m.any(axis=0))[0]
+    box = (slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1))
+    sub_m, sub = m[box], grown[box]
+    while True:  # a blob's geodesic length of steps, on its bounding box only
+        nxt = _dilate8(sub) & sub_m
+        if np.array_equal(nxt, sub):
+            break
+        sub = nxt
+    out = np.zeros_like(m)
+    out[box] = sub
+    return out
 
 
 def locate(
@@ -243,6 +314,8 @@ def locate(
     max_skew_px: float | None = DEFAULT_MAX_SKEW_PX,
     rank: NDArray[np.float64] | None = None,
     edge: Mask | None = None,
+    drop_entering: bool = False,
+    across: NDArray[np.float64] | None = None,
 ) -> Centroid:
     """The moving ball's centroid in two images of the same field (seed §4.2).
 
@@ -264,6 +337,14 @@ def locate(
             ``far_y_px``). A blob cut by the region's boundary keeps its far end.
         edge: pixels of a boundary band, bool (H, W): ``clipped`` when a set pixel is in
             it.
+        drop_entering: leave out the blobs (8-connected) that touch the ``edge`` band
+            when at least ``min_pixels`` set pixels remain apart from them: something
+            that moves into the region across that edge (the cup and the arm, from below
+            the board's edge) is not the ball while the ball is seen clear of it. With
+            nothing clear of them (the ball itself cut by the edge, or run into the
+            cup), every set pixel counts, as without.
+        across: a value per pixel, float (H, W) (e.g. the board's ``u``): its range
+            over the set pixels is ``extent_across``.
 
     Raises:
         InvalidVisionError: malformed images, mask or settings (``field`` names it).
@@ -286,6 +367,10 @@ def locate(
         )
     ranks = None if rank is None else _rank("rank", rank, diff.shape)
     edges = None if edge is None else _mask("edge", edge, diff.shape)
+    acr = None if across is None else _rank("across", across, diff.shape)
+    dropped = 0
+    if drop_entering and edges is not None:
+        mask, dropped = _drop_entering(mask, edges, int(min_pixels))
     hx, hy = histograms(mask)
     n = int(cumulative(hx)[-1])
     if n == 0:
@@ -300,4 +385,8 @@ def locate(
         r, c = np.unravel_index(int(np.argmax(np.where(mask, ranks, -np.inf))), mask.shape)
         far_x, far_y = float(c) + 0.5, float(r) + 0.5  # the pixel's centre
     clipped = edges is not None and bool((mask & edges).any())
-    return Centroid(x, y, n, bool(valid), mx, my, far_x, far_y, clipped)
+    extent = math.nan
+    if acr is not None:
+        values = acr[mask]
+        extent = float(values.max() - values.min())
+    return Centroid(x, y, n, bool(valid), mx, my, far_x, far_y, clipped, dropped, extent)

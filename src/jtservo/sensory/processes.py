@@ -77,6 +77,7 @@ class ImageProcessing(CyclicProcess):
         cols, rows = np.meshgrid(np.arange(v.width) + 0.5, np.arange(v.height) + 0.5)
         uv = calib.image_to_board(np.column_stack((cols.ravel(), rows.ravel())))
         self.v_map = np.ascontiguousarray(uv[:, 1].reshape(v.height, v.width))
+        self.u_map = np.ascontiguousarray(uv[:, 0].reshape(v.height, v.width))
         px_m = float(np.median(np.abs(np.diff(self.v_map, axis=0))[self.roi[1:]]))
         self.edge = self.roi & (self.v_map < b + 1.5 * px_m)
 
@@ -93,8 +94,12 @@ class ImageProcessing(CyclicProcess):
             v.min_pixels,
             rank=self.v_map,
             edge=self.edge,
+            drop_entering=v.drop_blobs_from_bottom,
+            across=self.u_map,
         )
         valid = c.valid and c.pixels <= v.max_pixels
+        if c.clipped and v.max_cut_width_m > 0.0 and c.extent_across > v.max_cut_width_m:
+            valid = False  # the ball's blob joined with the cup's, which rises into view
         io.write(
             "ball_image",
             t_sample=rec.t_sample,

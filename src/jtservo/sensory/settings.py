@@ -55,6 +55,14 @@ class VisionSettings(SettingsBase):
         cut_blob_from_far_end: a blob cut by the region's bottom edge gives the ball's
             v from its far end up the slope (:class:`~jtservo.sensory.world_model.
             CutBlobCentre`) instead of its centroid, which rides up the slope there.
+        drop_blobs_from_bottom: Image Processing leaves out the blobs that touch the
+            region's bottom row (the cup and the arm moving in the rendered camera's
+            view enter the region there) while the ball is seen clear of them
+            (:func:`~jtservo.sensory.image.locate`'s ``drop_entering``).
+        max_cut_width_m: a blob that reaches the region's bottom row and is wider
+            along the edge than this (pixel centres, m) is rejected: the ball's blob
+            joined with the cup's (the ball's own is its 40 mm and its travel across
+            between the two images). 0: no limit.
         calibration_file: the camera calibration (None: the packaged one).
         board_file: the taught board pose (None: the packaged one).
 
@@ -81,6 +89,8 @@ class VisionSettings(SettingsBase):
     roi_bottom_m: Annotated[float, Real(0.0, 0.3, "m")] = 0.03
     max_speed_m_s: Annotated[float, Real(0.1, 50.0, "m/s")] = 4.0
     cut_blob_from_far_end: Flag = True
+    drop_blobs_from_bottom: Flag = True
+    max_cut_width_m: Annotated[float, Real(0.0, 1.0, "m")] = 0.065
     calibration_file: OptionalPath = None
     board_file: OptionalPath = None
 
