@@ -283,6 +283,47 @@ def test_extent_across_is_the_blobs_width_on_the_map() -> None:
     assert math.isnan(locate(disc((50.0, 40.0), 6.0), disc((60.0, 40.0), 6.0), 40).extent_across)
 
 
+def test_the_far_cap_is_the_top_of_the_first_image() -> None:
+    """The far cap (the set pixels within ``cap`` of the far end on the rank map) of a
+    ball moving down and across: centred across on the first image, its width that of
+    a disc's cap; a cup's blob joined below it changes neither."""
+    roi, up, edge, across = _cut_region()
+    a, b = (60.0, 70.0), (64.0, 82.0)
+    alone = locate(disc(a, 8.0), disc(b, 8.0), 40, roi, rank=up, edge=edge, across=across, cap=4.0)
+    assert alone.cap_x_px == pytest.approx(a[0], abs=0.3)
+    assert alone.cap_y_px < a[1] - 4.0 and alone.cap_pixels > 10
+    assert alone.cap_extent_across == pytest.approx(2 * math.sqrt(8.0**2 - 4.0**2), abs=2.0)
+    cup_a, cup_b = disc((70.0, 116.0), 30.0), disc((76.0, 116.0), 30.0)
+    joined = locate(
+        np.maximum(disc(a, 8.0), cup_a),
+        np.maximum(disc(b, 8.0), cup_b),
+        40,
+        roi,
+        rank=up,
+        edge=edge,
+        across=across,
+        cap=4.0,
+    )
+    assert joined.clipped and joined.extent_across > 40.0  # one blob, wider than a ball
+    assert (joined.cap_x_px, joined.cap_y_px) == (alone.cap_x_px, alone.cap_y_px)
+    assert math.isnan(locate(disc(a, 8.0), disc(b, 8.0), 40, rank=up).cap_x_px)  # no cap
+
+
+def test_a_joined_blob_is_placed_from_its_far_cap() -> None:
+    from jtservo.sensory.world_model import CutBlobCentre
+
+    cut = CutBlobCentre(keep=3, max_age_s=0.5)
+    assert cut.from_cap(0.0, 0.1, 0.2) is None  # no uncut blob seen yet
+    for k, (dv, du) in enumerate(((0.030, -0.004), (0.031, -0.005), (0.029, -0.006))):
+        cut.centre_v(0.1 * k, 0.5, 0.5 + dv, False, du)
+    got = cut.from_cap(0.25, 0.1, 0.2)
+    assert got == pytest.approx((0.1 + 0.005, 0.2 - 0.030))
+    assert cut.from_cap(0.9, 0.1, 0.2) is None  # too old to say anything
+    seed_style = CutBlobCentre()
+    seed_style.centre_v(0.0, 0.5, 0.53, False)  # no cap offset given
+    assert seed_style.from_cap(0.1, 0.1, 0.2) is None
+
+
 @settings(max_examples=40, deadline=None)
 @given(
     ax=st.floats(25.0, 135.0),
@@ -375,6 +416,7 @@ def test_polygon_mask_area_of_a_tilted_quadrilateral() -> None:
         (lambda: locate(empty(), empty(), 15, rank=np.zeros(SHAPE, int)), "rank"),
         (lambda: locate(empty(), empty(), 15, edge=np.ones((3, 3), bool)), "edge"),
         (lambda: locate(empty(), empty(), 15, across=np.zeros(SHAPE, int)), "across"),
+        (lambda: locate(empty(), empty(), 15, cap=-1.0), "cap"),
         (lambda: to_gray(np.zeros((4, 4), np.uint8)), "rgb"),
         (lambda: threshold(empty(), True), "level"),
         (lambda: histograms(empty()), "mask"),

@@ -51,6 +51,9 @@ def schemas(width: int, height: int) -> tuple[RecordSchema, ...]:
             Field("far_x_px", (), "f8", "the blob's pixel highest up the slope, x"),
             Field("far_y_px", (), "f8", "the blob's pixel highest up the slope, y"),
             Field("clipped", (), "u1", "1: the blob runs into the region's bottom edge"),
+            Field("merged", (), "u1", "1: the blob is joined with the cup's, coming in there"),
+            Field("cap_x_px", (), "f8", "centroid of the blob's far cap, x"),
+            Field("cap_y_px", (), "f8", "centroid of the blob's far cap, y"),
         ),
         "Image Processing → Ball World Model; t_sample is the pair's mid time",
     )

@@ -226,6 +226,9 @@ class Centroid:
         extent_across: the largest minus the smallest value of the ``across`` map
             :func:`locate` was given over the set pixels (e.g. the blob's width along
             the board's edge, m); NaN without a map or a pixel.
+        cap_x_px, cap_y_px, cap_pixels, cap_extent_across: the far cap, the set pixels
+            within ``cap`` (on the ``rank`` map) of the far end: its centroid, px, its
+            pixel count and its ``extent_across``; NaN (0 pixels) without ``cap``.
     """
 
     x_px: float
@@ -239,6 +242,10 @@ class Centroid:
     clipped: bool = False
     dropped: int = 0
     extent_across: float = math.nan
+    cap_x_px: float = math.nan
+    cap_y_px: float = math.nan
+    cap_pixels: int = 0
+    cap_extent_across: float = math.nan
 
 
 def _dilate8(m: Mask) -> Mask:
@@ -316,6 +323,7 @@ def locate(
     edge: Mask | None = None,
     drop_entering: bool = False,
     across: NDArray[np.float64] | None = None,
+    cap: float = 0.0,
 ) -> Centroid:
     """The moving ball's centroid in two images of the same field (seed §4.2).
 
@@ -345,6 +353,8 @@ def locate(
             cup), every set pixel counts, as without.
         across: a value per pixel, float (H, W) (e.g. the board's ``u``): its range
             over the set pixels is ``extent_across``.
+        cap: with ``rank``, the depth of the blob's far cap on the rank map (e.g. m
+            down the slope from the far end), > 0; 0: no cap.
 
     Raises:
         InvalidVisionError: malformed images, mask or settings (``field`` names it).
@@ -368,6 +378,8 @@ def locate(
     ranks = None if rank is None else _rank("rank", rank, diff.shape)
     edges = None if edge is None else _mask("edge", edge, diff.shape)
     acr = None if across is None else _rank("across", across, diff.shape)
+    if isinstance(cap, bool) or not isinstance(cap, int | float) or not 0.0 <= cap < math.inf:
+        raise InvalidVisionError("cap", f"{cap!r}", "a finite number ≥ 0")
     dropped = 0
     if drop_entering and edges is not None:
         mask, dropped = _drop_entering(mask, edges, int(min_pixels))
@@ -381,12 +393,39 @@ def locate(
     if max_skew_px is not None:
         valid = valid and max(abs(x - mx), abs(y - my)) <= max_skew_px
     far_x = far_y = math.nan
+    cap_x = cap_y = cap_extent = math.nan
+    cap_n = 0
     if ranks is not None:
-        r, c = np.unravel_index(int(np.argmax(np.where(mask, ranks, -np.inf))), mask.shape)
+        ranked = np.where(mask, ranks, -np.inf)
+        r, c = np.unravel_index(int(np.argmax(ranked)), mask.shape)
         far_x, far_y = float(c) + 0.5, float(r) + 0.5  # the pixel's centre
+        if cap > 0.0:
+            in_cap = ranked >= ranks[r, c] - cap
+            rows, cols = np.nonzero(in_cap)
+            cap_n = int(rows.size)
+            cap_x, cap_y = float(cols.mean()) + 0.5, float(rows.mean()) + 0.5
+            if acr is not None:
+                values = acr[in_cap]
+                cap_extent = float(values.max() - values.min())
     clipped = edges is not None and bool((mask & edges).any())
     extent = math.nan
     if acr is not None:
         values = acr[mask]
         extent = float(values.max() - values.min())
-    return Centroid(x, y, n, bool(valid), mx, my, far_x, far_y, clipped, dropped, extent)
+    return Centroid(
+        x,
+        y,
+        n,
+        bool(valid),
+        mx,
+        my,
+        far_x,
+        far_y,
+        clipped,
+        dropped,
+        extent,
+        cap_x,
+        cap_y,
+        cap_n,
+        cap_extent,
+    )

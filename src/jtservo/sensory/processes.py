@@ -54,6 +54,14 @@ def load_calibration(settings: VisionSettings) -> CameraCalibration:
     return calib
 
 
+#: The far cap of a blob (Image Processing's ``cap``): the set pixels within this
+#: share of the ball's radius of its far end up the slope (the first exposure's top).
+CAP_DEPTH_RADII = 0.5
+#: The widest far cap that is the ball's, along the edge, beyond its diameter, m (the
+#: ball's cap at half its radius is 35 mm wide; the cup's rim is wider).
+CAP_WIDTH_MARGIN_M = 0.005
+
+
 class ImageProcessing(CyclicProcess):
     """The centroid of the moving ball in each image pair (seed §4.2)."""
 
@@ -80,6 +88,9 @@ class ImageProcessing(CyclicProcess):
         self.u_map = np.ascontiguousarray(uv[:, 0].reshape(v.height, v.width))
         px_m = float(np.median(np.abs(np.diff(self.v_map, axis=0))[self.roi[1:]]))
         self.edge = self.roi & (self.v_map < b + 1.5 * px_m)
+        r = workcell().ball.radius_m
+        self.cap_m = CAP_DEPTH_RADII * r
+        self.max_cap_width_m = 2.0 * r + CAP_WIDTH_MARGIN_M
 
     def run(self, io: Io) -> None:
         rec = io.read("camera_pair")
@@ -96,10 +107,18 @@ class ImageProcessing(CyclicProcess):
             edge=self.edge,
             drop_entering=v.drop_blobs_from_bottom,
             across=self.u_map,
+            cap=self.cap_m,
         )
         valid = c.valid and c.pixels <= v.max_pixels
-        if c.clipped and v.max_cut_width_m > 0.0 and c.extent_across > v.max_cut_width_m:
-            valid = False  # the ball's blob joined with the cup's, which rises into view
+        merged = c.clipped and v.max_cut_width_m > 0.0 and c.extent_across > v.max_cut_width_m
+        if merged:
+            # The ball's blob joined with the cup's, which rises into view across the
+            # region's bottom: the ball is its far cap, where that is ball-sized.
+            valid = (
+                c.cap_pixels >= 1
+                and c.cap_extent_across <= self.max_cap_width_m
+                and c.pixels >= v.min_pixels
+            )
         io.write(
             "ball_image",
             t_sample=rec.t_sample,
@@ -111,6 +130,9 @@ class ImageProcessing(CyclicProcess):
             far_x_px=c.far_x_px if valid else np.nan,
             far_y_px=c.far_y_px if valid else np.nan,
             clipped=int(valid and c.clipped),
+            merged=int(valid and merged),
+            cap_x_px=c.cap_x_px if valid else np.nan,
+            cap_y_px=c.cap_y_px if valid else np.nan,
         )
 
 
@@ -143,10 +165,21 @@ class BallWorldModel(CyclicProcess):
         if int(rec["valid"]):
             uv = self.calib.image_to_board(np.array([rec["x_px"], rec["y_px"]]))
             u, v = float(uv[0]), float(uv[1])
+            placed: tuple[float, float] | None = (u, v)
             if self.cut is not None:
                 far = self.calib.image_to_board(np.array([rec["far_x_px"], rec["far_y_px"]]))
-                v = self.cut.centre_v(rec.t_sample, v, float(far[1]), bool(rec["clipped"]))
-            sample = BallSample(rec.t_sample, (u, v), int(rec["index"]))
+                cap = self.calib.image_to_board(np.array([rec["cap_x_px"], rec["cap_y_px"]]))
+                if int(rec["merged"]):
+                    placed = self.cut.from_cap(rec.t_sample, float(cap[0]), float(far[1]))
+                else:
+                    v = self.cut.centre_v(
+                        rec.t_sample, v, float(far[1]), bool(rec["clipped"]), float(cap[0]) - u
+                    )
+                    placed = (u, v)
+            elif int(rec["merged"]):
+                placed = None  # the centroid is the cup's as much as the ball's
+            if placed is not None:
+                sample = BallSample(rec.t_sample, placed, int(rec["index"]))
         accepted = self.tracker.update(sample)
         tr = self.tracker
         if tr.last is None:

@@ -60,9 +60,11 @@ class VisionSettings(SettingsBase):
             view enter the region there) while the ball is seen clear of them
             (:func:`~jtservo.sensory.image.locate`'s ``drop_entering``).
         max_cut_width_m: a blob that reaches the region's bottom row and is wider
-            along the edge than this (pixel centres, m) is rejected: the ball's blob
-            joined with the cup's (the ball's own is its 40 mm and its travel across
-            between the two images). 0: no limit.
+            along the edge than this (pixel centres, m) is the ball's blob joined with
+            the cup's (the ball's own is its 40 mm and its travel across between the two
+            images): the ball is placed from the blob's far cap, or the blob rejected
+            where that cap is wider than the ball (:meth:`~jtservo.sensory.world_model.
+            CutBlobCentre.from_cap`). 0: no such test.
         calibration_file: the camera calibration (None: the packaged one).
         board_file: the taught board pose (None: the packaged one).
 

@@ -108,6 +108,12 @@ class CutBlobCentre:
     centimetres. So a cut blob's centre is its far end less the median distance
     measured on the last ``keep`` uncut blobs of the same roll (within ``max_age_s``).
 
+    A blob joined with the cup's (the rendered camera sees the cup rise into the region
+    across its bottom edge, and the ball runs into it there) has a centroid that is
+    neither's, across as well: :meth:`from_cap` places it from its far cap (the set
+    pixels just below the far end, the first exposure's top) across and from its far
+    end up the slope, less their distances from the centre on the last uncut blobs.
+
     Args:
         keep: uncut blobs whose far-end distance is kept, ≥ 1.
         max_age_s: an uncut blob older than this says nothing of the present roll, s.
@@ -120,16 +126,31 @@ class CutBlobCentre:
             raise InvalidVisionError("max_age_s", f"{max_age_s!r}", "a finite number > 0 s")
         self.keep = keep
         self.max_age_s = max_age_s
-        self._seen: list[tuple[float, float]] = []  # (t s, far end − centre m)
+        # (t s, far end − centre in v m, far cap − centre in u m)
+        self._seen: list[tuple[float, float, float]] = []
 
-    def centre_v(self, t: float, v_centroid: float, v_far: float, cut: bool) -> float:
+    def centre_v(
+        self, t: float, v_centroid: float, v_far: float, cut: bool, u_cap_offset: float = math.nan
+    ) -> float:
         """The blob's centre v at sample time ``t`` (s) from its centroid's and far end's
         v (m) and whether it is cut; a cut blob with no recent uncut one keeps its
-        centroid (nothing better is known)."""
+        centroid (nothing better is known). An uncut blob's ``u_cap_offset`` (its far
+        cap's u less its centroid's, m) is kept for :meth:`from_cap`."""
         if not cut:
-            self._seen = [*self._seen, (t, v_far - v_centroid)][-self.keep :]
+            self._seen = [*self._seen, (t, v_far - v_centroid, u_cap_offset)][-self.keep :]
             return v_centroid
-        recent = [d for ts, d in self._seen if t - ts <= self.max_age_s]
+        recent = [d for ts, d, _ in self._seen if t - ts <= self.max_age_s]
         if not recent:
             return v_centroid
         return v_far - float(np.median(recent))
+
+    def from_cap(self, t: float, u_cap: float, v_far: float) -> tuple[float, float] | None:
+        """The centre (u, v) m at sample time ``t`` (s) of a blob joined with another
+        from its far cap's u and far end's v (m), or None without a recent uncut blob
+        to measure their distances from the centre on."""
+        recent = [(d, e) for ts, d, e in self._seen if t - ts <= self.max_age_s]
+        recent = [(d, e) for d, e in recent if math.isfinite(e)]
+        if not recent:
+            return None
+        dv, du = np.median(np.array(recent), axis=0)
+        return u_cap - float(du), v_far - float(dv)
