@@ -13,6 +13,7 @@ from jtservo.sensory import InvalidVisionError
 from jtservo.sensory.image import (
     Centroid,
     centroid,
+    connected_to,
     cumulative,
     difference,
     histograms,
@@ -215,6 +216,114 @@ def test_a_blob_cut_by_the_region_keeps_its_far_end_and_says_it_is_cut() -> None
     assert not clear.clipped and math.isnan(clear.far_y_px)  # no rank map: no far end
 
 
+def _cut_region() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """A region that stops at row 100 (its last two rows the edge band), the rank up
+    the image, and the column index as the map across: (roi, rank, edge, across)."""
+    roi = polygon_mask(SHAPE[1], SHAPE[0], [(0, 0), (160, 0), (160, 100), (0, 100)])
+    up = -np.broadcast_to((np.arange(SHAPE[0]) + 0.5)[:, None], SHAPE).astype(float)
+    edge = roi & (up < -98.0)
+    across = np.broadcast_to((np.arange(SHAPE[1]) + 0.5)[None, :], SHAPE).astype(float)
+    return roi, up, edge, np.ascontiguousarray(across)
+
+
+def test_connected_to_takes_the_blobs_that_touch_the_seeds() -> None:
+    m = np.zeros((8, 8), bool)
+    m[0:3, 0:2] = True  # a blob touching the seed
+    m[3, 2] = True  # joined to it diagonally (8-connected)
+    m[6:8, 6:8] = True  # another blob
+    seeds = np.zeros_like(m)
+    seeds[0, 0] = True
+    got = connected_to(m, seeds)
+    assert got.sum() == 7 and got[3, 2] and not got[6:, 6:].any()
+    assert not connected_to(m, np.zeros_like(m)).any()
+
+
+def test_the_cup_entering_across_the_bottom_is_left_out() -> None:
+    """The cup rising into the region across its bottom edge and moving: its blob joins
+    the mask; with ``drop_entering`` the ball clear of it is located as if it were not
+    there, and the cup's pixels are counted as dropped."""
+    roi, up, edge, _ = _cut_region()
+    a, b = (50.3, 40.6), (52.3, 48.6)
+    img_a = np.maximum(disc(a, 6.0), disc((110.0, 112.0), 20.0))
+    img_b = np.maximum(disc(b, 6.0), disc((118.0, 110.0), 20.0))
+    alone = locate(disc(a, 6.0), disc(b, 6.0), 40, roi, rank=up, edge=edge)
+    mixed = locate(img_a, img_b, 40, roi, rank=up, edge=edge)
+    assert mixed.clipped and abs(mixed.x_px - alone.x_px) > 5.0  # pulled toward the cup
+    got = locate(img_a, img_b, 40, roi, rank=up, edge=edge, drop_entering=True)
+    assert got.valid and not got.clipped and got.dropped > 0
+    assert (got.x_px, got.y_px, got.pixels) == (alone.x_px, alone.y_px, alone.pixels)
+    # Nothing clear of the edge band (the ball itself cut): every pixel counts.
+    low = locate(disc((80.0, 94.0), 6.0), disc((80.0, 102.0), 6.0), 40, roi, rank=up, edge=edge)
+    low_drop = locate(
+        disc((80.0, 94.0), 6.0),
+        disc((80.0, 102.0), 6.0),
+        40,
+        roi,
+        rank=up,
+        edge=edge,
+        drop_entering=True,
+    )
+    assert low_drop == low and low.clipped and low_drop.dropped == 0
+
+
+def test_a_fast_balls_second_image_cut_by_the_edge_is_kept() -> None:
+    """Two images of a fast ball apart, the second one in the edge band: it is the
+    ball's own (below the first, within its columns), not something entering."""
+    roi, up, edge, _ = _cut_region()
+    a, b = (80.0, 82.0), (82.0, 99.0)
+    plain = locate(disc(a, 6.0), disc(b, 6.0), 40, roi, rank=up, edge=edge)
+    got = locate(disc(a, 6.0), disc(b, 6.0), 40, roi, rank=up, edge=edge, drop_entering=True)
+    assert got == plain and got.clipped and got.dropped == 0
+
+
+def test_extent_across_is_the_blobs_width_on_the_map() -> None:
+    *_, across = _cut_region()
+    got = locate(disc((50.0, 40.0), 6.0), disc((60.0, 40.0), 6.0), 40, across=across)
+    assert got.extent_across == pytest.approx(10.0 + 2 * 6.0 - 1.0, abs=1.0)
+    assert math.isnan(locate(disc((50.0, 40.0), 6.0), disc((60.0, 40.0), 6.0), 40).extent_across)
+
+
+def test_the_far_cap_is_the_top_of_the_first_image() -> None:
+    """The far cap (the set pixels within ``cap`` of the far end on the rank map) of a
+    ball moving down and across: centred across on the first image, its width that of
+    a disc's cap; a cup's blob joined below it changes neither."""
+    roi, up, edge, across = _cut_region()
+    a, b = (60.0, 70.0), (64.0, 82.0)
+    alone = locate(disc(a, 8.0), disc(b, 8.0), 40, roi, rank=up, edge=edge, across=across, cap=4.0)
+    assert alone.cap_x_px == pytest.approx(a[0], abs=0.3)
+    assert alone.cap_y_px < a[1] - 4.0 and alone.cap_pixels > 10
+    assert alone.cap_extent_across == pytest.approx(2 * math.sqrt(8.0**2 - 4.0**2), abs=2.0)
+    cup_a, cup_b = disc((70.0, 116.0), 30.0), disc((76.0, 116.0), 30.0)
+    joined = locate(
+        np.maximum(disc(a, 8.0), cup_a),
+        np.maximum(disc(b, 8.0), cup_b),
+        40,
+        roi,
+        rank=up,
+        edge=edge,
+        across=across,
+        cap=4.0,
+    )
+    assert joined.clipped and joined.extent_across > 40.0  # one blob, wider than a ball
+    assert (joined.cap_x_px, joined.cap_y_px) == (alone.cap_x_px, alone.cap_y_px)
+    assert math.isnan(locate(disc(a, 8.0), disc(b, 8.0), 40, rank=up).cap_x_px)  # no cap
+
+
+def test_a_joined_blob_is_placed_from_its_far_cap() -> None:
+    from jtservo.sensory.world_model import CutBlobCentre
+
+    cut = CutBlobCentre(keep=3, max_age_s=0.5)
+    assert cut.from_cap(0.0, 0.1, 0.2) is None  # no uncut blob seen yet
+    for k, (dv, du) in enumerate(((0.030, -0.004), (0.031, -0.005), (0.029, -0.006))):
+        cut.centre_v(0.1 * k, 0.5, 0.5 + dv, False, du)
+    got = cut.from_cap(0.25, 0.1, 0.2)
+    assert got == pytest.approx((0.1 + 0.005, 0.2 - 0.030))
+    assert cut.from_cap(0.9, 0.1, 0.2) is None  # too old to say anything
+    seed_style = CutBlobCentre()
+    seed_style.centre_v(0.0, 0.5, 0.53, False)  # no cap offset given
+    assert seed_style.from_cap(0.1, 0.1, 0.2) is None
+
+
 @settings(max_examples=40, deadline=None)
 @given(
     ax=st.floats(25.0, 135.0),
@@ -306,6 +415,8 @@ def test_polygon_mask_area_of_a_tilted_quadrilateral() -> None:
         (lambda: locate(empty(), empty(), 15, max_skew_px=-1.0), "max_skew_px"),
         (lambda: locate(empty(), empty(), 15, rank=np.zeros(SHAPE, int)), "rank"),
         (lambda: locate(empty(), empty(), 15, edge=np.ones((3, 3), bool)), "edge"),
+        (lambda: locate(empty(), empty(), 15, across=np.zeros(SHAPE, int)), "across"),
+        (lambda: locate(empty(), empty(), 15, cap=-1.0), "cap"),
         (lambda: to_gray(np.zeros((4, 4), np.uint8)), "rgb"),
         (lambda: threshold(empty(), True), "level"),
         (lambda: histograms(empty()), "mask"),
