@@ -181,7 +181,6 @@ class BackgroundRecorder:
         self.path = str(path)
         self.system = system
         plant = system.plant
-        self._plant = plant
         ft = plant.has_sensor("ft_force")
         self._ft = ft
         self._moving = _moving_geoms(plant.model)
@@ -242,7 +241,8 @@ class BackgroundRecorder:
     def write_points(self, topic: str, t_s: np.ndarray, p: np.ndarray) -> None:
         """Writes a path (N,) s, (N, 3) world m, as PointStamped messages."""
         self._flush()
-        msg = ("points", topic, np.asarray(t_s, dtype=float), np.asarray(p, dtype=float))
+        # Copies: the sending thread pickles them later.
+        msg = ("points", topic, np.array(t_s, dtype=float), np.array(p, dtype=float))
         self._keep(msg, msg[2].nbytes + msg[3].nbytes)
         self.process.send(msg)
 
