@@ -45,6 +45,7 @@ import numpy as np
 from jtservo.rcs import interrupt
 from jtservo.rcs.schema import RecordSchema
 from jtservo.rcs.trace import Trace
+from jtservo.record import scene3d
 from jtservo.record.system import Segment, SystemChannels, write_trace
 from jtservo.record.writer import RunWriter
 
@@ -183,7 +184,7 @@ class BackgroundRecorder:
         plant = system.plant
         ft = plant.has_sensor("ft_force")
         self._ft = ft
-        self._moving = _moving_geoms(plant.model)
+        self._moving = scene3d.scene_geoms(plant.model)[2]  # as SystemChannels.moving
         seg = (segment.name, segment.kind, segment.offset_ns)
         schemas = dict(system.store.schemas)
         #: Every command sent, kept until the file is closed (the fallback replays them;
@@ -297,12 +298,6 @@ class BackgroundRecorder:
             3,
         )
         _Session.replay(sent)
-
-
-def _moving_geoms(model: Any) -> list[int]:
-    from jtservo.record import scene3d
-
-    return scene3d.scene_geoms(model)[2]
 
 
 class _Session:

@@ -262,10 +262,18 @@ def _dilate8(m: Mask) -> Mask:
 def _drop_entering(mask: Mask, edge: Mask, min_pixels: int) -> tuple[Mask, int]:
     """``mask`` without the blobs that enter it across ``edge`` (see :func:`locate`),
     and how many pixels those were."""
-    entering = connected_to(mask, edge)
-    if not entering.any():
+    blobs: list[Mask] = []  # each blob that touches the edge, flooded once
+    seeds = mask & edge
+    while seeds.any():
+        r, c = np.argwhere(seeds)[0]
+        seed = np.zeros_like(mask)
+        seed[r, c] = True
+        blob = connected_to(mask, seed)
+        blobs.append(blob)
+        seeds &= ~blob
+    if not blobs:
         return mask, 0
-    clear = mask & ~entering
+    clear = mask & ~np.logical_or.reduce(blobs)
     if int(np.count_nonzero(clear)) < min_pixels:
         return mask, 0
     # A blob entering within the columns of the clear pixels, widened by half their
@@ -278,13 +286,7 @@ def _drop_entering(mask: Mask, edge: Mask, min_pixels: int) -> tuple[Mask, int]:
     lo, hi = cols[0] - half, cols[-1] + half
     below = rows[-1] + (rows[-1] - rows[0] + 1)  # rows grow down the image
     drop = np.zeros_like(mask)
-    rest = entering.copy()
-    while rest.any():
-        r, c = np.argwhere(rest)[0]
-        seed = np.zeros_like(mask)
-        seed[r, c] = True
-        blob = connected_to(rest, seed)
-        rest &= ~blob
+    for blob in blobs:
         bc = np.nonzero(blob.any(axis=0))[0]
         top = int(np.nonzero(blob.any(axis=1))[0][0])
         if bc[0] < lo or bc[-1] > hi or top > below:
