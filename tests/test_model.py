@@ -206,6 +206,9 @@ def test_elbow_angle_matches_geometric_definition(model: ArmModel, q: np.ndarray
     psi_ref, _ = _elbow_reference(model, q)
     assert _wrap(psi - psi_ref) == pytest.approx(0.0, abs=1e-12)
     assert model.elbow_angle(q) == psi
+    # Forward Kinematics' ψ alone, after the servo's kinematics pass: the same bits.
+    model.cartesian(np.asarray(q, dtype=float))
+    assert model.elbow_angle_after_cartesian() == model.elbow_after_cartesian()[0] == psi
 
 
 @pytest.mark.parametrize("q", ELBOW_Q)
@@ -275,6 +278,7 @@ def test_elbow_is_flagged_degenerate_when_arm_is_vertical_straight() -> None:
     straight = ArmModel(dataclasses.replace(s, a=np.zeros(7)))
     psi, row = straight.elbow(np.zeros(7))
     assert psi == 0.0
+    assert straight.elbow_angle_after_cartesian() == 0.0
     np.testing.assert_array_equal(row, 0.0)
 
 

@@ -65,6 +65,13 @@ U_WALL = 0.5 * workcell().board.size_m - BALL_RADIUS
 # --------------------------------------------------------------------------- helpers
 
 
+def _frozen_diags(kp: ArrayLike, kv: ArrayLike) -> tuple[Array, Array]:
+    """The diagonal matrices of two gain vectors, read-only."""
+    Kp, Kv = np.diag(kp), np.diag(kv)
+    Kp.flags.writeable = Kv.flags.writeable = False
+    return Kp, Kv
+
+
 def _rot(axis: Array, angle: float) -> Array:
     return quat_to_matrix(quat_from_rotvec(np.asarray(axis, float) * angle))
 
@@ -212,6 +219,11 @@ class CatchController:
             int(plan.slide_from),
         )
         self._track_count = 0
+        # The constant gain matrices, built once (each step used to build them anew):
+        # read-only, as the Gains made from them freeze them anyway.
+        self._K_min = _frozen_diags(plan.Kp_min, plan.Kv_min)
+        self._K_max = _frozen_diags(plan.Kp_max, plan.Kv_max)
+        self._K_estimate = _frozen_diags(plan.estimate_Kp, plan.estimate_Kv)
 
     @property
     def passed_t(self) -> float | None:
@@ -290,8 +302,8 @@ class CatchController:
         """The command for this cycle from the latest ball state and tool feedback
         (sampled at ``t_fb``, s; default now)."""
         plan = self.plan
-        Kp_max, Kv_max = np.diag(plan.Kp_max), np.diag(plan.Kv_max)
-        Kp, Kv = np.diag(plan.Kp_min), np.diag(plan.Kv_min)
+        Kp_max, Kv_max = self._K_max
+        Kp, Kv = self._K_min
         phase = "waiting"
         t_catch = math.nan
         v_ff = np.zeros(3)
@@ -371,7 +383,7 @@ class CatchController:
         edge one horizon (``horizon_periods`` of the vision's update period) past its
         newest sample (or lost near the edge); its gains; the phase."""
         plan = self.plan
-        Kp, Kv = np.diag(plan.estimate_Kp), np.diag(plan.estimate_Kv)
+        Kp, Kv = self._K_estimate
         if self.match is not None:
             return Kp, Kv, "at the edge"
         if ball is None or ball.count < 1:

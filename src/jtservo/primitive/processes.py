@@ -197,6 +197,9 @@ class PrimitiveExecution(CyclicProcess):
         self._cart: CartesianTrajectory | None = None
         self._joint: JointTrajectory | None = None
         self._catch: CatchController | None = None
+        # The catch's last gains, kept while its Kp and Kv are the same (read-only)
+        # arrays: constant gains are checked once, not every cycle.
+        self._catch_gains: Gains | None = None
         self.catch_log: list[tuple[float, str, Array]] = []  # (t, phase, mouth goal)
         self._rejected = 0
         self._reason = 0
@@ -323,7 +326,10 @@ class PrimitiveExecution(CyclicProcess):
         ):
             self._state = "done"
         self._status(io, c.p, c.R, c.v, np.zeros(7))
-        return ServoCommand(Mode.WORLD, Gains(c.Kp, c.Kv), c.p, c.R, c.v)
+        gains = self._catch_gains
+        if gains is None or gains.Kp is not c.Kp or gains.Kv is not c.Kv:
+            gains = self._catch_gains = Gains(c.Kp, c.Kv)
+        return ServoCommand(Mode.WORLD, gains, c.p, c.R, c.v)
 
     def run(self, io: Io) -> None:
         plan = io.read("primitive_plan")

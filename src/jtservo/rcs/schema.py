@@ -17,6 +17,7 @@ Header fields (every record):
 
 from __future__ import annotations
 
+import struct
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -32,6 +33,12 @@ HEADER: tuple[tuple[str, str], ...] = (
     ("clock", "<u8"),
 )
 HEADER_BYTES = 32  # the header's size; the fields start after it
+#: The header's bytes as (seq, stamp, t_sample, clock): read and written in one call
+#: (a record's hot path; the four fields one by one cost five times as much).
+HEADER_STRUCT = struct.Struct("<QddQ")
+#: (stamp, t_sample, clock), from byte 8 on: what a write stamps.
+STAMP_STRUCT = struct.Struct("<ddQ")
+STAMP_OFFSET = 8
 HEADER_NAMES = frozenset(n for n, _ in HEADER)
 _KINDS = {"f8": "<f8", "i8": "<i8", "u1": "u1"}
 
@@ -77,6 +84,7 @@ class RecordSchema:
     fields: tuple[Field, ...]
     doc: str = ""
     dtype: np.dtype[Any] = field(init=False, repr=False, compare=False)
+    _names: frozenset[str] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         names = [f.name for f in self.fields]
@@ -86,7 +94,9 @@ class RecordSchema:
         spec = list(HEADER) + [(f.name, _KINDS[f.dtype], f.shape) for f in self.fields]
         dtype = np.dtype(spec, align=True)
         assert dtype.fields is not None and dtype.fields["clock"][1] + 8 == HEADER_BYTES
+        assert [dtype.fields[n][1] for n, _ in HEADER] == [0, 8, 16, 24]  # HEADER_STRUCT
         object.__setattr__(self, "dtype", dtype)
+        object.__setattr__(self, "_names", frozenset(names))  # what a write may set
 
     @property
     def nbytes(self) -> int:
@@ -103,8 +113,9 @@ class RecordSchema:
 
     def pack(self, out: np.ndarray, values: Mapping[str, Any]) -> None:
         """Writes ``values`` into the (1,) structured array ``out``; unknown names raise."""
+        names = self._names
         for name, value in values.items():
-            if name not in (self.dtype.names or ()) or name in HEADER_NAMES:
+            if name not in names:
                 raise BufferUsageError(f"{self.name}: no field '{name}'")
             try:
                 out[name][0] = value

@@ -20,6 +20,7 @@ from __future__ import annotations
 import ctypes
 import math
 import platform
+import struct
 import sys
 import threading
 import time
@@ -34,12 +35,23 @@ import numpy as np
 
 from jtservo.rcs.clock import SIMULATED, ClockDomain
 from jtservo.rcs.exceptions import BufferUsageError, ClockDomainError, ReadTimeoutError
-from jtservo.rcs.schema import HEADER_BYTES, RecordSchema, schema_map
+from jtservo.rcs.schema import (
+    HEADER_BYTES,
+    HEADER_STRUCT,
+    STAMP_OFFSET,
+    STAMP_STRUCT,
+    RecordSchema,
+    schema_map,
+)
 
 #: The domain of writes made before a real-time run's clock is set.
 UNSTARTED = ClockDomain("unstarted")
 _ALIGN = 64  # records on their own cache lines, so two writers never share one
 _COUNTER = 8  # the seqlock word before each record
+
+
+_UNREAD = object()  # a field not looked up yet
+_SEQ_STRUCT = struct.Struct("<Q")  # the header's first field
 
 
 class Record:
@@ -55,21 +67,26 @@ class Record:
         clock: the id of the writer's clock domain (0 if never written).
     """
 
-    __slots__ = ("_data", "clock", "name", "seq", "stamp", "t_sample")
+    __slots__ = ("_data", "_fields", "clock", "name", "seq", "stamp", "t_sample")
 
     def __init__(self, name: str, data: np.ndarray) -> None:
         self.name = name
         self._data = data
-        self.seq = int(data["seq"][0])
-        self.stamp = float(data["stamp"][0])
-        self.t_sample = float(data["t_sample"][0]) if self.seq else math.nan
-        self.clock = int(data["clock"][0])
+        # Each field's value once looked up (a record is never written again, and its
+        # arrays are read-only: every read of a field can share one view).
+        self._fields: dict[str, Any] = {}
+        self.seq, self.stamp, t_sample, self.clock = HEADER_STRUCT.unpack_from(data)
+        self.t_sample = t_sample if self.seq else math.nan
 
     def __getitem__(self, field: str) -> Any:
+        value = self._fields.get(field, _UNREAD)
+        if value is not _UNREAD:
+            return value
         try:
             value = self._data[field][0]
         except (ValueError, KeyError):
             raise BufferUsageError(f"{self.name}: no field '{field}'") from None
+        self._fields[field] = value
         return value
 
     def raw(self) -> np.ndarray:
@@ -167,9 +184,7 @@ class Store(ABC):
         s = self.schema(name)
         rec = np.zeros(1, dtype=s.dtype)
         s.pack(rec, values)
-        rec["stamp"] = stamp
-        rec["t_sample"] = t_sample
-        rec["clock"] = self.clock.id
+        STAMP_STRUCT.pack_into(rec, STAMP_OFFSET, stamp, t_sample, self.clock.id)
         return rec
 
     @abstractmethod
@@ -239,7 +254,7 @@ class LocalStore(Store):
 
     def _store(self, name: str, rec: np.ndarray) -> int:
         seq = self._latest[name].seq + 1
-        rec["seq"] = seq
+        _SEQ_STRUCT.pack_into(rec, 0, seq)  # rec["seq"] = seq, in a fifth of the time
         self._latest[name] = Record(name, _frozen(rec))
         return seq
 

@@ -214,6 +214,14 @@ class ArmModel:
         J_w = pin.getJointJacobian(self.model, self.data, WRIST_JOINT, _LWA)[:3]
         return _elbow_angle_and_row(p, dvec, J_e, J_w)
 
+    def elbow_angle_after_cartesian(self) -> float:
+        """ψ alone at the q of the last :meth:`cartesian` call, rad: the first value of
+        :meth:`elbow_after_cartesian`, bit for bit, without its Jacobian row (Forward
+        Kinematics publishes ψ only; the row is most of the cost)."""
+        o = self.data.oMi
+        s = o[SHOULDER_JOINT].translation
+        return _elbow_angle(o[ELBOW_JOINT].translation - s, o[WRIST_JOINT].translation - s)
+
     def elbow_angle(self, q: ArrayLike) -> float:
         """Elbow angle ψ, rad (see :meth:`elbow`)."""
         return self.elbow(q)[0]
@@ -248,15 +256,33 @@ def nullspace_projector_of(J: Array) -> Array:
     return lost @ lost.T
 
 
-def _elbow_angle_and_row(p: Array, dvec: Array, J_e: Array, J_w: Array) -> tuple[float, Array]:
+_ElbowTerms = tuple[float, Array, Array, float, float, float, float]
+
+
+def _elbow_geometry(p: Array, dvec: Array) -> _ElbowTerms:
+    """ψ's terms from the elbow p and the wrist dvec (both from the shoulder, m): the
+    shoulder→wrist length L and unit u, z × p, z·u, u·p, and ψ = atan2(Y, X)'s Y, X."""
     L = float(np.linalg.norm(dvec))
     u = dvec / L
-    # z × p and u × z for z = (0, 0, 1), written out: np.cross costs ~20 µs a call.
+    # z × p for z = (0, 0, 1), written out: np.cross costs ~20 µs a call.
     zp = np.array([-p[1], p[0], 0.0])
-    uz = np.array([u[1], -u[0], 0.0])
     zu, up = float(u[2]), float(u @ p)
     Y = float(u @ zp)
     X = float(p[2]) - zu * up
+    return L, u, zp, zu, up, Y, X
+
+
+def _elbow_angle(p: Array, dvec: Array) -> float:
+    """ψ alone (0 where it is undefined), computed as :func:`_elbow_angle_and_row` does."""
+    *_, Y, X = _elbow_geometry(p, dvec)
+    if X * X + Y * Y < ELBOW_DEGENERATE_M2:
+        return 0.0
+    return float(np.arctan2(Y, X))
+
+
+def _elbow_angle_and_row(p: Array, dvec: Array, J_e: Array, J_w: Array) -> tuple[float, Array]:
+    L, u, zp, zu, up, Y, X = _elbow_geometry(p, dvec)
+    uz = np.array([u[1], -u[0], 0.0])  # u × z, written out
     r2 = X * X + Y * Y
     if r2 < ELBOW_DEGENERATE_M2:
         return 0.0, np.zeros(J_e.shape[1])

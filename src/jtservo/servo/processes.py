@@ -136,7 +136,7 @@ class ForwardKinematics(_Modelling):
         q = jf["q"]
         p, R, _ = self.model.cartesian(q)
         p, R = p.copy(), R.copy()
-        psi, _ = self.model.elbow_after_cartesian()
+        psi = self.model.elbow_angle_after_cartesian()
         io.write("cartesian_feedback", t_sample=jf.t_sample, p=p, R=R, elbow=psi, q=q)
 
 
@@ -221,6 +221,7 @@ class JobAssigner(CyclicProcess):
     def __init__(self, settings: ServoSettings) -> None:
         self.settings = settings
         self._cmd_seq = 0
+        self._gains = bufs.GainsCache()  # a new goal with the same gains: not checked again
         self._target: ServoCommand | None = None
         self._issued: ServoCommand | None = None
         self._mode: Mode | None = None
@@ -250,7 +251,7 @@ class JobAssigner(CyclicProcess):
         if rec.seq != self._cmd_seq:
             self._cmd_seq = rec.seq
             try:
-                self._target = bufs.decode(rec)
+                self._target = bufs.decode(rec, self._gains)
             except InvalidInputError:
                 self._rejected += 1
             else:
