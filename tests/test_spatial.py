@@ -271,3 +271,31 @@ def test_compiled_world_error_matches_the_reference(axis, angle, base, dp):
     else:
         np.testing.assert_allclose(np.abs(got[3:]), np.abs(ref[3:]), atol=1e-6)
     np.testing.assert_allclose(np.linalg.norm(got[3:]), angle, atol=1e-9)
+
+
+@SETTINGS
+@given(unit_quats(), unit_quats())
+def test_the_matrix_and_product_are_the_same_bits_on_numpy_scalars(
+    a: np.ndarray, b: np.ndarray
+) -> None:
+    # The functions compute on Python floats for speed; the lockstep runs must stay
+    # bit for bit what they were on NumPy's float64 scalars (the same IEEE doubles).
+    w, x, y, z = (np.float64(v) for v in a)
+    R = np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+    assert quat_to_matrix(a).tobytes() == R.tobytes()
+    bw, bx, by, bz = (np.float64(v) for v in b)
+    ab = np.array(
+        [
+            w * bw - x * bx - y * by - z * bz,
+            w * bx + x * bw + y * bz - z * by,
+            w * by - x * bz + y * bw + z * bx,
+            w * bz + x * by - y * bx + z * bw,
+        ]
+    )
+    assert quat_mul(a, b).tobytes() == ab.tobytes()

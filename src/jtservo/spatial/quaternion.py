@@ -24,6 +24,14 @@ UNIT_NORM_TOLERANCE = 1e-3
 Vec = NDArray[np.float64]
 
 
+def _floats(q: Vec) -> Vec | list[float]:
+    """A float64 array's values as Python floats (the same doubles: the arithmetic on
+    them gives the same bits, at a third of the cost of NumPy scalars'), else ``q``."""
+    if type(q) is np.ndarray and q.dtype == np.float64:
+        return q.tolist()  # type: ignore[no-any-return]
+    return q
+
+
 def unit_quaternion(field: str, value: ArrayLike) -> Vec:
     """Checks a user quaternion (w, x, y, z) and returns it normalised.
 
@@ -47,8 +55,8 @@ def unit_quaternion(field: str, value: ArrayLike) -> Vec:
 
 def quat_mul(a: Vec, b: Vec) -> Vec:
     """Hamilton product a ⊗ b; the rotation b is applied first."""
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
+    aw, ax, ay, az = _floats(a)
+    bw, bx, by, bz = _floats(b)
     return np.array(
         [
             aw * bw - ax * bx - ay * by - az * bz,
@@ -91,7 +99,7 @@ def quat_from_rotvec(r: Vec) -> Vec:
 
 def quat_to_matrix(q: Vec) -> NDArray[np.float64]:
     """3×3 rotation matrix of a unit quaternion (w, x, y, z)."""
-    w, x, y, z = q
+    w, x, y, z = _floats(q)
     return np.array(
         [
             [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
