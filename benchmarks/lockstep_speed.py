@@ -16,11 +16,18 @@ It prints one line per trial (wall s, simulated s, real-time factor), the whole 
 real-time factor (simulated / wall of the trials, as ``jtservo catch`` reports it), the
 digest, and with ``--profile N`` the N entries of a cProfile of the trials with the most
 time of their own.
+
+With ``--budget`` it prints where a simulated second's wall time goes, without a
+profiler's overhead: each process's own code (the executor's meter of it, the trace's
+``host_ns``), the devices (the controller with its plant's physics, the camera's frame
+grabber), the episode's per-tick judge, common-memory writes, and what is left (the
+executor's scheduling, the episode's steps). A real-time factor of 5 leaves 200 ms.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import cProfile
 import hashlib
 import io
@@ -30,11 +37,13 @@ import pstats
 import sys
 import tempfile
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+from jtservo.experiments import runner
 from jtservo.experiments.catch import CatchSettings, CatchTrial
 from jtservo.experiments.runner import run_episode
 from jtservo.record.exceptions import RecordError
@@ -66,12 +75,118 @@ def _result_fields(result: object) -> dict[str, object]:
     return {k: v for k, v in summary.items() if k not in ("wall_s", "real_time_factor")}
 
 
+class _Budget:
+    """Wall time of each part of the lockstep systems built while it is on, by wrapping
+    the parts of each system as it is built (instance attributes: nothing else changes).
+    """
+
+    _PHYSICS, _AFTER_TICK = "plant.step", "after_tick"
+
+    def __init__(self) -> None:
+        self.ns: dict[str, int] = {}
+        self.process_ns: dict[str, int] = {}
+        self.writes_ns = [0, 0]  # common-memory writes: outside the devices, inside
+        self.sim_s = 0.0
+        self._in_device = 0
+        self._systems: list[Any] = []
+        self._build = runner.lockstep_system
+
+    def _timed(
+        self, label: str, fn: Callable[..., Any], device: bool = False
+    ) -> Callable[..., Any]:
+        ns = self.ns
+        ns.setdefault(label, 0)
+
+        def timed(*args: Any, **kwargs: Any) -> Any:
+            t0 = time.perf_counter_ns()
+            self._in_device += device
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                self._in_device -= device
+                ns[label] += time.perf_counter_ns() - t0
+
+        return timed
+
+    def _timed_write(self, fn: Callable[..., Any]) -> Callable[..., Any]:
+        def timed(*args: Any, **kwargs: Any) -> Any:
+            t0 = time.perf_counter_ns()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                self.writes_ns[self._in_device > 0] += time.perf_counter_ns() - t0
+
+        return timed
+
+    def _wrap(self, setup: Any) -> Any:
+        system = self._build(setup)
+        for name, device in system.executor.devices_by_name.items():
+            device.advance = self._timed(name, device.advance, device=True)
+            if name == "controller" and device.after_tick is not None:
+                device.after_tick = self._timed(self._AFTER_TICK, device.after_tick)
+        system.plant.step = self._timed(self._PHYSICS, system.plant.step)
+        system.store.write = self._timed_write(system.store.write)
+        self._systems.append(system)
+        return system
+
+    def __enter__(self) -> _Budget:
+        runner.lockstep_system = self._wrap
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        runner.lockstep_system = self._build
+        for system in self._systems:
+            self.sim_s += system.now
+            for name, times in system.trace.host_ns.items():
+                self.process_ns[name] = self.process_ns.get(name, 0) + sum(times)
+        self._systems.clear()
+
+    def report(self, wall_s: float) -> str:
+        """The table: ms of wall time per simulated second."""
+        per = 1e-6 / self.sim_s
+
+        def row(label: str, ns: float) -> str:
+            return f"  {label:52s} {ns * per:7.1f}"
+
+        lines = [f"budget: wall ms per simulated second ({self.sim_s:.2f} s simulated)"]
+        procs = sum(self.process_ns.values())
+        lines.append(row("processes' own code", procs))
+        for name, ns in sorted(self.process_ns.items(), key=lambda kv: -kv[1]):
+            lines.append(row(f"  {name}", ns))
+        devices = 0
+        for name, ns in self.ns.items():
+            if name in (self._PHYSICS, self._AFTER_TICK):
+                continue
+            devices += ns
+            lines.append(row(f"device: {name}", ns))
+            if name == "controller":
+                lines.append(
+                    row("  of it: the plant's physics (Plant.step)", self.ns[self._PHYSICS])
+                )
+                lines.append(
+                    row(
+                        "  of it: after each tick (log, ball, judge)",
+                        self.ns.get(self._AFTER_TICK, 0),
+                    )
+                )
+        outside, inside = self.writes_ns
+        lines.append(row("common-memory writes, the processes' (commits)", outside))
+        lines.append(row("  (and the devices', counted in theirs)", inside))
+        rest = wall_s * 1e9 - procs - devices - outside
+        lines.append(row("the rest: the executor's scheduling, the episode", rest))
+        lines.append(row("total", wall_s * 1e9))
+        return "\n".join(lines)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--trials", type=int, default=10)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-record", action="store_true", help="run the trials unrecorded")
     ap.add_argument("--profile", type=int, default=0, metavar="N", help="print a profile")
+    ap.add_argument(
+        "--budget", action="store_true", help="print where a simulated second's time goes"
+    )
     ap.add_argument(
         "--background",
         action="store_true",
@@ -91,7 +206,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         from jtservo.record.background import RecorderProcess
 
         recorder = RecorderProcess()
-    with tempfile.TemporaryDirectory() as tmp:
+    budget = _Budget() if args.budget else None
+    with tempfile.TemporaryDirectory() as tmp, budget or contextlib.nullcontext():
         for i in range(args.trials):
             trial = CatchTrial(settings, args.seed, i)
             path = None if args.no_record else Path(tmp) / f"trial{i}.mcap"
@@ -126,6 +242,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         f"episodes' CPU time {sum(cpus):.2f} s: simulated / CPU {sum(sims) / sum(cpus):.2f})"
     )
     print(f"digest {digest.hexdigest()}")
+    if budget is not None:
+        print(budget.report(sum(walls)))
     if prof is not None:
         out = io.StringIO()
         pstats.Stats(prof, stream=out).sort_stats("tottime").print_stats(args.profile)
