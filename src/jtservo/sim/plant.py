@@ -59,6 +59,19 @@ class Plant:
         self._tau_limit = arm.limits.torque
         self._brake: tuple[Array, Array, Array] | None = None
         self._sensor_mean = np.zeros(self.model.nsensordata)
+        self._sensor_slices: dict[str, slice] = {}  # by name: the model never changes
+        # Views into the MjData arrays that step() reads and writes every physics step,
+        # made once (the arrays live as long as self.data; reset() keeps them), and the
+        # scratch vectors of the friction, so that a step allocates nothing.
+        d = self.data
+        self._qpos, self._qvel = d.qpos[:NJ], d.qvel[:NJ]
+        self._ctrl, self._qfrc = d.ctrl[:NJ], d.qfrc_applied[:NJ]
+        self._sensordata = d.sensordata
+        # −|q̇|/v_s is computed as |q̇|/(−v_s): the same number (IEEE division is
+        # correctly rounded, so the sign can go on either side), one operation fewer.
+        self._neg_stribeck_v = -self._stribeck_v
+        self._sign, self._decay = np.empty(NJ), np.empty(NJ)
+        self._brake_f, self._brake_tmp = np.empty(NJ), np.empty(NJ)
         self.reset(arm.ready_q)
 
     @property
@@ -128,12 +141,15 @@ class Plant:
         return self._sensor_mean[self._sensor_slice(name)].copy()
 
     def _sensor_slice(self, name: str) -> slice:
-        try:
-            s = self.model.sensor(name)
-        except KeyError:
-            raise SimulationError(f"sensor: no sensor named {name!r} in the model") from None
-        adr, dim = int(s.adr[0]), int(s.dim[0])
-        return slice(adr, adr + dim)
+        sl = self._sensor_slices.get(name)
+        if sl is None:  # looked up once per name (a recorder asks every tick)
+            try:
+                s = self.model.sensor(name)
+            except KeyError:
+                raise SimulationError(f"sensor: no sensor named {name!r} in the model") from None
+            adr, dim = int(s.adr[0]), int(s.dim[0])
+            sl = self._sensor_slices[name] = slice(adr, adr + dim)
+        return sl
 
     def contact_force(self, geom: str) -> Array:
         """The total contact force on the geom ``geom``, world frame (3,), N.
@@ -205,20 +221,36 @@ class Plant:
         Raises:
             SimulationError: the state became non-finite.
         """
-        qvel = self.data.qvel[:NJ]
-        qpos = self.data.qpos[:NJ]
+        model, data, step = self.model, self.data, mujoco.mj_step
+        qvel, qpos, qfrc, sensordata = self._qvel, self._qpos, self._qfrc, self._sensordata
+        drop, neg_vs = self._friction_drop, self._neg_stribeck_v
+        sign, decay = self._sign, self._decay
         brake = self._brake
         acc = np.zeros(self.model.nsensordata)
         for _ in range(n):
-            v = qvel
-            f = self._friction_drop * np.sign(v) * (1.0 - np.exp(-np.abs(v) / self._stribeck_v))
-            if brake is not None:
+            v = qvel  # a view: the velocity this physics step starts from
+            # f = drop · sign(v) · (1 − exp(−|v|/v_s)), written into qfrc_applied through
+            # scratch vectors: the same operations, in the same order, without temporaries.
+            np.multiply(drop, np.sign(v, out=sign), out=sign)
+            np.abs(v, out=decay)
+            np.divide(decay, neg_vs, out=decay)
+            np.exp(decay, out=decay)
+            np.subtract(1.0, decay, out=decay)
+            if brake is None:
+                np.multiply(sign, decay, out=qfrc)
+            else:
                 q_lock, k, d = brake
-                f = f + k * (q_lock - qpos) - d * v
-                self.data.ctrl[:NJ] = 0.0
-            self.data.qfrc_applied[:NJ] = f
-            mujoco.mj_step(self.model, self.data)
-            acc += self.data.sensordata
+                f, tmp = self._brake_f, self._brake_tmp
+                np.multiply(sign, decay, out=f)
+                # f + k·(q_lock − q) − d·v, in that order
+                np.subtract(q_lock, qpos, out=tmp)
+                np.multiply(k, tmp, out=tmp)
+                np.add(f, tmp, out=f)
+                np.multiply(d, v, out=tmp)
+                np.subtract(f, tmp, out=qfrc)
+                self._ctrl[:] = 0.0
+            step(model, data)
+            acc += sensordata
         self._sensor_mean = acc / max(n, 1)
-        if not np.isfinite(self.data.qpos).all():
-            raise SimulationError(f"simulation diverged at t = {self.data.time:.4f} s")
+        if not np.isfinite(data.qpos).all():
+            raise SimulationError(f"simulation diverged at t = {data.time:.4f} s")
