@@ -52,12 +52,15 @@ class FrameGrabber:
         self._a: tuple[NDArray[np.uint8], float] | None = None
         self._b: tuple[NDArray[np.uint8], float] | None = None
         self.pairs = 0
+        # The next event (exposure a, exposure b or the write), kept up to date by
+        # advance(): the executor asks for it and calls advance() at every instant.
+        self._next_ns = self._times()[0]
 
     def _times(self) -> tuple[int, int, int]:
         t_a = self._t0 + self._k * self.period_ns
         return t_a, t_a + self.frame_ns, t_a + self.frame_ns + self.readout_ns
 
-    def next_event_ns(self, now_ns: int) -> int | None:
+    def _next_event(self) -> int:
         t_a, t_b, t_w = self._times()
         if self._a is None:
             return t_a
@@ -65,7 +68,12 @@ class FrameGrabber:
             return t_b
         return t_w
 
+    def next_event_ns(self, now_ns: int) -> int | None:
+        return self._next_ns
+
     def advance(self, t_ns: int) -> None:
+        if t_ns < self._next_ns:
+            return  # nothing due (most instants: the processes' and the controller's)
         while True:
             t_a, t_b, t_w = self._times()
             if self._a is None and t_a <= t_ns:
@@ -87,4 +95,5 @@ class FrameGrabber:
                 self._a = self._b = None
                 self._k += 1
             else:
+                self._next_ns = self._next_event()
                 return
