@@ -23,11 +23,11 @@ from jtservo.rcs.store import Record, Store
 from jtservo.servo.link import COMMAND, FEEDBACK
 
 
-def _arrived(rec: Record, transfer_s: float, now: float, clock: ClockDomain) -> bool:
+def _arrived(rec: Record, transfer_ns: int, now: float, clock: ClockDomain) -> bool:
     # In integer ns, so a packet due exactly at a tick is there at that tick; a packet
     # stamped on another clock than the receiver's is refused.
     rec.check_clock(clock)
-    return to_ns(now) >= to_ns(rec.stamp) + to_ns(transfer_s)
+    return to_ns(now) >= to_ns(rec.stamp) + transfer_ns
 
 
 class SerialLink:
@@ -49,9 +49,26 @@ class SerialLink:
         on_write: Callable[[str, int, float, float], None] | None = None,
     ):
         self.store = store
-        self.command_transfer_s = command_transfer_s
-        self.feedback_transfer_s = feedback_transfer_s
+        self._command_transfer_s = command_transfer_s
+        self._feedback_transfer_s = feedback_transfer_s
+        # In ns once (the transfer times are fixed): every arrival test needs them.
+        self._command_transfer_ns = to_ns(command_transfer_s)
+        self._feedback_transfer_ns = to_ns(feedback_transfer_s)
         self.on_write = on_write
+        # next_arrival_ns()'s answer and the two records it was computed from: a
+        # LocalStore hands out the same Record until the next write, and the lockstep
+        # executor asks at nearly every instant, between few writes.
+        self._arrival: tuple[Record | None, Record | None, int | None] = (None, None, None)
+
+    @property
+    def command_transfer_s(self) -> float:
+        """One-way time of a command packet, s."""
+        return self._command_transfer_s
+
+    @property
+    def feedback_transfer_s(self) -> float:
+        """One-way time of a feedback packet, s."""
+        return self._feedback_transfer_s
 
     def _write(self, name: str, values: dict[str, Any], now: float, t_sample: float) -> int:
         seq = self.store.write(name, values, now, t_sample)
@@ -79,7 +96,7 @@ class SerialLink:
         if (
             rec.seq
             and int(rec["reply_to"]) == packet
-            and _arrived(rec, self.feedback_transfer_s, now, self.store.clock)
+            and _arrived(rec, self._feedback_transfer_ns, now, self.store.clock)
         ):
             return rec
         return None
@@ -90,7 +107,7 @@ class SerialLink:
         if self.store.seq(COMMAND.name) <= after_packet:
             return None
         rec = self.store.read(COMMAND.name)
-        return rec if _arrived(rec, self.command_transfer_s, now, self.store.clock) else None
+        return rec if _arrived(rec, self._command_transfer_ns, now, self.store.clock) else None
 
     def send_feedback(
         self,
@@ -110,12 +127,14 @@ class SerialLink:
 
     def next_arrival_ns(self) -> int | None:
         """When the newest packet in flight arrives, ns (for the lockstep executor)."""
+        cmd, fb = self.store.read(COMMAND.name), self.store.read(FEEDBACK.name)
+        last_cmd, last_fb, last = self._arrival
+        if cmd is last_cmd and fb is last_fb:
+            return last  # the same records as last time (a record never changes)
         out = []
-        for name, dt in (
-            (COMMAND.name, self.command_transfer_s),
-            (FEEDBACK.name, self.feedback_transfer_s),
-        ):
-            rec = self.store.read(name)
+        for rec, dt in ((cmd, self.command_transfer_s), (fb, self.feedback_transfer_s)):
             if rec.seq and not math.isnan(rec.stamp):
                 out.append(to_ns(rec.stamp + dt))
-        return max(out) if out else None
+        arrival = max(out) if out else None
+        self._arrival = (cmd, fb, arrival)
+        return arrival
