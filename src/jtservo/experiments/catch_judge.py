@@ -66,9 +66,20 @@ def ball_in_cup(model: mujoco.MjModel, data: mujoco.MjData, cup: str = CUP) -> b
     """
     site = model.site(f"{cup}_bore")
     r, half_h = float(site.size[0]), float(site.size[1])
-    R = data.site_xmat[site.id].reshape(3, 3)
-    local = R.T @ (data.xpos[model.body(BALL).id] - data.site_xpos[site.id])
+    return _in_bore(data, site.id, model.body(BALL).id, r, half_h)
+
+
+def _in_bore(data: mujoco.MjData, site: int, ball: int, r: float, half_h: float) -> bool:
+    # ball_in_cup's test, given the model's ids and sizes (the judge looks them up once).
+    R = data.site_xmat[site].reshape(3, 3)
+    local = R.T @ (data.xpos[ball] - data.site_xpos[site])
     return bool(np.hypot(local[0], local[1]) < r and abs(local[2]) < half_h)
+
+
+def _norm(x: Array) -> float:
+    # np.linalg.norm's own arithmetic for a real vector, sqrt(x · x), without its
+    # argument handling (the judge takes a norm every tick).
+    return float(np.sqrt(x.dot(x)))
 
 
 @dataclass
@@ -113,6 +124,13 @@ class CatchJudge:
         self.cup_geoms = {g for g in range(m.ngeom) if m.geom_bodyid[g] == self.cup_body}
         self.mouth_site = m.site(f"{CUP}_bore").id
         self.depth = 2.0 * float(m.site_size[self.mouth_site][1])
+        # Model constants the judge needs every tick, looked up once: the bore's radius
+        # and half height (ball_in_cup's), the ball's body, and the height above the
+        # mouth under which the ball rests on the base.
+        self._half = float(m.site_size[self.mouth_site][1])
+        self._bore_r = float(m.site_size[self.mouth_site][0])
+        self._ball_body = m.body(BALL).id
+        self._base_level = -self.depth + BALL_RADIUS + 0.008
         self.board = board
         self.record = record
         self.paths = Paths()
@@ -136,30 +154,32 @@ class CatchJudge:
     def mouth(self) -> tuple[Array, Array]:
         """The mouth's centre (the rim plane's) and the cup's axis, world."""
         R = self.d.site_xmat[self.mouth_site].reshape(3, 3)
-        half = float(self.m.site_size[self.mouth_site][1])
-        return self.d.site_xpos[self.mouth_site] + half * R[:, 2], R[:, 2]
+        return self.d.site_xpos[self.mouth_site] + self._half * R[:, 2], R[:, 2]
 
     def __call__(self, t: float, plant: Plant) -> None:
         if not self.released:
             return
         p, v = self.ball()
+        # p, mouth and vm are this call's own arrays (not views of the data) and nothing
+        # changes them after, so the paths and the crossing keep them without copies.
         mouth, axis = self.mouth()
         if self.start_mouth is None:
-            self.start_mouth = mouth.copy()
-        self.moved_m = max(self.moved_m, float(np.linalg.norm(mouth - self.start_mouth)))
+            self.start_mouth = mouth
+        self.moved_m = max(self.moved_m, _norm(mouth - self.start_mouth))
         vm = np.zeros(3)
         if self.prev_mouth is not None and t > self.prev_mouth[0]:
             vm = (mouth - self.prev_mouth[1]) / (t - self.prev_mouth[0])
-        self.prev_mouth = (t, mouth.copy())
+        self.prev_mouth = (t, mouth)
         if self.record:
             self.paths.t.append(t)
             self.paths.ball.append(p)
-            self.paths.mouth.append(mouth.copy())
-        bv = float(self.board.to_board(p)[1])
+            self.paths.mouth.append(mouth)
+        uvn = self.board.to_board(p)
+        bv = float(uvn[1])
         if self.t_exit is None and self.prev_v is not None and bv < 0.0 <= self.prev_v:
             self.t_exit = t
-            self.exit_u = float(self.board.to_board(p)[0])
-            self.exit_speed = float(np.linalg.norm(v))
+            self.exit_u = float(uvn[0])
+            self.exit_speed = _norm(v)
         self.prev_v = bv
         if self.t_exit is None:
             return  # on the board: nothing to judge yet
@@ -171,15 +191,14 @@ class CatchJudge:
                 if (g1 == ball and g2 in cup) or (g2 == ball and g1 in cup):
                     self.touched = True
                     break
-        inside = ball_in_cup(self.m, self.d)
+        inside = _in_bore(self.d, self.mouth_site, self._ball_body, self._bore_r, self._half)
         self.entered |= inside
-        if self.cross is None:
-            rel = p - mouth
-            if float(rel @ axis) < 0.0 or self.touched:
-                self.cross = (p.copy(), mouth.copy(), vm.copy())
+        height = float((p - mouth) @ axis)  # the ball's centre above the rim plane
+        if self.cross is None and (height < 0.0 or self.touched):
+            self.cross = (p, mouth, vm)
         # Settled: inside and resting on the base (bouncing has stopped; it may still
         # roll around the bottom).
-        on_base = float((p - mouth) @ axis) < -self.depth + BALL_RADIUS + 0.008
+        on_base = height < self._base_level
         if inside and on_base:
             self.settled_since = t if self.settled_since is None else self.settled_since
         else:
