@@ -51,6 +51,7 @@ from jtservo.sim.board import (
     CUP_INNER_DIAMETER,
     DEFAULT_PIN_COUNT,
     DEFAULT_TILT_DEG,
+    BallPlacement,
     BoardScene,
     PinLayout,
 )
@@ -280,6 +281,7 @@ class CatchTrial(Episode):
         self.verdict: tuple[Outcome, str, float] | None = None
         self.dumped: bool | None = None
         self.back: bool | None = None
+        self._waiting: BallPlacement | None = None  # the ball's state while it is held
 
     def identity(self) -> dict[str, Any]:
         """What names the trial in a record's marks."""
@@ -351,8 +353,10 @@ class CatchTrial(Episode):
 
     def after_tick(self, t: float, plant: Plant) -> None:
         if self.held:  # the ball waits at the top until it is let go
-            board, r = self.board, self.release
-            board.place_ball(plant.model, plant.data, r.u, r.v)
+            if self._waiting is None:  # (the same state every tick: computed once)
+                r = self.release
+                self._waiting = self.board.ball_placement(r.u, r.v)
+            self.board.put_ball(plant.model, plant.data, self._waiting)
         self.judge(t, plant)
         if self.video is not None:
             self.video(t, plant)

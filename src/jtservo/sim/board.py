@@ -547,6 +547,21 @@ class BallReleaser:
 
 
 @dataclass(frozen=True)
+class BallPlacement:
+    """A state of the ball on the board (:meth:`BoardScene.ball_placement`), world frame.
+
+    Attributes:
+        position: the centre (3,), m.
+        velocity: (3,), m/s.
+        angular_velocity: (3,), rad/s.
+    """
+
+    position: Array
+    velocity: Array
+    angular_velocity: Array
+
+
+@dataclass(frozen=True)
 class Roll:
     """How a ball left the board in :meth:`BoardScene.roll`.
 
@@ -980,16 +995,29 @@ class BoardScene:
 
         Only the ball's state changes (not the time nor the arm); then ``mj_forward``.
         """
-        qa, da = self._ball_adr(model)
+        self.put_ball(model, data, self.ball_placement(u, v, velocity))
+
+    def ball_placement(
+        self, u: float, v: float, velocity: tuple[float, float] = (0.0, 0.0)
+    ) -> BallPlacement:
+        """The ball's state that :meth:`place_ball` sets, to set it again and again with
+        :meth:`put_ball` (a ball held at the top is put back every tick)."""
         R = self.rotation
         n = R[:, 2]
         vel = R @ np.array([float(velocity[0]), float(velocity[1]), 0.0])
-        data.qpos[qa : qa + 3] = self.to_world((float(u), float(v), BALL_RADIUS))
-        data.qpos[qa + 3 : qa + 7] = [1.0, 0.0, 0.0, 0.0]
-        data.qvel[da : da + 3] = vel
         # Rolling: the contact point is still, v + ω × (−r n) = 0, so ω = n × v / r (the
         # free joint's angular velocity is in the body frame, here the world's).
-        data.qvel[da + 3 : da + 6] = np.cross(n, vel) / BALL_RADIUS
+        omega = np.cross(n, vel) / BALL_RADIUS
+        return BallPlacement(self.to_world((float(u), float(v), BALL_RADIUS)), vel, omega)
+
+    def put_ball(self, model: mujoco.MjModel, data: mujoco.MjData, at: BallPlacement) -> None:
+        """Sets the ball's state to ``at`` (from :meth:`ball_placement`); then
+        ``mj_forward``."""
+        qa, da = self._ball_adr(model)
+        data.qpos[qa : qa + 3] = at.position
+        data.qpos[qa + 3 : qa + 7] = [1.0, 0.0, 0.0, 0.0]
+        data.qvel[da : da + 3] = at.velocity
+        data.qvel[da + 3 : da + 6] = at.angular_velocity
         mujoco.mj_forward(model, data)
 
     def release(
