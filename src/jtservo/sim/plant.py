@@ -226,7 +226,8 @@ class Plant:
         drop, neg_vs = self._friction_drop, self._neg_stribeck_v
         sign, decay = self._sign, self._decay
         brake = self._brake
-        acc = np.zeros(self.model.nsensordata)
+        # A scene without sensors (the catch's) has nothing to average.
+        acc = np.zeros(self.model.nsensordata) if sensordata.size else None
         for _ in range(n):
             v = qvel  # a view: the velocity this physics step starts from
             # f = drop · sign(v) · (1 − exp(−|v|/v_s)), written into qfrc_applied through
@@ -250,7 +251,9 @@ class Plant:
                 np.subtract(f, tmp, out=qfrc)
                 self._ctrl[:] = 0.0
             step(model, data)
-            acc += sensordata
-        self._sensor_mean = acc / max(n, 1)
+            if acc is not None:
+                acc += sensordata
+        if acc is not None:
+            self._sensor_mean = acc / max(n, 1)
         if not np.isfinite(data.qpos).all():
             raise SimulationError(f"simulation diverged at t = {data.time:.4f} s")
