@@ -58,6 +58,7 @@ class K1607Controller:
         self._last_new = -np.inf
         self.substeps = round(interface.tick_s / plant.timestep)
         self._limit = plant.arm.limits.torque  # the amplifiers' limits
+        self._neg_limit = -self._limit  # (negated once, not at every command)
         plant.engage_brake(interface.brake_stiffness, interface.brake_damping)
 
     def _hold(self, now: float, reason: str) -> None:
@@ -95,7 +96,7 @@ class K1607Controller:
                         self.plant.release_brake()
                         self.state = ControllerState.RUNNING
                         self.hold_reason = ""
-                    self.plant.set_torque(np.clip(tau, -self._limit, self._limit))
+                    self.plant.set_torque(np.clip(tau, self._neg_limit, self._limit))
                     if self.on_apply is not None:
                         self.on_apply(now, pkt.t_sample)
             counts, volts = self.interface.raw.to_raw(self.plant.q, self.plant.qd)
