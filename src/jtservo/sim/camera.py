@@ -513,8 +513,16 @@ class RasterCamera:
         dd = X**2 + Y**2 + 1.0  # |d|²
         disc = along**2 - dd * (b @ b - self.radius**2)
         hit = (disc >= 0.0) & (along > 0.0)
+        # Only the pixels with a sample on the ball change (elsewhere the cover and the
+        # ball's share are 0, so the patch is the image as it was): the means and the
+        # patch are taken over the pixel box of the hits alone, about half the box.
+        box = _hit_box(hit, s)
+        if box is None:
+            return image
+        q0, q1, p0, p1 = box
+        on = hit[q0 * s : q1 * s, p0 * s : p1 * s]  # every hit, in the same order
         if self.shading is None:
-            value = np.where(hit, float(self.ball_gray), 0.0)
+            value = np.where(on, float(self.ball_gray), 0.0)
         else:
             t = (along[hit] - np.sqrt(disc[hit])) / dd[hit]  # the nearer meeting point
             d = np.column_stack(
@@ -525,18 +533,45 @@ class RasterCamera:
                 )
             )
             normals = (t[:, None] * d - b) / self.radius @ cam.R_world_cam.T  # to the world
-            value = np.zeros(hit.shape)
-            value[hit] = self.shading.gray(normals, p)
-        shape = (r1 - r0, s, c1 - c0, s)
-        cover = hit.reshape(shape).mean(axis=(1, 3))
+            value = np.zeros(on.shape)
+            value[on] = self.shading.gray(normals, p)
+        shape = (q1 - q0, s, p1 - p0, s)
+        cover = on.reshape(shape).mean(axis=(1, 3))
         ball = value.reshape(shape).mean(axis=(1, 3))
-        patch = image[r0:r1, c0:c1] * (1.0 - cover) + ball
-        image[r0:r1, c0:c1] = np.clip(np.rint(patch), 0, 255).astype(np.uint8)
+        rows, cols = slice(r0 + q0, r0 + q1), slice(c0 + p0, c0 + p1)
+        patch = image[rows, cols] * (1.0 - cover) + ball
+        image[rows, cols] = np.clip(np.rint(patch), 0, 255).astype(np.uint8)
         return image
 
     def capture(self, model: mujoco.MjModel, data: mujoco.MjData) -> Gray:
         """:meth:`grab` with the ball where ``data`` has it (body :data:`BALL`)."""
         return self.grab(np.asarray(data.xpos[model.body(BALL).id], dtype=np.float64))
+
+
+def _hit_box(hit: NDArray[np.bool_], s: int) -> tuple[int, int, int, int] | None:
+    """The pixel rows q0:q1 and columns p0:p1 of ``hit`` (samples, ``s`` a pixel side)
+    that hold every hit, or None for none.
+
+    A side of one pixel is widened to two where ``hit`` has two: the per-pixel means
+    then reduce arrays of the same layout as over the whole box, so that numpy adds each
+    pixel's samples in the same order (a side of one lets it merge the two sample axes
+    into one, summed pairwise).
+    """
+    rows = np.flatnonzero(hit.any(axis=1))
+    if rows.size == 0:
+        return None
+    cols = np.flatnonzero(hit.any(axis=0))
+    n_rows, n_cols = hit.shape[0] // s, hit.shape[1] // s
+    q0, q1 = _at_least_two(int(rows[0]) // s, int(rows[-1]) // s + 1, n_rows)
+    p0, p1 = _at_least_two(int(cols[0]) // s, int(cols[-1]) // s + 1, n_cols)
+    return q0, q1, p0, p1
+
+
+def _at_least_two(a: int, b: int, n: int) -> tuple[int, int]:
+    # [a, b) widened to two of [0, n) when it is one and n allows.
+    if b - a == 1 and n >= 2:
+        return (a, b + 1) if b < n else (a - 1, b)
+    return a, b
 
 
 def board_camera(
