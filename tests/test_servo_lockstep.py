@@ -170,3 +170,25 @@ def test_fast_preset_cuts_the_around_the_loop_time():
     assert set(summary["overruns"].values()) == {0}
     assert np.linalg.norm(system.plant.tool_position - P0) < 0.005
     assert not system.log.arrays()["braked"][-1]
+
+
+def test_the_link_wakes_rrc_communications_at_its_reply_and_not_at_a_command():
+    """The lockstep executor's wake-up for RRC Communications' wait is the reply's
+    arrival: its poll fails just before it and succeeds at it; a command in flight is
+    no reason to poll."""
+    from jtservo.rcs.config import NS, to_ns
+    from jtservo.rcs.store import LocalStore
+    from jtservo.servo.link import SCHEMAS
+    from jtservo.sim.link import SerialLink
+
+    link = SerialLink(LocalStore(SCHEMAS), 0.0015, 0.002)
+    assert link.next_reply_ns() is None
+    packet = link.send_command(0.001, 1, np.zeros(7), False, 0.0)
+    assert link.next_arrival_ns() == to_ns(0.001 + 0.0015)  # the command's arrival...
+    assert link.next_reply_ns() is None  # ...which no poll can use
+    link.send_feedback(0.0025, packet, np.zeros(7, np.int64), np.zeros(7), 1)
+    t = link.next_reply_ns()
+    assert t == to_ns(0.0025 + 0.002)
+    assert link.reply(packet, (t - 1) / NS) is None
+    assert link.reply(packet, t / NS) is not None
+    assert link.next_reply_ns() == t  # asked again, the same answer

@@ -59,6 +59,7 @@ class SerialLink:
         # LocalStore hands out the same Record until the next write, and the lockstep
         # executor asks at nearly every instant, between few writes.
         self._arrival: tuple[Record | None, Record | None, int | None] = (None, None, None)
+        self._reply: tuple[Record | None, int | None] = (None, None)  # next_reply_ns()'s
 
     @property
     def command_transfer_s(self) -> float:
@@ -124,6 +125,21 @@ class SerialLink:
             now,
             now,
         )
+
+    def next_reply_ns(self) -> int | None:
+        """When the newest feedback packet reaches the RRC end, ns, or None: the lockstep
+        executor's wake-up for RRC Communications' wait for its reply. A command's
+        arrival (in :meth:`next_arrival_ns`) is no reason to poll: the controller acts
+        at its ticks; waking for it was a fifth of a catch trial's instants."""
+        fb = self.store.read(FEEDBACK.name)
+        last_fb, last = self._reply
+        if fb is last_fb:
+            return last  # the same record as last time (a record never changes)
+        arrival = None
+        if fb.seq and not math.isnan(fb.stamp):
+            arrival = to_ns(fb.stamp + self.feedback_transfer_s)  # as next_arrival_ns
+        self._reply = (fb, arrival)
+        return arrival
 
     def next_arrival_ns(self) -> int | None:
         """When the newest packet in flight arrives, ns (for the lockstep executor)."""

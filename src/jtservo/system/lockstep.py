@@ -123,7 +123,7 @@ class LockstepSystem:
             registry.activation(self.store),
             devices=devices,
             endpoints={"serial_link": self.link},
-            wake_hint=self.link.next_arrival_ns,
+            wake_hint=self.link.next_reply_ns,
         )
         self.trace.processor.update(self.executor.trace.processor)
         self.executor.trace = self.trace
