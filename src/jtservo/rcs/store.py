@@ -75,7 +75,9 @@ class Record:
         # Each field's value once looked up (a record is never written again, and its
         # arrays are read-only: every read of a field can share one view).
         self._fields: dict[str, Any] = {}
-        self.seq, self.stamp, t_sample, self.clock = HEADER_STRUCT.unpack_from(data)
+        # (An ndarray is a buffer; numpy's stubs do not say so to Python 3.11's typing.)
+        header = HEADER_STRUCT.unpack_from(data)  # type: ignore[arg-type]
+        self.seq, self.stamp, t_sample, self.clock = header
         self.t_sample = t_sample if self.seq else math.nan
 
     def __getitem__(self, field: str) -> Any:
@@ -184,7 +186,7 @@ class Store(ABC):
         s = self.schema(name)
         rec = np.zeros(1, dtype=s.dtype)
         s.pack(rec, values)
-        STAMP_STRUCT.pack_into(rec, STAMP_OFFSET, stamp, t_sample, self.clock.id)
+        STAMP_STRUCT.pack_into(rec, STAMP_OFFSET, stamp, t_sample, self.clock.id)  # type: ignore[arg-type]
         return rec
 
     @abstractmethod
@@ -254,7 +256,7 @@ class LocalStore(Store):
 
     def _store(self, name: str, rec: np.ndarray) -> int:
         seq = self._latest[name].seq + 1
-        _SEQ_STRUCT.pack_into(rec, 0, seq)  # rec["seq"] = seq, in a fifth of the time
+        _SEQ_STRUCT.pack_into(rec, 0, seq)  # type: ignore[arg-type]  # rec["seq"] = seq, faster
         self._latest[name] = Record(name, _frozen(rec))
         return seq
 

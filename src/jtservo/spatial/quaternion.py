@@ -28,7 +28,7 @@ def _floats(q: Vec) -> Vec | list[float]:
     """A float64 array's values as Python floats (the same doubles: the arithmetic on
     them gives the same bits, at a third of the cost of NumPy scalars'), else ``q``."""
     if type(q) is np.ndarray and q.dtype == np.float64:
-        return q.tolist()  # type: ignore[no-any-return]
+        return q.tolist()
     return q
 
 
