@@ -184,7 +184,8 @@ def test_the_link_wakes_rrc_communications_at_its_reply_and_not_at_a_command():
     link = SerialLink(LocalStore(SCHEMAS), 0.0015, 0.002)
     assert link.next_reply_ns() is None
     packet = link.send_command(0.001, 1, np.zeros(7), False, 0.0)
-    assert link.next_arrival_ns() == to_ns(0.001 + 0.0015)  # the command's arrival...
+    assert link.command(0, 0.0024) is None
+    assert link.command(0, 0.0025) is not None  # the command arrives at 2.5 ms...
     assert link.next_reply_ns() is None  # ...which no poll can use
     link.send_feedback(0.0025, packet, np.zeros(7, np.int64), np.zeros(7), 1)
     t = link.next_reply_ns()

@@ -46,6 +46,7 @@ from jtservo.primitive.catch_plan import CatchPlan
 from jtservo.primitive.codes import Strategy
 from jtservo.primitive.exceptions import PlanningFileError
 from jtservo.sensory.world_model import predict
+from jtservo.servo.gains import Gains
 from jtservo.spatial import quat_from_matrix, quat_from_rotvec, quat_to_matrix, quat_to_rotvec
 from jtservo.workcell import workcell
 
@@ -63,13 +64,6 @@ BALL_RADIUS = workcell().ball.radius_m
 U_WALL = 0.5 * workcell().board.size_m - BALL_RADIUS
 
 # --------------------------------------------------------------------------- helpers
-
-
-def _frozen_diags(kp: ArrayLike, kv: ArrayLike) -> tuple[Array, Array]:
-    """The diagonal matrices of two gain vectors, read-only."""
-    Kp, Kv = np.diag(kp), np.diag(kv)
-    Kp.flags.writeable = Kv.flags.writeable = False
-    return Kp, Kv
 
 
 def _rot(axis: Array, angle: float) -> Array:
@@ -219,11 +213,10 @@ class CatchController:
             int(plan.slide_from),
         )
         self._track_count = 0
-        # The constant gain matrices, built once (each step used to build them anew):
-        # read-only, as the Gains made from them freeze them anyway.
-        self._K_min = _frozen_diags(plan.Kp_min, plan.Kv_min)
-        self._K_max = _frozen_diags(plan.Kp_max, plan.Kv_max)
-        self._K_estimate = _frozen_diags(plan.estimate_Kp, plan.estimate_Kv)
+        # The constant gains, built and checked once (each step used to build them anew).
+        self._K_min = Gains.diagonal(plan.Kp_min, plan.Kv_min)
+        self._K_max = Gains.diagonal(plan.Kp_max, plan.Kv_max)
+        self._K_estimate = Gains.diagonal(plan.estimate_Kp, plan.estimate_Kv)
 
     @property
     def passed_t(self) -> float | None:
@@ -302,8 +295,8 @@ class CatchController:
         """The command for this cycle from the latest ball state and tool feedback
         (sampled at ``t_fb``, s; default now)."""
         plan = self.plan
-        Kp_max, Kv_max = self._K_max
-        Kp, Kv = self._K_min
+        Kp_max, Kv_max = self._K_max.Kp, self._K_max.Kv
+        Kp, Kv = self._K_min.Kp, self._K_min.Kv
         phase = "waiting"
         t_catch = math.nan
         v_ff = np.zeros(3)
@@ -383,7 +376,7 @@ class CatchController:
         edge one horizon (``horizon_periods`` of the vision's update period) past its
         newest sample (or lost near the edge); its gains; the phase."""
         plan = self.plan
-        Kp, Kv = self._K_estimate
+        Kp, Kv = self._K_estimate.Kp, self._K_estimate.Kv
         if self.match is not None:
             return Kp, Kv, "at the edge"
         if ball is None or ball.count < 1:

@@ -50,7 +50,6 @@ _ALIGN = 64  # records on their own cache lines, so two writers never share one
 _COUNTER = 8  # the seqlock word before each record
 
 
-_UNREAD = object()  # a field not looked up yet
 _SEQ_STRUCT = struct.Struct("<Q")  # the header's first field
 
 
@@ -67,28 +66,21 @@ class Record:
         clock: the id of the writer's clock domain (0 if never written).
     """
 
-    __slots__ = ("_data", "_fields", "clock", "name", "seq", "stamp", "t_sample")
+    __slots__ = ("_data", "clock", "name", "seq", "stamp", "t_sample")
 
     def __init__(self, name: str, data: np.ndarray) -> None:
         self.name = name
         self._data = data
-        # Each field's value once looked up (a record is never written again, and its
-        # arrays are read-only: every read of a field can share one view).
-        self._fields: dict[str, Any] = {}
         # (An ndarray is a buffer; numpy's stubs do not say so to Python 3.11's typing.)
         header = HEADER_STRUCT.unpack_from(data)  # type: ignore[arg-type]
         self.seq, self.stamp, t_sample, self.clock = header
         self.t_sample = t_sample if self.seq else math.nan
 
     def __getitem__(self, field: str) -> Any:
-        value = self._fields.get(field, _UNREAD)
-        if value is not _UNREAD:
-            return value
         try:
             value = self._data[field][0]
         except (ValueError, KeyError):
             raise BufferUsageError(f"{self.name}: no field '{field}'") from None
-        self._fields[field] = value
         return value
 
     def raw(self) -> np.ndarray:

@@ -204,12 +204,15 @@ class ArmModel:
         self._kinematics(self._q(q))
         return self.elbow_after_cartesian()
 
-    def elbow_after_cartesian(self) -> tuple[float, Array]:
-        """:meth:`elbow` at the q of the last :meth:`cartesian` call, without a new pass."""
+    def _elbow_vectors(self) -> tuple[Array, Array]:
+        """The elbow and the wrist from the shoulder (3,) each, world m, at the last pass."""
         o = self.data.oMi
         s = o[SHOULDER_JOINT].translation
-        p = o[ELBOW_JOINT].translation - s
-        dvec = o[WRIST_JOINT].translation - s
+        return o[ELBOW_JOINT].translation - s, o[WRIST_JOINT].translation - s
+
+    def elbow_after_cartesian(self) -> tuple[float, Array]:
+        """:meth:`elbow` at the q of the last :meth:`cartesian` call, without a new pass."""
+        p, dvec = self._elbow_vectors()
         J_e = pin.getJointJacobian(self.model, self.data, ELBOW_JOINT, _LWA)[:3]
         J_w = pin.getJointJacobian(self.model, self.data, WRIST_JOINT, _LWA)[:3]
         return _elbow_angle_and_row(p, dvec, J_e, J_w)
@@ -218,9 +221,7 @@ class ArmModel:
         """ψ alone at the q of the last :meth:`cartesian` call, rad: the first value of
         :meth:`elbow_after_cartesian`, bit for bit, without its Jacobian row (Forward
         Kinematics publishes ψ only; the row is most of the cost)."""
-        o = self.data.oMi
-        s = o[SHOULDER_JOINT].translation
-        return _elbow_angle(o[ELBOW_JOINT].translation - s, o[WRIST_JOINT].translation - s)
+        return _elbow_angle(*self._elbow_vectors())
 
     def elbow_angle(self, q: ArrayLike) -> float:
         """Elbow angle ψ, rad (see :meth:`elbow`)."""

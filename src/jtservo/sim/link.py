@@ -55,11 +55,10 @@ class SerialLink:
         self._command_transfer_ns = to_ns(command_transfer_s)
         self._feedback_transfer_ns = to_ns(feedback_transfer_s)
         self.on_write = on_write
-        # next_arrival_ns()'s answer and the two records it was computed from: a
-        # LocalStore hands out the same Record until the next write, and the lockstep
-        # executor asks at nearly every instant, between few writes.
-        self._arrival: tuple[Record | None, Record | None, int | None] = (None, None, None)
-        self._reply: tuple[Record | None, int | None] = (None, None)  # next_reply_ns()'s
+        # next_reply_ns()'s answer and the record it was computed from: a LocalStore
+        # hands out the same Record until the next write, and the lockstep executor asks
+        # at nearly every instant, between few writes.
+        self._reply: tuple[Record | None, int | None] = (None, None)
 
     @property
     def command_transfer_s(self) -> float:
@@ -129,28 +128,14 @@ class SerialLink:
     def next_reply_ns(self) -> int | None:
         """When the newest feedback packet reaches the RRC end, ns, or None: the lockstep
         executor's wake-up for RRC Communications' wait for its reply. A command's
-        arrival (in :meth:`next_arrival_ns`) is no reason to poll: the controller acts
-        at its ticks; waking for it was a fifth of a catch trial's instants."""
+        arrival is no reason to poll: the controller acts at its ticks (waking for it
+        too was a fifth of a catch trial's instants)."""
         fb = self.store.read(FEEDBACK.name)
         last_fb, last = self._reply
         if fb is last_fb:
             return last  # the same record as last time (a record never changes)
         arrival = None
         if fb.seq and not math.isnan(fb.stamp):
-            arrival = to_ns(fb.stamp + self.feedback_transfer_s)  # as next_arrival_ns
+            arrival = to_ns(fb.stamp + self.feedback_transfer_s)
         self._reply = (fb, arrival)
-        return arrival
-
-    def next_arrival_ns(self) -> int | None:
-        """When the newest packet in flight arrives, ns (for the lockstep executor)."""
-        cmd, fb = self.store.read(COMMAND.name), self.store.read(FEEDBACK.name)
-        last_cmd, last_fb, last = self._arrival
-        if cmd is last_cmd and fb is last_fb:
-            return last  # the same records as last time (a record never changes)
-        out = []
-        for rec, dt in ((cmd, self.command_transfer_s), (fb, self.feedback_transfer_s)):
-            if rec.seq and not math.isnan(rec.stamp):
-                out.append(to_ns(rec.stamp + dt))
-        arrival = max(out) if out else None
-        self._arrival = (cmd, fb, arrival)
         return arrival
