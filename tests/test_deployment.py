@@ -350,7 +350,9 @@ def test_a_vision_node_killed_during_a_catch_holds_the_arm(tmp_path):
     assert system.final["execution_fault"] == "none"  # the servo's processes are alive
     log = system.plant_log()
     t_kill = episode.killed_at + system.shifts_ns()["operator"] / 1e9  # on the run's clock
-    after = (log["t"] >= t_kill) & (log["t"] < system.stop_requested_s)
+    # (By when each tick ran: a plant late on a loaded host runs its ticks behind the
+    # run's clock, which the kill and the stop are stamped on.)
+    after = (log["t_run"] >= t_kill) & (log["t_run"] < system.stop_requested_s)
     ctl = system.results["plant"]["controller"]
     # held by the servo after the kill, off its brakes (not dropped onto them) ...
     assert after.any() and not log["braked"][after].all(), (ctl, t_kill, system.stop_requested_s)

@@ -156,8 +156,9 @@ def test_killing_the_execution_board_brings_the_watchdog_hold():
     assert ctl["state"] == "HELD" and "watchdog" in ctl["hold_reason"]
     watchdog = system.config.servo.interface().watchdog_s
     assert t_kill < ctl["hold_time_s"] < t_kill + watchdog + 0.05
-    before = log["tool"][np.searchsorted(log["t"], t_kill) - 1]
-    after = log["tool"][log["t"] >= t_kill]
+    # (By when each tick ran, on the clock the kill is stamped on: see PlantLog.)
+    before = log["tool"][np.searchsorted(log["t_run"], t_kill) - 1]
+    after = log["tool"][log["t_run"] >= t_kill]
     assert np.linalg.norm(after - before, axis=1).max() < 0.01  # sags less than 1 cm
     assert log["braked"][-1]
 

@@ -507,7 +507,11 @@ class DeployedSystem:
                 r = dict(r)
                 r["trace"] = _shifted(r["trace"], shift)
                 if "log" in r:
-                    r["log"] = {**r["log"], "t": np.asarray(r["log"]["t"]) + shift / NS}
+                    log = r["log"]
+                    r["log"] = {
+                        **log,
+                        **{k: np.asarray(log[k]) + shift / NS for k in ("t", "t_run") if k in log},
+                    }
                 r["node"] = node
                 results[child] = r
             if ans.get("error") is not None:

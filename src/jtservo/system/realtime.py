@@ -227,7 +227,7 @@ def plant_main(
                 if grabber is not None:  # an exposure sees the plant before this tick's step
                     grabber.advance(t_tick)
                 controller.tick(now / NS)
-                log.record(t_tick / NS, plant)
+                log.record(t_tick / NS, plant, now / NS)
                 if spec.referee is not None:
                     spec.referee.tick(t_tick / NS, plant, store)
                 plant.step(controller.substeps)
